@@ -1,0 +1,218 @@
+"""Archives: a CVT archive and a grid archive with MAP-Elites' local competition.
+
+Descriptors live in [0, 1]^d. Each cell keeps one elite: a candidate enters an
+empty cell (``NEW``), replaces a worse elite (``IMPROVED``, strictly greater
+fitness) or is dropped (``REJECTED``). Candidates of one batch are added in
+order, so two landing in the same cell compete as if they came one by one.
+
+    >>> archive = CVTArchive(cvt_centroids(1024, 2, seed=0), genome_dim=n)
+    >>> status = archive.add(genomes, descriptors, fitness)   # (n,) int8
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bdlab import seeding
+from bdlab.io import save_npz
+
+REJECTED, IMPROVED, NEW = 0, 1, 2
+STATUS_NAMES = {REJECTED: "rejected", IMPROVED: "improved", NEW: "new"}
+
+
+class Archive:
+    """Cells given by ``centroids (n_cells, d)``; a descriptor belongs to the
+    cell of its nearest centroid (Euclidean)."""
+
+    kind = "cvt"
+
+    def __init__(self, centroids: np.ndarray, genome_dim: int):
+        self.centroids = np.asarray(centroids, dtype=np.float64)
+        self.n_cells, self.descriptor_dim = self.centroids.shape
+        self.genome_dim = int(genome_dim)
+        self._tree = cKDTree(self.centroids)
+        self.fitness = np.full(self.n_cells, -np.inf)
+        self.descriptors = np.full((self.n_cells, self.descriptor_dim), np.nan)
+        self.genomes = np.zeros((self.n_cells, self.genome_dim), dtype=np.float32)
+        self.filled = np.zeros(self.n_cells, dtype=bool)
+
+    # -------------------------------------------------------------- lookup
+    def index_of(self, descriptors: np.ndarray) -> np.ndarray:
+        """Cell index ``(n,)`` of each descriptor ``(n, d)``."""
+        _, idx = self._tree.query(np.asarray(descriptors, dtype=np.float64))
+        return np.asarray(idx, dtype=np.int64)
+
+    # -------------------------------------------------------------- add
+    def add(
+        self, genomes: np.ndarray, descriptors: np.ndarray, fitness: np.ndarray
+    ) -> np.ndarray:
+        """Local competition for each candidate; returns statuses ``(n,)`` int8.
+
+        ``genomes (n, genome_dim)``, ``descriptors (n, d)`` in [0, 1],
+        ``fitness (n,)``. Non-finite fitness or descriptors are refused.
+        """
+        genomes = np.asarray(genomes, dtype=np.float32).reshape(-1, self.genome_dim)
+        descriptors = np.asarray(descriptors, dtype=np.float64).reshape(
+            -1, self.descriptor_dim
+        )
+        fitness = np.asarray(fitness, dtype=np.float64).reshape(-1)
+        if not (len(genomes) == len(descriptors) == len(fitness)):
+            raise ValueError(
+                f"add() got {len(genomes)} genomes, {len(descriptors)} descriptors "
+                f"and {len(fitness)} fitness values; they must match"
+            )
+        if not (np.isfinite(fitness).all() and np.isfinite(descriptors).all()):
+            bad = np.flatnonzero(
+                ~(np.isfinite(fitness) & np.isfinite(descriptors).all(axis=1))
+            )
+            raise ValueError(
+                f"non-finite fitness or descriptor for candidates {bad.tolist()}: "
+                f"fitness {fitness[bad].tolist()}"
+            )
+        cells = self.index_of(descriptors)
+        status = np.empty(len(fitness), dtype=np.int8)
+        for i, cell in enumerate(cells):
+            if not self.filled[cell]:
+                status[i] = NEW
+            elif fitness[i] > self.fitness[cell]:
+                status[i] = IMPROVED
+            else:
+                status[i] = REJECTED
+                continue
+            self.filled[cell] = True
+            self.fitness[cell] = fitness[i]
+            self.descriptors[cell] = descriptors[i]
+            self.genomes[cell] = genomes[i]
+        return status
+
+    # -------------------------------------------------------------- select
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` filled cells drawn uniformly with replacement, shape ``(n,)``."""
+        cells = np.flatnonzero(self.filled)
+        if len(cells) == 0:
+            raise ValueError("cannot sample parents from an empty archive")
+        return cells[rng.integers(0, len(cells), size=n)]
+
+    # -------------------------------------------------------------- views
+    @property
+    def filled_cells(self) -> int:
+        return int(self.filled.sum())
+
+    @property
+    def coverage(self) -> float:
+        """Filled fraction of the cells."""
+        return self.filled_cells / self.n_cells
+
+    def elite_fitness(self) -> np.ndarray:
+        return self.fitness[self.filled]
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Snapshot as ``.npz``: centroids, fitness, descriptors, genomes, filled."""
+        save_npz(
+            path,
+            kind=np.array(self.kind),
+            centroids=self.centroids,
+            fitness=self.fitness,
+            descriptors=self.descriptors,
+            genomes=self.genomes,
+            filled=self.filled,
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Archive:
+        with np.load(path) as data:
+            kind = str(data["kind"])
+            archive_cls = GridArchive if kind == "grid" else CVTArchive
+            archive = archive_cls.__new__(archive_cls)
+            Archive.__init__(archive, data["centroids"], data["genomes"].shape[1])
+            if kind == "grid":
+                archive.resolution = round(archive.n_cells ** (1 / archive.descriptor_dim))
+            archive.fitness = data["fitness"].copy()
+            archive.descriptors = data["descriptors"].copy()
+            archive.genomes = data["genomes"].copy()
+            archive.filled = data["filled"].copy()
+        return archive
+
+
+class CVTArchive(Archive):
+    """CVT-MAP-Elites' archive (Vassiliades et al. 2018): Voronoi cells."""
+
+    kind = "cvt"
+
+
+class GridArchive(Archive):
+    """A regular grid of ``resolution`` cells per dimension over [0, 1]^d."""
+
+    kind = "grid"
+
+    def __init__(self, resolution: int, descriptor_dim: int, genome_dim: int):
+        self.resolution = int(resolution)
+        axes = [(np.arange(resolution) + 0.5) / resolution] * descriptor_dim
+        centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(
+            -1, descriptor_dim
+        )
+        super().__init__(centres, genome_dim)
+
+    def index_of(self, descriptors: np.ndarray) -> np.ndarray:
+        d = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.descriptor_dim)
+        ij = np.clip((d * self.resolution).astype(np.int64), 0, self.resolution - 1)
+        return np.ravel_multi_index(ij.T, (self.resolution,) * self.descriptor_dim)
+
+
+# ------------------------------------------------------------------ CVT
+
+
+def cache_dir() -> Path:
+    """Where centroids are cached: ``$BDLAB_CACHE_DIR`` or ``~/.cache/bdlab``."""
+    return Path(os.environ.get("BDLAB_CACHE_DIR", Path.home() / ".cache" / "bdlab"))
+
+
+def kmeans(samples: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 100):
+    """Lloyd's k-means: ``k`` centroids ``(k, d)`` of ``samples (n, d)``."""
+    centroids = samples[rng.choice(len(samples), size=k, replace=False)].copy()
+    for _ in range(iterations):
+        _, label = cKDTree(centroids).query(samples)
+        counts = np.bincount(label, minlength=k)
+        sums = np.zeros_like(centroids)
+        np.add.at(sums, label, samples)
+        moved = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centroids)
+        shift = np.abs(moved - centroids).max()
+        centroids = moved
+        if shift < 1e-7:
+            break
+    return centroids
+
+
+def cvt_centroids(
+    n_cells: int, descriptor_dim: int, n_samples: int = 50_000, seed: int = 0,
+    use_cache: bool = True,
+) -> np.ndarray:
+    """Centroids ``(n_cells, d)`` of a CVT of [0, 1]^d: k-means on ``n_samples``
+    uniform samples. Deterministic in its arguments, and cached on disk."""
+    if n_samples < n_cells:
+        raise ValueError(f"need at least n_cells={n_cells} CVT samples, got {n_samples}")
+    key = f"cvt_k{n_cells}_d{descriptor_dim}_n{n_samples}_s{seed}"
+    path = cache_dir() / "centroids" / f"{key}.npy"
+    if use_cache and path.exists():
+        centroids = np.load(path)
+        if centroids.shape == (n_cells, descriptor_dim):
+            return centroids
+    rng = seeding.generator(seed, "centroids", n_cells, descriptor_dim, n_samples)
+    samples = rng.random((n_samples, descriptor_dim))
+    centroids = kmeans(samples, n_cells, rng)
+    if use_cache:
+        from bdlab.io import atomic_path
+
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, centroids)
+    return centroids
+
+
+def centroids_digest(centroids: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(centroids).tobytes()).hexdigest()[:16]

@@ -1,0 +1,236 @@
+"""Evaluate a batch of genomes: fitness, descriptors and every transition.
+
+Locomotion episodes run in worker processes (envs are created inside the
+workers, one BLAS/torch thread each); one message goes out per episode (task,
+genome, seed) and one comes back (compact arrays). ``point-omni`` simulates the
+whole batch at once in-process. Each episode's randomness is its reset seed from
+the run's seed tree (:mod:`bdlab.seeding`), so results do not depend on how many
+workers there are or which one ran an episode.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+from itertools import repeat
+
+import numpy as np
+
+from bdlab.policy import PolicyShape
+from bdlab.tasks import Task, make_env
+from bdlab.tasks import point as point_task
+
+THREAD_VARIABLES = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
+
+
+@dataclass
+class Transitions:
+    """Transitions of a batch of episodes, concatenated episode by episode.
+
+    ``episode[i]`` is the index (in the evaluated batch) of the episode that
+    transition ``i`` came from; ``terminated`` marks a real end (the robot fell),
+    ``truncated`` the time limit, which is *not* terminal for bootstrapping.
+    """
+
+    obs: np.ndarray  # (N, obs_dim) float32
+    action: np.ndarray  # (N, action_dim) float32
+    reward: np.ndarray  # (N,) float32
+    next_obs: np.ndarray  # (N, obs_dim) float32
+    terminated: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool
+    episode: np.ndarray  # (N,) int64
+
+    def __len__(self) -> int:
+        return len(self.reward)
+
+
+@dataclass
+class Evaluations:
+    """Results of evaluating ``n`` genomes."""
+
+    fitness: np.ndarray  # (n,) float64
+    descriptors: np.ndarray  # (n, descriptor_dim), normalised to [0, 1]
+    steps: np.ndarray  # (n,) env steps each episode ran
+    transitions: Transitions | None
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.steps.sum())
+
+
+# ---------------------------------------------------------------- one episode
+
+_WORKER_ENVS: dict = {}
+
+
+def _env_for(task: Task):
+    env = _WORKER_ENVS.get(task)
+    if env is None:
+        env = _WORKER_ENVS[task] = make_env(task)
+    return env
+
+
+def run_episode(
+    task: Task, shape: PolicyShape, genome: np.ndarray, seed: int, collect: bool = True
+) -> tuple:
+    """One episode of ``genome`` on ``task`` from reset seed ``seed``.
+
+    Returns ``(fitness, descriptor, steps, arrays)`` where ``arrays`` holds
+    obs, action, reward, next_obs, terminated, truncated (or is None).
+    Runs wherever it is called: in the main process or in a worker.
+    """
+    env = _env_for(task)
+    obs, _ = env.reset(seed=int(seed))
+    T = task.episode_length
+    store = {
+        "obs": np.empty((T, task.obs_dim), np.float32),
+        "action": np.empty((T, task.action_dim), np.float32),
+        "reward": np.empty(T, np.float32),
+        "next_obs": np.empty((T, task.obs_dim), np.float32),
+    }
+    terminated = truncated = False
+    t = 0
+    while not (terminated or truncated):
+        action = shape.act(genome, obs).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        if collect:
+            store["obs"][t] = obs
+            store["action"][t] = action
+            store["reward"][t] = reward
+            store["next_obs"][t] = next_obs
+        obs = next_obs
+        t += 1
+    arrays = None
+    if collect:
+        arrays = {k: v[:t] for k, v in store.items()}
+        arrays["terminated"] = np.zeros(t, bool)
+        arrays["truncated"] = np.zeros(t, bool)
+        arrays["terminated"][-1] = terminated
+        arrays["truncated"][-1] = truncated
+    return float(info["fitness"]), np.asarray(info["descriptor"]), t, arrays
+
+
+def _worker_init() -> None:
+    for name in THREAD_VARIABLES:
+        os.environ[name] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def make_pool(workers: int) -> Executor:
+    """A local process pool of ``workers`` evaluation workers (spawned, 1 thread each)."""
+    # Spawned children read these at interpreter start, before numpy loads BLAS.
+    for name in THREAD_VARIABLES:
+        os.environ[name] = "1"
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_init,
+    )
+
+
+# ---------------------------------------------------------------- a batch
+
+
+class Evaluator:
+    """Evaluates batches of genomes on one task.
+
+    ``workers``: number of worker processes; 1 runs episodes in this process.
+    ``executor``: any ``concurrent.futures.Executor`` to use instead of a local
+    pool (it must be able to pickle module-level functions).
+    Vectorised tasks ignore both and simulate the batch in-process.
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        shape: PolicyShape,
+        workers: int = 1,
+        executor: Executor | None = None,
+    ):
+        self.task = task
+        self.shape = shape
+        self._own_pool = False
+        self.executor = executor
+        if executor is None and workers > 1 and not task.vectorised:
+            self.executor = make_pool(workers)
+            self._own_pool = True
+
+    def __call__(
+        self, genomes: np.ndarray, seeds: np.ndarray, collect: bool = True
+    ) -> Evaluations:
+        genomes = np.asarray(genomes, dtype=np.float32)
+        if len(seeds) != len(genomes):
+            raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
+        if self.task.vectorised:
+            return self._simulate(genomes, collect)
+        args = (repeat(self.task), repeat(self.shape), genomes, seeds, repeat(collect))
+        if self.executor is None:
+            results = list(map(run_episode, *args))
+        else:
+            results = list(self.executor.map(run_episode, *args))
+        return _gather(results, self.task.descriptor_dim, collect)
+
+    def _simulate(self, genomes: np.ndarray, collect: bool) -> Evaluations:
+        out = point_task.simulate(
+            lambda obs: self.shape.act_batch(genomes, obs),
+            len(genomes),
+            self.task,
+            collect,
+        )
+        n, T = len(genomes), self.task.episode_length
+        transitions = None
+        if collect:
+            truncated = np.zeros((n, T), bool)
+            truncated[:, -1] = True
+            transitions = Transitions(
+                obs=out["obs"],
+                action=out["action"],
+                reward=out["reward"],
+                next_obs=out["next_obs"],
+                terminated=np.zeros(n * T, bool),
+                truncated=truncated.reshape(-1),
+                episode=np.repeat(np.arange(n), T),
+            )
+        return Evaluations(
+            out["fitness"], out["descriptors"], np.full(n, T), transitions
+        )
+
+    def close(self) -> None:
+        if self._own_pool and self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def _gather(results: list, descriptor_dim: int, collect: bool) -> Evaluations:
+    fitness = np.array([r[0] for r in results], dtype=np.float64)
+    descriptors = np.array([r[1] for r in results], dtype=np.float64).reshape(
+        -1, descriptor_dim
+    )
+    steps = np.array([r[2] for r in results], dtype=np.int64)
+    transitions = None
+    if collect:
+        parts = [r[3] for r in results]
+        transitions = Transitions(
+            **{k: np.concatenate([p[k] for p in parts]) for k in parts[0]},
+            episode=np.repeat(np.arange(len(results)), steps),
+        )
+    return Evaluations(fitness, descriptors, steps, transitions)

@@ -1,0 +1,63 @@
+"""Metrics of an archive and counts per operator, one ``metrics.csv`` row per generation.
+
+Columns (every one documented here, in row order):
+
+=====================  =====================================================
+generation             0 is the random initial population
+evaluations            episodes run so far (the budget unit)
+env_steps              env steps run so far
+wall_time_s            seconds since the run started
+time_evaluation_s      seconds spent evaluating in this generation
+time_variation_s       seconds spent creating offspring in this generation
+filled_cells           number of filled cells
+coverage_frac          filled_cells / n_cells
+qd_score               sum of elite fitness (raw, as in PGA-MAP-Elites' files)
+qd_score_offset        sum of (fitness + task.qd_offset) over elites (QDax)
+max_fitness            best elite fitness
+mean_fitness           mean elite fitness
+median_fitness         median elite fitness
+<op>_candidates        offspring of operator <op> evaluated this generation
+<op>_new_cells         of those, how many filled an empty cell
+<op>_improvements      of those, how many replaced a worse elite
+=====================  =====================================================
+
+Operators: ``random`` (initial population), ``ga``, ``pg``, ``greedy``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bdlab.archive import IMPROVED, NEW, Archive
+
+OPERATORS = ("random", "ga", "pg", "greedy")
+
+
+def archive_metrics(archive: Archive, qd_offset: float) -> dict[str, float]:
+    """Coverage, QD-score and fitness statistics of ``archive`` (pure function)."""
+    fitness = archive.elite_fitness()
+    empty = len(fitness) == 0
+    return {
+        "filled_cells": archive.filled_cells,
+        "coverage_frac": archive.coverage,
+        "qd_score": float(fitness.sum()),
+        "qd_score_offset": float((fitness + qd_offset).sum()),
+        "max_fitness": float("nan") if empty else float(fitness.max()),
+        "mean_fitness": float("nan") if empty else float(fitness.mean()),
+        "median_fitness": float("nan") if empty else float(np.median(fitness)),
+    }
+
+
+def operator_counts(status: np.ndarray, operators: np.ndarray) -> dict[str, int]:
+    """Candidates, new cells and improvements of each operator in one generation.
+
+    ``status (n,)`` from :meth:`Archive.add`, ``operators (n,)`` the name of the
+    operator that made each candidate.
+    """
+    counts = {}
+    for op in OPERATORS:
+        mine = operators == op
+        counts[f"{op}_candidates"] = int(mine.sum())
+        counts[f"{op}_new_cells"] = int((mine & (status == NEW)).sum())
+        counts[f"{op}_improvements"] = int((mine & (status == IMPROVED)).sum())
+    return counts

@@ -1,0 +1,87 @@
+"""Pictures of archives and runs (matplotlib; used by the CLI and the notebooks)."""
+
+from __future__ import annotations
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import PolyCollection
+from scipy.spatial import Voronoi
+
+from bdlab.archive import Archive
+
+
+def voronoi_cells(centroids: np.ndarray) -> list[np.ndarray]:
+    """Polygons of the Voronoi cells of 2-D ``centroids``, clipped to [0, 1]^2.
+
+    Mirroring the centroids across the four sides of the square makes every
+    original cell bounded and cut exactly at the square's edges.
+    """
+    c = np.asarray(centroids)
+    mirrored = [c, np.c_[-c[:, 0], c[:, 1]], np.c_[2 - c[:, 0], c[:, 1]],
+                np.c_[c[:, 0], -c[:, 1]], np.c_[c[:, 0], 2 - c[:, 1]]]
+    vor = Voronoi(np.concatenate(mirrored))
+    cells = []
+    for i in range(len(c)):
+        region = vor.regions[vor.point_region[i]]
+        cells.append(vor.vertices[region])
+    return cells
+
+
+def plot_archive(
+    archive: Archive,
+    ax=None,
+    title: str | None = None,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    labels: tuple[str, str] = ("descriptor 1", "descriptor 2"),
+):
+    """Elite fitness over descriptor space: Voronoi cells for a 2-D CVT archive,
+    a heatmap for a 2-D grid, a scatter of the first two dimensions otherwise."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 4.3))
+    fit = archive.fitness
+    filled = archive.filled
+    if filled.any():
+        vmin = np.min(fit[filled]) if vmin is None else vmin
+        vmax = np.max(fit[filled]) if vmax is None else vmax
+    else:
+        vmin, vmax = 0.0, 1.0
+    norm = matplotlib.colors.Normalize(vmin=vmin, vmax=vmax)
+    cmap = plt.get_cmap("viridis")
+    if archive.descriptor_dim == 2 and archive.kind == "grid":
+        r = archive.resolution
+        grid = np.where(filled, fit, np.nan).reshape(r, r).T
+        mappable = ax.imshow(grid, origin="lower", extent=(0, 1, 0, 1), cmap=cmap,
+                             norm=norm, aspect="auto")
+    elif archive.descriptor_dim == 2:
+        polys = voronoi_cells(archive.centroids)
+        colours = [cmap(norm(f)) if ok else (1, 1, 1, 1)
+                   for f, ok in zip(fit, filled, strict=True)]
+        ax.add_collection(PolyCollection(polys, facecolors=colours,
+                                         edgecolors=(0.6, 0.6, 0.6), linewidths=0.3))
+        mappable = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    else:
+        d = archive.descriptors[filled]
+        mappable = ax.scatter(d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    if title:
+        ax.set_title(title)
+    plt.colorbar(mappable, ax=ax, label="fitness")
+    return ax
+
+
+def save_archive_figure(archive: Archive, path, title=None, labels=("d1", "d2")) -> None:
+    """Write :func:`plot_archive` to a PNG file (atomically)."""
+    from bdlab.io import atomic_path
+
+    fig, ax = plt.subplots(figsize=(5, 4.3))
+    plot_archive(archive, ax=ax, title=title, labels=labels)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)

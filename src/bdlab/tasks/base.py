@@ -1,0 +1,75 @@
+"""What every QD task declares: dimensions, descriptor bounds, episode length, offsets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class TaskError(ValueError):
+    """A task name or task setting that bdlab does not know or cannot use."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """An environment plus its quality-diversity definition.
+
+    Descriptors are measured in raw units (metres, contact fractions) between
+    ``descriptor_low`` and ``descriptor_high`` and stored normalised to [0, 1]^d.
+    """
+
+    name: str
+    """Short name used everywhere in bdlab (``walker``, ``ant-omni``, ...)."""
+    gym_id: str
+    """The gymnasium id registered on ``import bdlab``."""
+    obs_dim: int
+    action_dim: int
+    descriptor_dim: int
+    descriptor_names: tuple[str, ...]
+    descriptor_low: tuple[float, ...]
+    """Raw lower bound of each descriptor dimension (maps to 0)."""
+    descriptor_high: tuple[float, ...]
+    """Raw upper bound of each descriptor dimension (maps to 1)."""
+    episode_length: int
+    """Maximum number of env steps of one evaluation (time-limit truncation)."""
+    reward_offset: float
+    """Per-step constant that makes every reward non-negative; the QD-score offset
+    is ``reward_offset * episode_length`` per filled cell, and the critic of later
+    algorithms adds it to stored rewards. Fitness itself is never shifted."""
+    vectorised: bool
+    """True when a whole population is simulated at once in-process (numpy)."""
+    description: str = ""
+
+    @property
+    def qd_offset(self) -> float:
+        """Added to each elite's fitness in the offset QD-score."""
+        return self.reward_offset * self.episode_length
+
+    def normalise(self, raw: np.ndarray) -> np.ndarray:
+        """Raw descriptors ``(..., d)`` -> clipped to bounds and scaled to [0, 1]."""
+        low = np.asarray(self.descriptor_low)
+        high = np.asarray(self.descriptor_high)
+        return np.clip((np.asarray(raw) - low) / (high - low), 0.0, 1.0)
+
+    def with_descriptor_bounds(self, bounds) -> Task:
+        """A copy with other raw descriptor bounds ``[(low, high), ...]``."""
+        bounds = [tuple(b) for b in bounds]
+        if len(bounds) != self.descriptor_dim or any(len(b) != 2 for b in bounds):
+            raise TaskError(
+                f"descriptor bounds {bounds} do not fit task {self.name!r}: it needs "
+                f"{self.descriptor_dim} (low, high) pairs, one per descriptor "
+                f"{list(self.descriptor_names)}"
+            )
+        for (low, high), name in zip(bounds, self.descriptor_names, strict=True):
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise TaskError(
+                    f"descriptor bounds ({low}, {high}) for {name!r} must be finite "
+                    "with low < high"
+                )
+        return dataclasses.replace(
+            self,
+            descriptor_low=tuple(float(b[0]) for b in bounds),
+            descriptor_high=tuple(float(b[1]) for b in bounds),
+        )

@@ -1,0 +1,223 @@
+"""QDgym locomotion tasks on the robots of ``pybullet_envs_gymnasium``.
+
+Three tasks, defined as in QDgym / QDgym_extended (see the README's task table):
+
+* ``walker`` (QDWalker2D): stochastic joint init U(-0.1, 0.1), fitness = summed
+  pybullet reward, descriptor = fraction of executed steps each foot
+  (``foot``, ``foot_left``) touches the floor.
+* ``ant`` (QDAnt): the same with the ant's four feet.
+* ``ant-omni`` (QDDeterministicAntOmnidirectional): joints start at 0, progress
+  reward off (fitness = alive bonus + energy and joint-limit penalties),
+  30-D observation with yaw and (x - x0, y - y0), descriptor = final part-mean
+  (x - x0, y - y0), raw bounds [-4, 4] m.
+
+Each env returns ``info["descriptor"]`` (normalised to [0, 1]^d) and
+``info["fitness"]`` on its last step. Episodes end when the robot dies (the base
+env's ``terminated``) or after ``episode_length`` steps (``truncated``).
+
+One correction to the base env: after ``reset`` pybullet's cached link frames
+still hold the *previous* episode's last pose, so the base env computes its
+initial potential (and here x0, y0) from stale positions, and an episode's
+result would depend on which episode the env ran before it. The env below
+recomputes forward kinematics after every reset, so an episode depends only on
+its genome and seed, whichever worker runs it.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+
+from bdlab.io import quiet_c_output
+from bdlab.tasks.base import Task
+
+WALKER = Task(
+    name="walker",
+    gym_id="bdlab/QDWalker2D-v0",
+    obs_dim=22,
+    action_dim=6,
+    descriptor_dim=2,
+    descriptor_names=("foot", "foot_left"),
+    descriptor_low=(0.0, 0.0),
+    descriptor_high=(1.0, 1.0),
+    episode_length=1000,
+    reward_offset=1.413,  # QDax walker2d_uni reward offset
+    vectorised=False,
+    description="QDWalker2D: feet-contact fractions, summed pybullet reward",
+)
+
+ANT = Task(
+    name="ant",
+    gym_id="bdlab/QDAnt-v0",
+    obs_dim=28,
+    action_dim=8,
+    descriptor_dim=4,
+    descriptor_names=(
+        "front_left_foot",
+        "front_right_foot",
+        "left_back_foot",
+        "right_back_foot",
+    ),
+    descriptor_low=(0.0, 0.0, 0.0, 0.0),
+    descriptor_high=(1.0, 1.0, 1.0, 1.0),
+    episode_length=1000,
+    reward_offset=3.24,  # QDax ant_uni reward offset
+    vectorised=False,
+    description="QDAnt: four feet-contact fractions, summed pybullet reward",
+)
+
+ANT_OMNI = Task(
+    name="ant-omni",
+    gym_id="bdlab/QDDeterministicAntOmni-v0",
+    obs_dim=30,
+    action_dim=8,
+    descriptor_dim=2,
+    descriptor_names=("x", "y"),
+    descriptor_low=(-4.0, -4.0),
+    descriptor_high=(4.0, 4.0),
+    episode_length=1000,
+    reward_offset=3.0,  # QDax ant_omni reward offset (the thesis inflates too)
+    vectorised=False,
+    description="QDDeterministicAntOmni: final (x, y), energy + alive fitness",
+)
+
+TASKS = {t.name: t for t in (WALKER, ANT, ANT_OMNI)}
+
+
+def _base_env(name: str):
+    """Build the ``pybullet_envs_gymnasium`` env of a task (quietly)."""
+    with quiet_c_output():
+        from pybullet_envs_gymnasium import gym_locomotion_envs as envs
+        from pybullet_envs_gymnasium.robot_locomotors import Ant, WalkerBase
+
+    if name == "walker":
+        return envs.Walker2DBulletEnv()
+    if name == "ant":
+        return envs.AntBulletEnv()
+    if name != "ant-omni":
+        raise KeyError(name)
+
+    class OmnidirectionalAnt(Ant):
+        """QDgym_extended's deterministic omnidirectional ant robot."""
+
+        def __init__(self):
+            super().__init__()
+            high = np.full(ANT_OMNI.obs_dim, np.inf, dtype=np.float32)
+            self.observation_space = gymnasium.spaces.Box(-high, high)
+            self.start_xy = None
+
+        def robot_specific_reset(self, bullet_client):
+            # Deterministic start: every joint at 0 with zero velocity, no draw.
+            self._p = bullet_client
+            for joint in self.ordered_joints:
+                joint.reset_current_position(0.0, 0.0)
+            self.feet = [self.parts[f] for f in self.foot_list]
+            self.feet_contact = np.zeros(len(self.foot_list), dtype=np.float32)
+            self.scene.actor_introduce(self)
+            self.initial_z = None
+            self.start_xy = None
+
+        def calc_state(self):
+            state = WalkerBase.calc_state(self)  # [more8, joints16, feet4]
+            xy = np.asarray(self.body_xyz[:2])
+            if self.start_xy is None:
+                self.start_xy = xy
+            yaw = self.body_rpy[2]
+            more = state[:8].copy()
+            more[1], more[2] = np.sin(yaw), np.cos(yaw)
+            obs = np.concatenate([more, (xy - self.start_xy), state[8:]])
+            return np.clip(obs, -5, 5).astype(np.float32)
+
+        def calc_potential(self):
+            return -1.0  # constant potential: the progress reward is always 0
+
+    class OmniAntEnv(envs.WalkerBaseBulletEnv):
+        def __init__(self):
+            self.robot = OmnidirectionalAnt()
+            envs.WalkerBaseBulletEnv.__init__(self, self.robot)
+
+    return OmniAntEnv()
+
+
+class QDLocomotionEnv(gymnasium.Env):
+    """A QDgym task as a gymnasium env (see the module docstring)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: Task):
+        if task.name not in TASKS:
+            raise KeyError(f"not a locomotion task: {task.name!r}")
+        self.task = task
+        self._base = _base_env(task.name)
+        self.observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (task.obs_dim,), np.float32
+        )
+        self.action_space = gymnasium.spaces.Box(
+            -1.0, 1.0, (task.action_dim,), np.float32
+        )
+        self._connected = False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        base = self._base
+        if seed is None:
+            seed = int(self.np_random.integers(2**31))
+        with quiet_c_output() if not self._connected else _nothing():
+            base.reset(seed=int(seed))
+        self._connected = True
+        robot = base.robot
+        self._refresh_kinematics()
+        robot.initial_z = None
+        if self.task.name == "ant-omni":
+            robot.start_xy = None
+        obs = robot.calc_state()
+        base.potential = robot.calc_potential()
+        self._t = 0
+        self._fitness = 0.0
+        self._contacts = np.zeros(len(robot.foot_list))
+        return obs, {}
+
+    def _refresh_kinematics(self):
+        """Recompute every link's world frame from the restored joint state."""
+        p = self._base._p
+        for body in self._base.robot.objects:
+            n = p.getNumJoints(body)
+            if n:
+                p.getLinkStates(body, list(range(n)), computeForwardKinematics=1)
+
+    def step(self, action):
+        obs, reward, terminated, _, _ = self._base.step(
+            np.asarray(action, dtype=np.float32)
+        )
+        self._t += 1
+        self._fitness += reward
+        self._contacts += self._base.robot.feet_contact
+        truncated = not terminated and self._t >= self.task.episode_length
+        info = {}
+        if terminated or truncated:
+            info = {
+                "descriptor": self.descriptor(),
+                "fitness": self._fitness,
+                "steps": self._t,
+            }
+        return obs, float(reward), bool(terminated), truncated, info
+
+    def descriptor(self) -> np.ndarray:
+        """The normalised descriptor of the episode so far."""
+        if self.task.name == "ant-omni":
+            robot = self._base.robot
+            raw = np.asarray(robot.body_xyz[:2]) - robot.start_xy
+        else:
+            raw = self._contacts / max(self._t, 1)
+        return self.task.normalise(raw)
+
+    def close(self):
+        self._base.close()
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
