@@ -1,0 +1,102 @@
+import numpy as np
+import pytest
+
+import bdlab.archive as archive_module
+from bdlab.archive import IMPROVED, NEW, REJECTED, CVTArchive, GridArchive, cvt_centroids
+
+
+def small_archive(genome_dim=3):
+    centroids = np.array([[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]])
+    return CVTArchive(centroids, genome_dim)
+
+
+def test_add_statuses_follow_local_competition():
+    archive = small_archive()
+    g = np.arange(12, dtype=np.float32).reshape(4, 3)
+    d = np.array([[0.1, 0.1], [0.2, 0.2], [0.3, 0.1], [0.9, 0.9]])
+    f = np.array([1.0, 2.0, 2.0, -5.0])
+    status = archive.add(g, d, f)
+    # same cell three times: new, then strictly better, then equal (rejected)
+    assert status.tolist() == [NEW, IMPROVED, REJECTED, NEW]
+    assert archive.filled_cells == 2
+    assert archive.fitness[0] == 2.0
+    np.testing.assert_array_equal(archive.genomes[0], g[1])
+    np.testing.assert_array_equal(archive.descriptors[0], d[1])
+    assert archive.coverage == 0.5
+
+
+def test_an_elite_never_gets_worse(rng):
+    archive = CVTArchive(cvt_centroids(20, 2, 2000, seed=1), genome_dim=2)
+    best = np.full(archive.n_cells, -np.inf)
+    for _ in range(30):
+        d = rng.random((25, 2))
+        f = rng.normal(size=25)
+        archive.add(rng.normal(size=(25, 2)), d, f)
+        for cell, value in zip(archive.index_of(d), f, strict=True):
+            best[cell] = max(best[cell], value)
+        assert np.all(archive.fitness[archive.filled] >= best[archive.filled] - 1e-12)
+        np.testing.assert_array_equal(archive.fitness[archive.filled], best[archive.filled])
+
+
+def test_non_finite_candidates_are_refused():
+    archive = small_archive()
+    with pytest.raises(ValueError, match="non-finite"):
+        archive.add(np.zeros((1, 3)), [[0.1, 0.1]], [np.nan])
+    assert archive.filled_cells == 0
+
+
+def test_sample_is_uniform_over_filled_cells_and_seeded():
+    archive = small_archive()
+    archive.add(np.zeros((3, 3)), [[0.1, 0.1], [0.9, 0.1], [0.1, 0.9]], [1.0, 2.0, 3.0])
+    a = archive.sample(3000, np.random.default_rng(0))
+    b = archive.sample(3000, np.random.default_rng(0))
+    np.testing.assert_array_equal(a, b)
+    assert set(a.tolist()) == {0, 1, 2}
+    counts = np.bincount(a, minlength=4)
+    assert counts[3] == 0 and np.all(np.abs(counts[:3] - 1000) < 120)
+
+
+def test_empty_archive_cannot_be_sampled():
+    with pytest.raises(ValueError, match="empty"):
+        small_archive().sample(1, np.random.default_rng(0))
+
+
+def test_cvt_is_deterministic_spread_and_cached(monkeypatch, tmp_path):
+    monkeypatch.setenv("BDLAB_CACHE_DIR", str(tmp_path))
+    a = cvt_centroids(50, 2, 5000, seed=3)
+    files = list((tmp_path / "centroids").glob("*.npy"))
+    assert len(files) == 1
+    # a second call must come from the cache: k-means is not run again
+    monkeypatch.setattr(archive_module, "kmeans", lambda *a, **k: pytest.fail("recomputed"))
+    b = cvt_centroids(50, 2, 5000, seed=3)
+    np.testing.assert_array_equal(a, b)
+    monkeypatch.undo()
+    monkeypatch.setenv("BDLAB_CACHE_DIR", str(tmp_path / "other"))
+    np.testing.assert_array_equal(a, cvt_centroids(50, 2, 5000, seed=3))  # recomputed
+    assert not np.array_equal(a, cvt_centroids(50, 2, 5000, seed=4))
+    assert a.shape == (50, 2) and a.min() >= 0 and a.max() <= 1
+    # centroids are spread: uniform points are close to some centroid
+    pts = np.random.default_rng(0).random((2000, 2))
+    _, near = archive_module.cKDTree(a).query(pts)
+    assert np.max(np.linalg.norm(pts - a[near], axis=1)) < 0.15
+
+
+def test_grid_archive_indexes_cells():
+    archive = GridArchive(4, 2, genome_dim=1)
+    assert archive.n_cells == 16
+    cells = archive.index_of([[0.0, 0.0], [0.99, 0.0], [0.0, 0.99], [1.0, 1.0], [0.3, 0.6]])
+    assert cells.tolist() == [0, 12, 3, 15, 1 * 4 + 2]
+    # the grid's lookup agrees with nearest centre away from cell borders
+    pts = (np.random.default_rng(0).integers(0, 4, (50, 2)) + 0.5) / 4
+    np.testing.assert_array_equal(archive.index_of(pts), archive._tree.query(pts)[1])
+
+
+def test_save_and_load_round_trip(tmp_path):
+    archive = GridArchive(3, 2, genome_dim=2)
+    archive.add(np.ones((2, 2)), [[0.1, 0.1], [0.9, 0.5]], [1.5, -2.0])
+    archive.save(tmp_path / "a.npz")
+    loaded = type(archive).load(tmp_path / "a.npz")
+    assert isinstance(loaded, GridArchive) and loaded.resolution == 3
+    np.testing.assert_array_equal(loaded.fitness, archive.fitness)
+    np.testing.assert_array_equal(loaded.filled, archive.filled)
+    np.testing.assert_array_equal(loaded.genomes, archive.genomes)

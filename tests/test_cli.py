@@ -1,0 +1,77 @@
+import json
+
+import pytest
+
+from bdlab.cli import main
+from bdlab.config import ConfigError, RunConfig, make_config
+
+
+def run_cli(args, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", *args])
+    return exc.value.code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "humanoid"], "invalid choice: 'humanoid'"),
+        (["--algo", "sac"], "invalid choice: 'sac'"),
+        (["--budget", "huge"], "invalid choice: 'huge'"),
+        (["--evaluations", "0"], "evaluations = 0 must be >= 1"),
+        (["--evaluations", "-5"], "evaluations = -5 must be >= 1"),
+        (["--batch-size", "0"], "batch_size = 0 must be >= 1"),
+        (["--cells", "0"], "n_cells = 0 must be >= 1"),
+        (["--seed", "-1"], "seed = -1 must be >= 0"),
+        (["--workers", "-2"], "workers = -2 must be >= 0"),
+        (["--initial-population", "500", "--evaluations", "100"],
+         "initial_population = 500 exceeds the budget"),
+        (["--descriptor-bounds", "-4", "4"], "needs 2 (low, high) pairs"),
+        (["--descriptor-bounds", "-4", "4", "1"], "must be LOW HIGH pairs"),
+        (["--descriptor-bounds", "4", "-4", "-4", "4"], "low < high"),
+        (["--archive", "grid", "--cells", "1000"], "not resolution^2"),
+        (["--evaluations", "ten"], "invalid int value: 'ten'"),
+    ],
+)
+def test_bad_input_gets_one_clear_message_and_exit_2(args, message, capsys, tmp_path):
+    code, err = run_cli([*args, "--out", str(tmp_path / "x")], capsys)
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()  # nothing was created before the check
+
+
+def test_a_folder_holding_a_run_is_refused(capsys, tmp_path):
+    out = tmp_path / "run"
+    args = ["--task", "point-omni", "--budget", "smoke", "--no-progress", "--out", str(out)]
+    assert main(["run", *args]) == 0
+    cli_out = capsys.readouterr().out
+    assert "coverage" in cli_out and str(out) in cli_out
+    metrics_before = (out / "metrics.csv").read_bytes()
+    code, err = run_cli(args, capsys)
+    assert code == 2 and "already holds a run" in err
+    assert (out / "metrics.csv").read_bytes() == metrics_before
+
+
+def test_config_round_trips_through_json():
+    config = make_config("smoke", task="ant-omni", descriptor_bounds=((-3, 3), (-3, 3)))
+    again = RunConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    assert again == config
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"task": 3}, "task = 3 is not known"),
+        ({"evaluations": 10.5}, "must be an integer"),
+        ({"progress": "yes"}, "must be true or false"),
+        ({"snapshots": (0.0,)}, "fractions in (0, 1]"),
+        ({"policy_hidden": ()}, "positive integers"),
+        ({"cvt_samples": 10, "n_cells": 32}, "cvt_samples = 10 must be >= 32"),
+        ({"colour": "red"}, "unknown config keys ['colour']"),
+    ],
+)
+def test_config_validation_names_the_value(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        make_config("smoke", **overrides)
+    assert message in str(err.value)

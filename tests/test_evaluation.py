@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from bdlab.evaluation import Evaluator
+from bdlab.policy import policy_shape_for
+from bdlab.seeding import episode_seeds
+from bdlab.tasks import get_task
+
+
+def _assert_same(a, b):
+    np.testing.assert_array_equal(a.fitness, b.fitness)
+    np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    np.testing.assert_array_equal(a.steps, b.steps)
+    for field in ("obs", "action", "reward", "next_obs", "terminated", "truncated",
+                  "episode"):
+        np.testing.assert_array_equal(getattr(a.transitions, field),
+                                      getattr(b.transitions, field))
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_identical_results(rng):
+    task = get_task("walker")
+    shape = policy_shape_for(task)
+    genomes = shape.init(6, rng) * 0.5
+    seeds = episode_seeds(7, 1, 6)
+    serial = Evaluator(task, shape, workers=1)(genomes, seeds)
+    with Evaluator(task, shape, workers=2) as pool:
+        parallel = pool(genomes, seeds)
+        again = pool(genomes[::-1], seeds[::-1])  # other worker assignment
+    _assert_same(serial, parallel)
+    np.testing.assert_array_equal(again.fitness[::-1], serial.fitness)
+
+
+def test_transitions_are_consistent_with_episodes(rng):
+    task = get_task("walker")
+    shape = policy_shape_for(task)
+    genomes = shape.init(3, rng)
+    results = Evaluator(task, shape)(genomes, [4, 5, 6])
+    tr = results.transitions
+    assert len(tr) == results.env_steps == results.steps.sum()
+    assert np.array_equal(np.bincount(tr.episode), results.steps)
+    for i in range(3):
+        mine = tr.episode == i
+        assert tr.reward[mine].sum() == pytest.approx(results.fitness[i], rel=1e-5)
+        # consecutive transitions chain: next_obs of t is obs of t + 1
+        np.testing.assert_array_equal(tr.next_obs[mine][:-1], tr.obs[mine][1:])
+        ends = tr.terminated[mine] | tr.truncated[mine]
+        assert ends[-1] and not ends[:-1].any()
+    assert tr.obs.dtype == np.float32 and tr.action.dtype == np.float32
+
+
+def test_point_transitions_mark_time_limit_as_truncation(rng):
+    task = get_task("point-omni")
+    shape = policy_shape_for(task)
+    results = Evaluator(task, shape)(shape.init(4, rng), np.zeros(4))
+    tr = results.transitions
+    assert len(tr) == 4 * task.episode_length
+    assert not tr.terminated.any()
+    assert tr.truncated.sum() == 4
+    assert np.all(tr.truncated.reshape(4, -1)[:, -1])
+    per_episode = tr.reward.reshape(4, -1).sum(axis=1)
+    np.testing.assert_allclose(per_episode, results.fitness, rtol=1e-5)
+
+
+def test_seed_tree_addresses_draws_by_path():
+    a = episode_seeds(0, 3, 5)
+    np.testing.assert_array_equal(a, episode_seeds(0, 3, 5))
+    np.testing.assert_array_equal(a[:2], episode_seeds(0, 3, 2))  # prefix-stable
+    assert len(set(a.tolist())) == 5
+    assert not np.array_equal(a, episode_seeds(1, 3, 5))
+    assert not np.array_equal(a, episode_seeds(0, 4, 5))
+
+
+def test_mismatched_seeds_are_refused(rng):
+    task = get_task("point-omni")
+    shape = policy_shape_for(task)
+    with pytest.raises(ValueError, match="3 genomes but 2 seeds"):
+        Evaluator(task, shape)(shape.init(3, rng), [1, 2])

@@ -1,0 +1,158 @@
+import gymnasium
+import numpy as np
+import pytest
+
+import bdlab  # noqa: F401  (registers the gymnasium ids)
+from bdlab.evaluation import Evaluator, run_episode
+from bdlab.policy import policy_shape_for
+from bdlab.tasks import TASKS, TaskError, get_task, make_env
+from bdlab.tasks import point
+
+LOCOMOTION = ["walker", "ant", "ant-omni"]
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_gym_id_is_registered_and_dims_match(name):
+    task = get_task(name)
+    env = gymnasium.make(task.gym_id)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (task.obs_dim,) and obs.dtype == np.float32
+    assert env.action_space.shape == (task.action_dim,)
+    obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert obs.shape == (task.obs_dim,) and np.isfinite(reward)
+    assert len(task.descriptor_names) == task.descriptor_dim
+    assert task.qd_offset == task.reward_offset * task.episode_length
+    env.close()
+
+
+@pytest.mark.parametrize("name", LOCOMOTION)
+def test_locomotion_descriptors_stay_in_bounds(name, rng):
+    task = get_task(name)
+    shape = policy_shape_for(task)
+    results = Evaluator(task, shape)(shape.init(3, rng), [1, 2, 3])
+    assert results.descriptors.shape == (3, task.descriptor_dim)
+    assert np.all((results.descriptors >= 0) & (results.descriptors <= 1))
+    assert np.all((results.steps >= 1) & (results.steps <= task.episode_length))
+
+
+def test_point_descriptors_stay_in_bounds_even_at_full_thrust(rng):
+    task = get_task("point-omni")
+    out = point.simulate(lambda obs: np.ones((len(obs), 2)), 2, task)
+    assert np.all(out["descriptors"] == 1.0)  # 4.55 m > 4 m: clipped to the bound
+    shape = policy_shape_for(task)
+    d = Evaluator(task, shape)(shape.init(500, rng) * 5, np.zeros(500)).descriptors
+    assert np.all((d >= 0) & (d <= 1))
+
+
+def test_point_equations_reach_and_cost():
+    # full thrust along x for the whole episode: ~4.55 m, reward 0.75 per step
+    out = point.simulate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), 1,
+                         get_task("point-omni").with_descriptor_bounds([(-10, 10)] * 2))
+    x = out["descriptors"][0, 0] * 20 - 10
+    assert 4.4 < x < 4.7
+    assert out["fitness"][0] == pytest.approx(75.0)
+    standing = point.simulate(lambda obs: np.zeros((len(obs), 2)), 1)
+    assert standing["fitness"][0] == pytest.approx(100.0)
+    np.testing.assert_allclose(standing["descriptors"][0], [0.5, 0.5])
+
+
+def test_point_vectorised_equals_single_env(rng):
+    task = get_task("point-omni")
+    shape = policy_shape_for(task)
+    genomes = shape.init(3, rng)
+    batch = Evaluator(task, shape)(genomes, np.zeros(3))
+    env = make_env(task)
+    for i, genome in enumerate(genomes):
+        obs, _ = env.reset(seed=0)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(shape.act(genome, obs))
+            total += reward
+            done = terminated or truncated
+        # same equations; only float32 rounding of batched vs single matmuls differs
+        assert info["fitness"] == pytest.approx(batch.fitness[i], rel=1e-6)
+        assert total == pytest.approx(info["fitness"], abs=1e-9)
+        np.testing.assert_allclose(info["descriptor"], batch.descriptors[i], atol=1e-5)
+
+
+def test_ant_omni_is_deterministic(rng):
+    task = get_task("ant-omni")
+    shape = policy_shape_for(task)
+    genome = shape.init(1, rng)[0]
+    a = run_episode(task, shape, genome, seed=1)
+    b = run_episode(task, shape, genome, seed=2)  # deterministic start: seed unused
+    assert a[0] == b[0]
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[3]["obs"], b[3]["obs"])
+
+
+def test_walker_fitness_is_the_sum_of_env_rewards(rng):
+    task = get_task("walker")
+    env = make_env(task)
+    shape = policy_shape_for(task)
+    genome = shape.init(1, rng)[0] * 0.3
+    obs, _ = env.reset(seed=5)
+    rewards, done = [], False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(shape.act(genome, obs))
+        # the reward is the base env's own: alive + progress + energy + limits
+        assert reward == pytest.approx(sum(env._base.rewards))
+        rewards.append(reward)
+        done = terminated or truncated
+    assert info["fitness"] == pytest.approx(sum(rewards))
+    assert info["steps"] == len(rewards)
+    contacts = info["descriptor"] * len(rewards)
+    np.testing.assert_allclose(contacts, np.round(contacts), atol=1e-9)
+
+
+def test_walker_init_is_stochastic_and_seeded(rng):
+    task = get_task("walker")
+    shape = policy_shape_for(task)
+    genome = shape.init(1, rng)[0]
+    a, b, c = (run_episode(task, shape, genome, s)[3]["obs"][0] for s in (1, 1, 2))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_episode_does_not_depend_on_env_history(rng):
+    # an env that ran other episodes first gives exactly what a fresh env gives
+    task = get_task("walker")
+    shape = policy_shape_for(task)
+    g = shape.init(3, rng)
+    reused = make_env(task)
+    fresh = make_env(task)
+
+    def episode(env, genome, seed):
+        obs, _ = env.reset(seed=seed)
+        rewards, done = [], False
+        while not done:
+            obs, r, term, trunc, info = env.step(shape.act(genome, obs))
+            rewards.append(r)
+            done = term or trunc
+        return rewards, info["descriptor"]
+
+    episode(reused, g[0], 11)
+    episode(reused, g[1], 12)
+    assert episode(reused, g[2], 13)[0] == episode(fresh, g[2], 13)[0]
+
+
+def test_creating_and_running_envs_prints_nothing(capfd):
+    for name in LOCOMOTION:
+        env = make_env(name)
+        env.reset(seed=0)
+        env.step(np.zeros(env.action_space.shape, np.float32))
+        env.close()
+    out, err = capfd.readouterr()
+    assert "argv[0]" not in out + err
+    assert out == "" and err == ""
+
+
+def test_descriptor_bounds_override_and_validation():
+    task = get_task("ant-omni", [(-2, 2), (-1, 3)])
+    np.testing.assert_allclose(task.normalise([0.0, 1.0]), [0.5, 0.5])
+    with pytest.raises(TaskError, match="needs 2 .low, high. pairs"):
+        get_task("ant-omni", [(-2, 2)])
+    with pytest.raises(TaskError, match="low < high"):
+        get_task("point-omni", [(2, -2), (0, 1)])
+    with pytest.raises(TaskError, match="unknown task 'humanoid'"):
+        get_task("humanoid")

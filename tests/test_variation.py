@@ -1,0 +1,53 @@
+import numpy as np
+
+from bdlab.variation import gaussian, iso_line_dd
+
+
+def test_iso_noise_has_sigma_iso_when_parents_coincide(rng):
+    x = rng.normal(size=(200, 500)).astype(np.float32)
+    z = iso_line_dd(x, x, rng, sigma_iso=0.005, sigma_line=0.05)
+    assert z.dtype == np.float32 and z.shape == x.shape
+    noise = (z - x).ravel()
+    assert abs(noise.mean()) < 2e-5
+    assert abs(noise.std() - 0.005) < 1e-4
+
+
+def test_line_term_moves_along_the_parents_line(rng):
+    x = rng.normal(size=(4000, 10))
+    y = rng.normal(size=(4000, 10))
+    z = iso_line_dd(x, y, rng, sigma_iso=0.0, sigma_line=0.05)
+    # one coefficient per offspring, shared by all its parameters (float32 output)
+    beta = ((z - x) * (y - x)).sum(1) / ((y - x) ** 2).sum(1)
+    np.testing.assert_allclose(z, x + beta[:, None] * (y - x), atol=1e-5)
+    assert abs(beta.std() - 0.05) < 0.003
+
+
+def test_line_coefficient_per_tensor(rng):
+    x = rng.normal(size=(3000, 6))
+    y = rng.normal(size=(3000, 6))
+    z = iso_line_dd(x, y, rng, sigma_iso=0.0, sigma_line=0.1, tensor_sizes=[4, 2])
+    def coefficient(sl):
+        step, line = (z - x)[:, sl], (y - x)[:, sl]
+        beta = (step * line).sum(1) / (line**2).sum(1)
+        np.testing.assert_allclose(step, beta[:, None] * line, atol=1e-5)
+        return beta
+
+    first, second = coefficient(slice(0, 4)), coefficient(slice(4, 6))
+    # the two tensors draw independently, each with sigma_line
+    assert abs(np.corrcoef(first, second)[0, 1]) < 0.1
+    assert abs(first.std() - 0.1) < 0.006 and abs(second.std() - 0.1) < 0.006
+
+
+def test_variation_is_seeded():
+    x = np.zeros((5, 7))
+    y = np.ones((5, 7))
+    a = iso_line_dd(x, y, np.random.default_rng(1))
+    b = iso_line_dd(x, y, np.random.default_rng(1))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, iso_line_dd(x, y, np.random.default_rng(2)))
+
+
+def test_gaussian_mutation_std(rng):
+    x = np.zeros((100, 1000))
+    z = gaussian(x, rng, sigma=0.3)
+    assert abs(z.std() - 0.3) < 0.005
