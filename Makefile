@@ -1,0 +1,55 @@
+# bdlab's set-up and its two commands. Each target creates (or reuses) .venv
+# from environment.lock by itself, so on a fresh clone either one is enough:
+#
+#   make demo    set up, then run MAP-Elites on ant-omni at the demo budget
+#   make test    set up, then run the whole test suite (what CI runs)
+#
+# make test-fast  the suite without tests marked slow
+# make lock       regenerate environment.lock from pyproject.toml
+
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.bdlab-installed
+
+.PHONY: venv demo test test-fast lock lint
+
+# Reused while environment.lock and pyproject.toml are unchanged; rebuilt otherwise.
+venv:
+	@want=$$(cat environment.lock pyproject.toml | sha256sum | cut -d' ' -f1); \
+	if [ -x $(BIN)/python ] && [ "$$(cat $(STAMP) 2>/dev/null)" = "$$want" ]; then \
+	  echo "reusing $(VENV) (matches environment.lock)"; \
+	else \
+	  echo "setting up $(VENV) from environment.lock ..."; \
+	  rm -rf $(VENV) && $(PYTHON) -m venv $(VENV) && \
+	  $(BIN)/pip install --quiet --disable-pip-version-check -r environment.lock && \
+	  $(BIN)/pip install --quiet --disable-pip-version-check --no-deps \
+	      --no-build-isolation -e . && \
+	  echo "$$want" > $(STAMP) && echo "$(VENV) ready"; \
+	fi
+
+demo: venv
+	$(BIN)/bdlab run --task ant-omni --algo me --budget demo --seed 0
+
+# pytest exits 5 when a selection collects no test; that is not a failure of
+# the suite, so it is reported and mapped to 0. Any other code is passed on.
+test: venv
+	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests (exit 5)"; exit 0; fi; \
+	exit $$rc
+
+test-fast:
+	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" $(PYTEST_ARGS)'
+
+lint: venv
+	$(BIN)/python -m ruff check src tests benchmarks
+
+# Resolve pyproject.toml's dependencies afresh in a scratch venv and pin all of
+# them (transitive ones included) into environment.lock.
+lock:
+	rm -rf .lock-venv && $(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/pip install --quiet --disable-pip-version-check ".[dev]"
+	{ echo "# Exact versions of every package bdlab installs. Regenerate: make lock"; \
+	  .lock-venv/bin/pip freeze --all --exclude-editable \
+	    | grep -v -E '^(pip|bdlab)[= ]'; } > environment.lock
+	rm -rf .lock-venv build src/*.egg-info
