@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 import bdlab.archive as archive_module
-from bdlab.archive import IMPROVED, NEW, REJECTED, CVTArchive, GridArchive, cvt_centroids
+from bdlab.archive import (
+    IMPROVED,
+    NEW,
+    REJECTED,
+    CVTArchive,
+    GridArchive,
+    cvt_centroids,
+)
 
 
 def small_archive(genome_dim=3):
@@ -35,7 +42,9 @@ def test_an_elite_never_gets_worse(rng):
         for cell, value in zip(archive.index_of(d), f, strict=True):
             best[cell] = max(best[cell], value)
         assert np.all(archive.fitness[archive.filled] >= best[archive.filled] - 1e-12)
-        np.testing.assert_array_equal(archive.fitness[archive.filled], best[archive.filled])
+        np.testing.assert_array_equal(
+            archive.fitness[archive.filled], best[archive.filled]
+        )
 
 
 def test_non_finite_candidates_are_refused():
@@ -67,7 +76,9 @@ def test_cvt_is_deterministic_spread_and_cached(monkeypatch, tmp_path):
     files = list((tmp_path / "centroids").glob("*.npy"))
     assert len(files) == 1
     # a second call must come from the cache: k-means is not run again
-    monkeypatch.setattr(archive_module, "kmeans", lambda *a, **k: pytest.fail("recomputed"))
+    monkeypatch.setattr(
+        archive_module, "kmeans", lambda *a, **k: pytest.fail("recomputed")
+    )
     b = cvt_centroids(50, 2, 5000, seed=3)
     np.testing.assert_array_equal(a, b)
     monkeypatch.undo()
@@ -84,7 +95,9 @@ def test_cvt_is_deterministic_spread_and_cached(monkeypatch, tmp_path):
 def test_grid_archive_indexes_cells():
     archive = GridArchive(4, 2, genome_dim=1)
     assert archive.n_cells == 16
-    cells = archive.index_of([[0.0, 0.0], [0.99, 0.0], [0.0, 0.99], [1.0, 1.0], [0.3, 0.6]])
+    cells = archive.index_of(
+        [[0.0, 0.0], [0.99, 0.0], [0.0, 0.99], [1.0, 1.0], [0.3, 0.6]]
+    )
     assert cells.tolist() == [0, 12, 3, 15, 1 * 4 + 2]
     # the grid's lookup agrees with nearest centre away from cell borders
     pts = (np.random.default_rng(0).integers(0, 4, (50, 2)) + 0.5) / 4

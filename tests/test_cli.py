@@ -24,8 +24,10 @@ def run_cli(args, capsys):
         (["--cells", "0"], "n_cells = 0 must be >= 1"),
         (["--seed", "-1"], "seed = -1 must be >= 0"),
         (["--workers", "-2"], "workers = -2 must be >= 0"),
-        (["--initial-population", "500", "--evaluations", "100"],
-         "initial_population = 500 exceeds the budget"),
+        (
+            ["--initial-population", "500", "--evaluations", "100"],
+            "initial_population = 500 exceeds the budget",
+        ),
         (["--descriptor-bounds", "-4", "4"], "needs 2 (low, high) pairs"),
         (["--descriptor-bounds", "-4", "4", "1"], "must be LOW HIGH pairs"),
         (["--descriptor-bounds", "4", "-4", "-4", "4"], "low < high"),
@@ -43,7 +45,15 @@ def test_bad_input_gets_one_clear_message_and_exit_2(args, message, capsys, tmp_
 
 def test_a_folder_holding_a_run_is_refused(capsys, tmp_path):
     out = tmp_path / "run"
-    args = ["--task", "point-omni", "--budget", "smoke", "--no-progress", "--out", str(out)]
+    args = [
+        "--task",
+        "point-omni",
+        "--budget",
+        "smoke",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     assert main(["run", *args]) == 0
     cli_out = capsys.readouterr().out
     assert "coverage" in cli_out and str(out) in cli_out

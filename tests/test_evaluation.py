@@ -11,10 +11,18 @@ def _assert_same(a, b):
     np.testing.assert_array_equal(a.fitness, b.fitness)
     np.testing.assert_array_equal(a.descriptors, b.descriptors)
     np.testing.assert_array_equal(a.steps, b.steps)
-    for field in ("obs", "action", "reward", "next_obs", "terminated", "truncated",
-                  "episode"):
-        np.testing.assert_array_equal(getattr(a.transitions, field),
-                                      getattr(b.transitions, field))
+    for field in (
+        "obs",
+        "action",
+        "reward",
+        "next_obs",
+        "terminated",
+        "truncated",
+        "episode",
+    ):
+        np.testing.assert_array_equal(
+            getattr(a.transitions, field), getattr(b.transitions, field)
+        )
 
 
 @pytest.mark.slow

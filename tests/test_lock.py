@@ -14,14 +14,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def read_lock() -> dict[str, Version]:
     pins = {}
-    for number, line in enumerate((ROOT / "environment.lock").read_text().splitlines(), 1):
+    for number, line in enumerate(
+        (ROOT / "environment.lock").read_text().splitlines(), 1
+    ):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         req = Requirement(line)
         spec = list(req.specifier)
         assert len(spec) == 1 and spec[0].operator == "==", (
-            f"environment.lock line {number} ({line!r}) is not an exact '==' pin")
+            f"environment.lock line {number} ({line!r}) is not an exact '==' pin"
+        )
         name = canonicalize_name(req.name)
         assert name not in pins, f"{req.name} pinned twice in environment.lock"
         pins[name] = Version(spec[0].version)
@@ -40,10 +43,13 @@ def test_every_project_requirement_is_pinned_compatibly():
     pins = read_lock()
     for req in project_requirements():
         name = canonicalize_name(req.name)
-        assert name in pins, f"{req.name} is in pyproject.toml but not in environment.lock"
+        assert name in pins, (
+            f"{req.name} is in pyproject.toml but not in environment.lock"
+        )
         assert req.specifier.contains(pins[name], prereleases=True), (
             f"environment.lock pins {req.name}=={pins[name]}, which pyproject.toml's "
-            f"'{req}' does not allow; run 'make lock'")
+            f"'{req}' does not allow; run 'make lock'"
+        )
 
 
 def test_fixed_versions_of_the_thesis_stack():
@@ -51,7 +57,14 @@ def test_fixed_versions_of_the_thesis_stack():
     assert pins["torch"].public == "2.13.0"
     assert str(pins["pybullet"]) == "3.2.7"
     assert str(pins["pybullet-envs-gymnasium"]) == "0.6.0"
-    for name in ("gymnasium", "numpy", "jupyterlab", "papermill", "matplotlib", "pytest"):
+    for name in (
+        "gymnasium",
+        "numpy",
+        "jupyterlab",
+        "papermill",
+        "matplotlib",
+        "pytest",
+    ):
         assert name in pins
 
 
@@ -85,4 +98,6 @@ def test_installed_versions_match_the_lock():
             continue
         if installed != version:
             wrong.append(f"{name} {installed} != {version}")
-    assert not wrong, f"the environment differs from environment.lock: {wrong}; run 'make test'"
+    assert not wrong, (
+        f"the environment differs from environment.lock: {wrong}; run 'make test'"
+    )

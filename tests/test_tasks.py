@@ -5,8 +5,7 @@ import pytest
 import bdlab  # noqa: F401  (registers the gymnasium ids)
 from bdlab.evaluation import Evaluator, run_episode
 from bdlab.policy import policy_shape_for
-from bdlab.tasks import TASKS, TaskError, get_task, make_env
-from bdlab.tasks import point
+from bdlab.tasks import TASKS, TaskError, get_task, make_env, point
 
 LOCOMOTION = ["walker", "ant", "ant-omni"]
 
@@ -46,8 +45,11 @@ def test_point_descriptors_stay_in_bounds_even_at_full_thrust(rng):
 
 def test_point_equations_reach_and_cost():
     # full thrust along x for the whole episode: ~4.55 m, reward 0.75 per step
-    out = point.simulate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), 1,
-                         get_task("point-omni").with_descriptor_bounds([(-10, 10)] * 2))
+    out = point.simulate(
+        lambda obs: np.tile([1.0, 0.0], (len(obs), 1)),
+        1,
+        get_task("point-omni").with_descriptor_bounds([(-10, 10)] * 2),
+    )
     x = out["descriptors"][0, 0] * 20 - 10
     assert 4.4 < x < 4.7
     assert out["fitness"][0] == pytest.approx(75.0)

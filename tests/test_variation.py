@@ -26,6 +26,7 @@ def test_line_coefficient_per_tensor(rng):
     x = rng.normal(size=(3000, 6))
     y = rng.normal(size=(3000, 6))
     z = iso_line_dd(x, y, rng, sigma_iso=0.0, sigma_line=0.1, tensor_sizes=[4, 2])
+
     def coefficient(sl):
         step, line = (z - x)[:, sl], (y - x)[:, sl]
         beta = (step * line).sum(1) / (line**2).sum(1)

@@ -41,7 +41,9 @@ def make_archive(config: RunConfig, genome_dim: int) -> Archive:
     d = config.task_spec().descriptor_dim
     if config.archive == "grid":
         return GridArchive(round(config.n_cells ** (1 / d)), d, genome_dim)
-    centroids = cvt_centroids(config.n_cells, d, config.cvt_samples, config.centroid_seed)
+    centroids = cvt_centroids(
+        config.n_cells, d, config.cvt_samples, config.centroid_seed
+    )
     return CVTArchive(centroids, genome_dim)
 
 
@@ -54,7 +56,9 @@ class Driver:
     """
 
     def __init__(
-        self, config: RunConfig, out: str | Path | None = None,
+        self,
+        config: RunConfig,
+        out: str | Path | None = None,
         executor: Executor | None = None,
     ):
         self.config = config
@@ -96,13 +100,18 @@ class Driver:
         if v.operator == "iso_line_dd":
             others = self.archive.genomes[self.archive.sample(n, select)]
             sizes = self.shape.tensor_sizes if v.line_per_tensor else None
-            offspring = iso_line_dd(parents, others, mutate, v.sigma_iso, v.sigma_line, sizes)
+            offspring = iso_line_dd(
+                parents, others, mutate, v.sigma_iso, v.sigma_line, sizes
+            )
         else:
             offspring = gaussian(parents, mutate, v.sigma_gauss)
         return offspring, np.array(["ga"] * n)
 
     def tell(
-        self, genomes: np.ndarray, operators: np.ndarray, results: Evaluations,
+        self,
+        genomes: np.ndarray,
+        operators: np.ndarray,
+        results: Evaluations,
         timings: dict[str, float],
     ) -> dict:
         """Add evaluated genomes to the archive; returns the generation's metrics row."""
@@ -134,11 +143,17 @@ class Driver:
         t0 = time.perf_counter()
         genomes, operators = self.ask()
         t1 = time.perf_counter()
-        seeds = seeding.episode_seeds(self.config.seed, self.generation + 1, len(genomes))
+        seeds = seeding.episode_seeds(
+            self.config.seed, self.generation + 1, len(genomes)
+        )
         results = self.evaluator(genomes, seeds)
         t2 = time.perf_counter()
-        return self.tell(genomes, operators, results,
-                         {"time_evaluation_s": t2 - t1, "time_variation_s": t1 - t0})
+        return self.tell(
+            genomes,
+            operators,
+            results,
+            {"time_evaluation_s": t2 - t1, "time_variation_s": t1 - t0},
+        )
 
     @property
     def finished(self) -> bool:
@@ -146,15 +161,24 @@ class Driver:
 
     def run(self) -> Driver:
         """Generations until the budget is spent; then the final files."""
-        bar = tqdm(total=self.config.evaluations, disable=not self.config.progress,
-                   unit="eval", desc=f"{self.config.algo} {self.config.task}")
+        bar = tqdm(
+            total=self.config.evaluations,
+            disable=not self.config.progress,
+            unit="eval",
+            desc=f"{self.config.algo} {self.config.task}",
+        )
         try:
             while not self.finished:
                 row = self.step()
-                bar.update(row["random_candidates"] + row["ga_candidates"]
-                           + row["pg_candidates"] + row["greedy_candidates"])
-                bar.set_postfix(cov=f"{row['coverage_frac']:.2f}",
-                                qd=f"{row['qd_score']:.4g}")
+                bar.update(
+                    row["random_candidates"]
+                    + row["ga_candidates"]
+                    + row["pg_candidates"]
+                    + row["greedy_candidates"]
+                )
+                bar.set_postfix(
+                    cov=f"{row['coverage_frac']:.2f}", qd=f"{row['qd_score']:.4g}"
+                )
         finally:
             bar.close()
             self.evaluator.close()
@@ -175,17 +199,22 @@ class Driver:
 
         self.archive.save(self.folder / "archive_final.npz")
         save_archive_figure(
-            self.archive, self.folder / "archive.png",
+            self.archive,
+            self.folder / "archive.png",
             title=f"{self.config.algo} on {self.task.name}: "
-                  f"{self.evaluations} evaluations",
-            labels=tuple(self.task.descriptor_names[:2]),
+            f"{self.evaluations} evaluations",
+            labels=tuple(f"{n} (normalised)" for n in self.task.descriptor_names[:2]),
         )
-        self._manifest.update(status="finished", finished=now(),
-                              duration_s=round(time.perf_counter() - self._start, 3))
+        self._manifest.update(
+            status="finished",
+            finished=now(),
+            duration_s=round(time.perf_counter() - self._start, 3),
+        )
         write_json(self.folder / "manifest.json", self._manifest)
 
 
-def run(config: RunConfig, out: str | Path | None = None,
-        executor: Executor | None = None) -> Driver:
+def run(
+    config: RunConfig, out: str | Path | None = None, executor: Executor | None = None
+) -> Driver:
     """Run ``config`` to the end, writing the run folder ``out``."""
     return Driver(config, out, executor).run()

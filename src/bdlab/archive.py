@@ -131,7 +131,9 @@ class Archive:
             archive = archive_cls.__new__(archive_cls)
             Archive.__init__(archive, data["centroids"], data["genomes"].shape[1])
             if kind == "grid":
-                archive.resolution = round(archive.n_cells ** (1 / archive.descriptor_dim))
+                archive.resolution = round(
+                    archive.n_cells ** (1 / archive.descriptor_dim)
+                )
             archive.fitness = data["fitness"].copy()
             archive.descriptors = data["descriptors"].copy()
             archive.genomes = data["genomes"].copy()
@@ -172,7 +174,9 @@ def cache_dir() -> Path:
     return Path(os.environ.get("BDLAB_CACHE_DIR", Path.home() / ".cache" / "bdlab"))
 
 
-def kmeans(samples: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 100):
+def kmeans(
+    samples: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 100
+):
     """Lloyd's k-means: ``k`` centroids ``(k, d)`` of ``samples (n, d)``."""
     centroids = samples[rng.choice(len(samples), size=k, replace=False)].copy()
     for _ in range(iterations):
@@ -180,7 +184,9 @@ def kmeans(samples: np.ndarray, k: int, rng: np.random.Generator, iterations: in
         counts = np.bincount(label, minlength=k)
         sums = np.zeros_like(centroids)
         np.add.at(sums, label, samples)
-        moved = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centroids)
+        moved = np.where(
+            counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centroids
+        )
         shift = np.abs(moved - centroids).max()
         centroids = moved
         if shift < 1e-7:
@@ -189,13 +195,18 @@ def kmeans(samples: np.ndarray, k: int, rng: np.random.Generator, iterations: in
 
 
 def cvt_centroids(
-    n_cells: int, descriptor_dim: int, n_samples: int = 50_000, seed: int = 0,
+    n_cells: int,
+    descriptor_dim: int,
+    n_samples: int = 50_000,
+    seed: int = 0,
     use_cache: bool = True,
 ) -> np.ndarray:
     """Centroids ``(n_cells, d)`` of a CVT of [0, 1]^d: k-means on ``n_samples``
     uniform samples. Deterministic in its arguments, and cached on disk."""
     if n_samples < n_cells:
-        raise ValueError(f"need at least n_cells={n_cells} CVT samples, got {n_samples}")
+        raise ValueError(
+            f"need at least n_cells={n_cells} CVT samples, got {n_samples}"
+        )
     key = f"cvt_k{n_cells}_d{descriptor_dim}_n{n_samples}_s{seed}"
     path = cache_dir() / "centroids" / f"{key}.npy"
     if use_cache and path.exists():

@@ -49,17 +49,41 @@ BUDGETS = {
     b.name: b
     for b in (
         # CI: seconds.
-        Budget("smoke", evaluations=60, batch_size=20, initial_population=20,
-               n_cells=32, cvt_samples=5_000),
+        Budget(
+            "smoke",
+            evaluations=60,
+            batch_size=20,
+            initial_population=20,
+            n_cells=32,
+            cvt_samples=5_000,
+        ),
         # The README's main command: about 10 minutes on 2 cores for ant-omni.
-        Budget("demo", evaluations=2_000, batch_size=100, initial_population=200,
-               n_cells=256, cvt_samples=25_000),
+        Budget(
+            "demo",
+            evaluations=2_000,
+            batch_size=100,
+            initial_population=200,
+            n_cells=256,
+            cvt_samples=25_000,
+        ),
         # Committed reports: about an hour on 2 cores for ant-omni.
-        Budget("small", evaluations=10_000, batch_size=100, initial_population=500,
-               n_cells=1024, cvt_samples=50_000),
+        Budget(
+            "small",
+            evaluations=10_000,
+            batch_size=100,
+            initial_population=500,
+            n_cells=1024,
+            cvt_samples=50_000,
+        ),
         # The thesis: 1e6 evaluations (a cluster).
-        Budget("paper", evaluations=1_000_000, batch_size=100, initial_population=500,
-               n_cells=1024, cvt_samples=100_000),
+        Budget(
+            "paper",
+            evaluations=1_000_000,
+            batch_size=100,
+            initial_population=500,
+            n_cells=1024,
+            cvt_samples=100_000,
+        ),
     )
 }
 
@@ -179,7 +203,7 @@ class RunConfig:
                     f"n_cells = {self.n_cells} is not resolution^{task.descriptor_dim} "
                     f"for a {task.descriptor_dim}-D grid; try "
                     f"{resolution**task.descriptor_dim} or "
-                    f"{(resolution + 1)**task.descriptor_dim}"
+                    f"{(resolution + 1) ** task.descriptor_dim}"
                 )
 
     # ------------------------------------------------------------ derived
@@ -208,7 +232,9 @@ class RunConfig:
             if key in data and isinstance(data[key], list):
                 data[key] = tuple(data[key])
         if data.get("descriptor_bounds") is not None:
-            data["descriptor_bounds"] = tuple(tuple(b) for b in data["descriptor_bounds"])
+            data["descriptor_bounds"] = tuple(
+                tuple(b) for b in data["descriptor_bounds"]
+            )
         return cls(**data)
 
 
@@ -228,7 +254,9 @@ def make_config(budget: str = "demo", **overrides) -> RunConfig:
     known = {f.name for f in dataclasses.fields(RunConfig)}
     unknown = set(values) - known
     if unknown:
-        raise ConfigError(f"unknown config keys {sorted(unknown)}; known: {sorted(known)}")
+        raise ConfigError(
+            f"unknown config keys {sorted(unknown)}; known: {sorted(known)}"
+        )
     return RunConfig(**values)
 
 
@@ -258,7 +286,9 @@ def _is_number(value) -> bool:
 
 def _choice(name, value, allowed) -> None:
     if value not in allowed:
-        raise ConfigError(f"{name} = {value!r} is not known; choose one of {list(allowed)}")
+        raise ConfigError(
+            f"{name} = {value!r} is not known; choose one of {list(allowed)}"
+        )
 
 
 def _int(name, value, minimum) -> None:

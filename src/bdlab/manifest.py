@@ -10,8 +10,16 @@ import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
 
-PACKAGES = ("bdlab", "numpy", "scipy", "torch", "gymnasium", "pybullet",
-            "pybullet_envs_gymnasium", "matplotlib")
+PACKAGES = (
+    "bdlab",
+    "numpy",
+    "scipy",
+    "torch",
+    "gymnasium",
+    "pybullet",
+    "pybullet_envs_gymnasium",
+    "matplotlib",
+)
 
 
 def project_root() -> Path | None:

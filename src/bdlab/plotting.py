@@ -18,8 +18,13 @@ def voronoi_cells(centroids: np.ndarray) -> list[np.ndarray]:
     original cell bounded and cut exactly at the square's edges.
     """
     c = np.asarray(centroids)
-    mirrored = [c, np.c_[-c[:, 0], c[:, 1]], np.c_[2 - c[:, 0], c[:, 1]],
-                np.c_[c[:, 0], -c[:, 1]], np.c_[c[:, 0], 2 - c[:, 1]]]
+    mirrored = [
+        c,
+        np.c_[-c[:, 0], c[:, 1]],
+        np.c_[2 - c[:, 0], c[:, 1]],
+        np.c_[c[:, 0], -c[:, 1]],
+        np.c_[c[:, 0], 2 - c[:, 1]],
+    ]
     vor = Voronoi(np.concatenate(mirrored))
     cells = []
     for i in range(len(c)):
@@ -52,18 +57,31 @@ def plot_archive(
     if archive.descriptor_dim == 2 and archive.kind == "grid":
         r = archive.resolution
         grid = np.where(filled, fit, np.nan).reshape(r, r).T
-        mappable = ax.imshow(grid, origin="lower", extent=(0, 1, 0, 1), cmap=cmap,
-                             norm=norm, aspect="auto")
+        mappable = ax.imshow(
+            grid,
+            origin="lower",
+            extent=(0, 1, 0, 1),
+            cmap=cmap,
+            norm=norm,
+            aspect="auto",
+        )
     elif archive.descriptor_dim == 2:
         polys = voronoi_cells(archive.centroids)
-        colours = [cmap(norm(f)) if ok else (1, 1, 1, 1)
-                   for f, ok in zip(fit, filled, strict=True)]
-        ax.add_collection(PolyCollection(polys, facecolors=colours,
-                                         edgecolors=(0.6, 0.6, 0.6), linewidths=0.3))
+        colours = [
+            cmap(norm(f)) if ok else (1, 1, 1, 1)
+            for f, ok in zip(fit, filled, strict=True)
+        ]
+        ax.add_collection(
+            PolyCollection(
+                polys, facecolors=colours, edgecolors=(0.6, 0.6, 0.6), linewidths=0.3
+            )
+        )
         mappable = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     else:
         d = archive.descriptors[filled]
-        mappable = ax.scatter(d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8)
+        mappable = ax.scatter(
+            d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8
+        )
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_aspect("equal")
@@ -75,7 +93,9 @@ def plot_archive(
     return ax
 
 
-def save_archive_figure(archive: Archive, path, title=None, labels=("d1", "d2")) -> None:
+def save_archive_figure(
+    archive: Archive, path, title=None, labels=("d1", "d2")
+) -> None:
     """Write :func:`plot_archive` to a PNG file (atomically)."""
     from bdlab.io import atomic_path
 

@@ -120,7 +120,9 @@ class PolicyShape:
         params = [p.detach().reshape(-1) for p in net.parameters()]
         genome = torch.cat(params).cpu().numpy().astype(np.float32)
         if genome.shape[0] != self.n_params:
-            raise ValueError(f"module has {genome.shape[0]} parameters, not {self.n_params}")
+            raise ValueError(
+                f"module has {genome.shape[0]} parameters, not {self.n_params}"
+            )
         return genome
 
 

@@ -35,7 +35,9 @@ def iso_line_dd(
         line = rng.normal(0.0, sigma_line, size=(n, 1))
     else:
         if sum(tensor_sizes) != dim:
-            raise ValueError(f"tensor sizes sum to {sum(tensor_sizes)}, genome has {dim}")
+            raise ValueError(
+                f"tensor sizes sum to {sum(tensor_sizes)}, genome has {dim}"
+            )
         per_tensor = rng.normal(0.0, sigma_line, size=(n, len(tensor_sizes)))
         line = np.repeat(per_tensor, tensor_sizes, axis=1)
     return (parents + iso + line * (others - parents)).astype(np.float32)

@@ -1,7 +1,7 @@
 """The QD tasks: ``walker``, ``ant``, ``ant-omni`` (pybullet) and ``point-omni`` (numpy).
 
-    >>> task = get_task("ant-omni")
-    >>> env = make_env(task)          # a gymnasium.Env
+>>> task = get_task("ant-omni")
+>>> env = make_env(task)          # a gymnasium.Env
 """
 
 from __future__ import annotations

@@ -1,0 +1,135 @@
+"""Env steps per second per core, next to the simulator's limit, and parallel throughput.
+
+For each locomotion task: (a) raw ``stepSimulation`` calls per second on the
+same robot in the same world (the limit of any pybullet implementation),
+(b) bdlab env steps per second with a fixed policy in one process (policy
+forward, reward, descriptor bookkeeping and resets included), and their ratio.
+For ``point-omni``: policy-steps per second of the vectorised simulation and
+the time of one generation of 100 policies. Then evaluation throughput of a
+batch with 1 vs 2 worker processes and the parallel efficiency.
+
+    .venv/bin/python benchmarks/bench_tasks.py            # full (a few minutes)
+    .venv/bin/python benchmarks/bench_tasks.py --quick    # a rough look
+
+Figures are medians of ``--repeats`` runs, measured side by side in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from bdlab.evaluation import Evaluator
+from bdlab.policy import policy_shape_for
+from bdlab.seeding import episode_seeds
+from bdlab.tasks import get_task, make_env
+
+LOCOMOTION = ("walker", "ant-omni", "ant")
+
+
+def fixed_genome(task):
+    shape = policy_shape_for(task)
+    return shape, shape.init(1, np.random.default_rng(0))[0] * 0.5
+
+
+def raw_step_rate(name: str, steps: int) -> float:
+    env = make_env(name)
+    env.reset(seed=0)
+    p = env._base._p
+    t = time.perf_counter()
+    for _ in range(steps):
+        p.stepSimulation()
+    return steps / (time.perf_counter() - t)
+
+
+def env_step_rate(name: str, steps: int) -> float:
+    task = get_task(name)
+    shape, genome = fixed_genome(task)
+    env = make_env(task)
+    done, n, seed = True, 0, 0
+    t = time.perf_counter()
+    while n < steps:
+        if done:
+            obs, _ = env.reset(seed=seed)
+            seed += 1
+        obs, _, term, trunc, _ = env.step(shape.act(genome, obs))
+        done = term or trunc
+        n += 1
+    return n / (time.perf_counter() - t)
+
+
+def point_rates(repeats: int) -> tuple[float, float]:
+    task = get_task("point-omni")
+    shape = policy_shape_for(task)
+    genomes = shape.init(100, np.random.default_rng(0))
+    evaluator = Evaluator(task, shape)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        evaluator(genomes, np.zeros(100))
+        times.append(time.perf_counter() - t)
+    gen = statistics.median(times)
+    return 100 * task.episode_length / gen, gen
+
+
+def parallel_throughput(name: str, n: int, workers: int) -> float:
+    task = get_task(name)
+    shape = policy_shape_for(task)
+    genomes = shape.init(n, np.random.default_rng(1)) * 0.5
+    seeds = episode_seeds(0, 0, n)
+    with Evaluator(task, shape, workers=workers) as evaluator:
+        evaluator(genomes[:workers], seeds[:workers])  # start the workers first
+        t = time.perf_counter()
+        results = evaluator(genomes, seeds)
+        elapsed = time.perf_counter() - t
+    return results.env_steps / elapsed
+
+
+def median_of(fn, repeats, *args):
+    return statistics.median(fn(*args) for _ in range(repeats))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps and repeats")
+    parser.add_argument("--repeats", type=int, default=None)
+    args = parser.parse_args()
+    repeats = args.repeats or (1 if args.quick else 3)
+    steps = 2_000 if args.quick else 10_000
+    batch = 8 if args.quick else 24
+
+    print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
+    print(
+        f"{'task':<10} {'raw stepSimulation/s':>21} {'bdlab env steps/s':>18} "
+        f"{'env / raw':>10}"
+    )
+    for name in LOCOMOTION:
+        raw = median_of(raw_step_rate, repeats, name, steps)
+        env = median_of(env_step_rate, repeats, name, steps)
+        print(f"{name:<10} {raw:>21,.0f} {env:>18,.0f} {env / raw:>10.2f}")
+    rate, gen = point_rates(max(repeats, 5))
+    print(
+        f"{'point-omni':<10} {'(numpy, vectorised)':>21} {rate:>18,.0f}   "
+        f"100 policies x 100 steps: {gen * 1000:.1f} ms"
+    )
+
+    print(f"\nevaluation of {batch} episodes, env steps/s (policy 0.5 x random init)")
+    print(
+        f"{'task':<10} {'1 worker':>10} {'2 workers':>10} {'speed-up':>9} "
+        f"{'efficiency':>11}"
+    )
+    for name in ("walker", "ant-omni"):
+        one = median_of(parallel_throughput, repeats, name, batch, 1)
+        two = median_of(parallel_throughput, repeats, name, batch, 2)
+        print(
+            f"{name:<10} {one:>10,.0f} {two:>10,.0f} {two / one:>9.2f} "
+            f"{two / one / 2:>11.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
