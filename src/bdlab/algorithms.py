@@ -112,9 +112,10 @@ class Driver:
         genomes: np.ndarray,
         operators: np.ndarray,
         results: Evaluations,
-        timings: dict[str, float],
+        timings: dict[str, float] | None = None,
     ) -> dict:
         """Add evaluated genomes to the archive; returns the generation's metrics row."""
+        timings = timings or {"time_evaluation_s": 0.0, "time_variation_s": 0.0}
         status = self.archive.add(genomes, results.descriptors, results.fitness)
         self.generation += 1
         self.evaluations += len(genomes)
