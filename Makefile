@@ -42,7 +42,7 @@ test-fast:
 	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" $(PYTEST_ARGS)'
 
 lint: venv
-	$(BIN)/python -m ruff check src tests benchmarks
+	$(BIN)/python -m ruff check src tests benchmarks notebooks
 
 # Resolve pyproject.toml's dependencies afresh in a scratch venv and pin all of
 # them (transitive ones included) into environment.lock.
