@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bdlab import seeding
-from bdlab.io import save_npz
+from bdlab.io import atomic_path, save_npz
 
 REJECTED, IMPROVED, NEW = 0, 1, 2
 STATUS_NAMES = {REJECTED: "rejected", IMPROVED: "improved", NEW: "new"}
@@ -217,8 +217,6 @@ def cvt_centroids(
     samples = rng.random((n_samples, descriptor_dim))
     centroids = kmeans(samples, n_cells, rng)
     if use_cache:
-        from bdlab.io import atomic_path
-
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.save(f, centroids)

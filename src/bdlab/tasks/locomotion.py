@@ -25,6 +25,8 @@ its genome and seed, whichever worker runs it.
 
 from __future__ import annotations
 
+import contextlib
+
 import gymnasium
 import numpy as np
 
@@ -162,7 +164,7 @@ class QDLocomotionEnv(gymnasium.Env):
         base = self._base
         if seed is None:
             seed = int(self.np_random.integers(2**31))
-        with quiet_c_output() if not self._connected else _nothing():
+        with quiet_c_output() if not self._connected else contextlib.nullcontext():
             base.reset(seed=int(seed))
         self._connected = True
         robot = base.robot
@@ -213,11 +215,3 @@ class QDLocomotionEnv(gymnasium.Env):
 
     def close(self):
         self._base.close()
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
