@@ -7,9 +7,16 @@ A generation reads like Algorithm 1 of the thesis (MAP-Elites):
     fitness, descriptors, transitions <- evaluate(offspring)
     archive  <- add(offspring)                       # tell()
 
-Algorithms are named configurations of this one driver (``config.algo``); for
-now ``me`` (MAP-Elites with Iso+LineDD). The driver owns all mutable state of a
-run, so a notebook can step through it generation by generation:
+Algorithms are named configurations of this one driver (``config.algo``, see
+:data:`bdlab.config.ALGORITHM_SPECS`). With a critic (PGA-MAP-Elites and the
+BD-aware variants) a generation is, in order:
+
+    train the critic and greedy actors   (Algorithm 4, or 6 when contrastive)
+    offspring = M greedy actors + GA share + PG share (Algorithm 3, or 5)
+    evaluate, add to the archive, store the transitions in the replay buffer
+
+The driver owns all mutable state of a run, so a notebook can step through it
+generation by generation:
 
     >>> driver = Driver(make_config("smoke", task="point-omni"))
     >>> driver.initialise(); driver.step(); driver.archive.coverage
@@ -31,9 +38,9 @@ from bdlab.config import RunConfig
 from bdlab.evaluation import Evaluations, Evaluator
 from bdlab.io import MetricsWriter, prepare_run_folder, write_json
 from bdlab.manifest import manifest, now
-from bdlab.metrics import archive_metrics, operator_counts
-from bdlab.policy import policy_shape_for
-from bdlab.variation import gaussian, iso_line_dd
+from bdlab.metrics import archive_metrics, learning_columns, operator_counts
+from bdlab.policy import PolicyShape, policy_shape_for
+from bdlab.variation import gaussian, iso_line_dd, pg_variation
 
 
 def make_archive(config: RunConfig, genome_dim: int) -> Archive:
@@ -45,6 +52,66 @@ def make_archive(config: RunConfig, genome_dim: int) -> Archive:
         config.n_cells, d, config.cvt_samples, config.centroid_seed
     )
     return CVTArchive(centroids, genome_dim)
+
+
+def make_actor_critic(config: RunConfig, shape: PolicyShape):
+    """The critic, greedy actors and replay buffer a config asks for (or None).
+
+    Every initial value comes from the run's seed tree (stream 'torch').
+    """
+    import torch
+
+    from bdlab.critic import ActorCritic, Critic
+    from bdlab.greedy import GreedyActors, target_descriptors
+    from bdlab.replay import ReplayBuffer
+
+    spec, rl, task = config.spec, config.rl, config.task_spec()
+    if spec.critic is None:
+        return None, None
+    torch.set_num_threads(rl.torch_threads)
+    d = task.descriptor_dim
+    init = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 0))
+    critic = Critic(
+        task.obs_dim,
+        task.action_dim,
+        d if spec.descriptor_aware else 0,
+        rl.critic_hidden,
+        init,
+    )
+    targets = None
+    if spec.descriptor_aware:
+        targets = target_descriptors(config.greedy_actors, d, config.centroid_seed)
+    genomes = shape.init(config.greedy_actors, seeding.generator(config.seed, "torch", 1))
+    greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets)
+    noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
+    learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
+    offset = rl.reward_offset
+    if offset is None:
+        offset = task.reward_offset if spec.critic == "contrastive" else 0.0
+    buffer = ReplayBuffer(rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset)
+    return learner, buffer
+
+
+def offspring_split(config: RunConfig, n: int) -> tuple[int, int, int]:
+    """How ``n`` offspring divide into (greedy, GA, PG): the greedy actors
+    first, then the GA share int(rest * (1 - pg_share)) and PG the rest
+    (PGA-ME: 100 = 1 + 49 + 50)."""
+    if config.spec.critic is None:
+        return 0, n, 0
+    greedy = min(config.greedy_actors, n)
+    rest = n - greedy
+    ga = int(rest * (1 - config.rl.pg_share))
+    return greedy, ga, rest - ga
+
+
+def nearest_empty_cells(archive: Archive, descriptors: np.ndarray) -> np.ndarray:
+    """For each descriptor, the centroid of the nearest empty cell (itself if
+    none is empty): the goal of bd-pga-explore's exploring PG offspring."""
+    empty = archive.centroids[~archive.filled]
+    if len(empty) == 0:
+        return np.asarray(descriptors, dtype=np.float64)
+    distance = np.linalg.norm(descriptors[:, None, :] - empty[None, :, :], axis=-1)
+    return empty[distance.argmin(axis=1)]
 
 
 class Driver:
@@ -66,6 +133,9 @@ class Driver:
         self.shape = policy_shape_for(self.task, config.policy_hidden)
         self.folder = prepare_run_folder(out) if out is not None else None
         self.archive = make_archive(config, self.shape.n_params)
+        self.learner, self.buffer = make_actor_critic(config, self.shape)
+        self._learning = learning_columns()
+        self._ask_timings = {}
         self.evaluator = Evaluator(self.task, self.shape, config.n_workers(), executor)
         self.generation = -1
         self.evaluations = 0
@@ -85,27 +155,82 @@ class Driver:
 
     # ------------------------------------------------------------ ask / tell
     def ask(self) -> tuple[np.ndarray, np.ndarray]:
-        """Genomes to evaluate next and the operator that made each one."""
+        """Genomes to evaluate next and the operator that made each one.
+
+        With a critic, first trains it (and the greedy actors) on the replay
+        buffer: the generation's offspring use the freshest critic.
+        """
         config, g = self.config, self.generation + 1
         left = config.evaluations - self.evaluations
+        t0 = time.perf_counter()
         if g == 0:
             n = min(config.initial_population, left)
             rng = seeding.generator(config.seed, "init")
+            self._ask_timings = {"time_critic_s": 0.0, "time_variation_s": 0.0}
             return self.shape.init(n, rng), np.array(["random"] * n)
         n = min(config.batch_size, left)
+        n_greedy, n_ga, n_pg = offspring_split(config, n)
+        self._learning = learning_columns()
+        if self.learner is not None:
+            rng = seeding.generator(config.seed, "torch", 3, g)
+            self._learning = self.learner.train(self.buffer, config.rl.critic_steps, rng)
+        t1 = time.perf_counter()
+        parts, operators = [], []
+        if n_greedy:
+            parts.append(self.learner.greedy.genomes()[:n_greedy])
+            operators += ["greedy"] * n_greedy
         select = seeding.generator(config.seed, "selection", g)
-        parents = self.archive.genomes[self.archive.sample(n, select)]
         mutate = seeding.generator(config.seed, "variation", g)
-        v = config.variation
+        if n_ga:
+            parts.append(self._ga(n_ga, select, mutate))
+            operators += ["ga"] * n_ga
+        if n_pg:
+            parts.append(self._pg(n_pg, select, g))
+            operators += ["pg"] * n_pg
+        self._ask_timings = {
+            "time_critic_s": t1 - t0,
+            "time_variation_s": time.perf_counter() - t1,
+        }
+        return np.concatenate(parts), np.array(operators)
+
+    def _ga(self, n: int, select, mutate) -> np.ndarray:
+        """``n`` GA offspring of uniformly selected parents."""
+        parents = self.archive.genomes[self.archive.sample(n, select)]
+        v = self.config.variation
         if v.operator == "iso_line_dd":
             others = self.archive.genomes[self.archive.sample(n, select)]
             sizes = self.shape.tensor_sizes if v.line_per_tensor else None
-            offspring = iso_line_dd(
-                parents, others, mutate, v.sigma_iso, v.sigma_line, sizes
-            )
-        else:
-            offspring = gaussian(parents, mutate, v.sigma_gauss)
-        return offspring, np.array(["ga"] * n)
+            return iso_line_dd(parents, others, mutate, v.sigma_iso, v.sigma_line, sizes)
+        return gaussian(parents, mutate, v.sigma_gauss)
+
+    def pg_goals(self, parents: np.ndarray) -> np.ndarray | None:
+        """The descriptor each PG offspring's critic is conditioned on: its
+        parent's (Algorithm 5), or for bd-pga-explore's first ``explore_share``
+        the nearest empty cell's; None for a plain critic."""
+        spec = self.config.spec
+        if not spec.descriptor_aware:
+            return None
+        goals = self.archive.descriptors[parents].copy()
+        if spec.explore:
+            k = round(self.config.rl.explore_share * len(parents))
+            goals[:k] = nearest_empty_cells(self.archive, goals[:k])
+        return goals
+
+    def _pg(self, n: int, select, g: int) -> np.ndarray:
+        """``n`` PG offspring (Algorithm 3, or 5 with a BD-aware critic)."""
+        rl = self.config.rl
+        parents = self.archive.sample(n, select)
+        rng = seeding.generator(self.config.seed, "torch", 4, g)
+        states = self.buffer.sample_states(rl.pg_steps * rl.pg_batch, rng)
+        states = states.reshape(rl.pg_steps, rl.pg_batch, self.task.obs_dim)
+        return pg_variation(
+            self.archive.genomes[parents],
+            self.shape,
+            self.learner.critic,
+            states,
+            rl.pg_lr,
+            self.pg_goals(parents),
+        )
 
     def tell(
         self,
@@ -115,8 +240,15 @@ class Driver:
         timings: dict[str, float] | None = None,
     ) -> dict:
         """Add evaluated genomes to the archive; returns the generation's metrics row."""
-        timings = timings or {"time_evaluation_s": 0.0, "time_variation_s": 0.0}
+        timings = {
+            "time_evaluation_s": 0.0,
+            "time_critic_s": 0.0,
+            "time_variation_s": 0.0,
+            **(timings or {}),
+        }
         status = self.archive.add(genomes, results.descriptors, results.fitness)
+        if self.buffer is not None and results.transitions is not None:
+            self.buffer.add(results.transitions, results.descriptors)
         self.generation += 1
         self.evaluations += len(genomes)
         self.env_steps += results.env_steps
@@ -129,6 +261,7 @@ class Driver:
             **timings,
             **archive_metrics(self.archive, self.task.qd_offset),
             **operator_counts(status, operators),
+            **self._learning,
         }
         self.rows.append(row)
         if self._metrics is not None:
@@ -141,19 +274,18 @@ class Driver:
         """One generation (generation 0 is the random initial population)."""
         if self.finished:
             raise RuntimeError("the budget is spent; the run is finished")
-        t0 = time.perf_counter()
         genomes, operators = self.ask()
         t1 = time.perf_counter()
         seeds = seeding.episode_seeds(
             self.config.seed, self.generation + 1, len(genomes)
         )
-        results = self.evaluator(genomes, seeds)
+        results = self.evaluator(genomes, seeds, collect=self.buffer is not None)
         t2 = time.perf_counter()
         return self.tell(
             genomes,
             operators,
             results,
-            {"time_evaluation_s": t2 - t1, "time_variation_s": t1 - t0},
+            {"time_evaluation_s": t2 - t1, **self._ask_timings},
         )
 
     @property

@@ -17,8 +17,42 @@ import os
 import textwrap
 from dataclasses import dataclass, field
 
-ALGORITHMS = ("me",)
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """What a named algorithm switches on in the one driver (:mod:`bdlab.algorithms`)."""
+
+    critic: str | None
+    """How the critic is trained: None (no critic), 'td3' (PGA-ME, Algorithm 4),
+    'positives' (BD-aware, every sample its own goal) or 'contrastive'
+    (Algorithm 6)."""
+    descriptor_aware: bool
+    """The critic, the PG variation and the greedy actors take a descriptor."""
+    explore: bool = False
+    """A share of PG offspring aim at the nearest empty cell instead of their own."""
+
+
+ALGORITHM_SPECS = {
+    # MAP-Elites (thesis Algorithm 1): GA variation only.
+    "me": AlgorithmSpec(critic=None, descriptor_aware=False),
+    # PGA-MAP-Elites (Algorithms 2-4): TD3 critic, PG variation, 1 greedy actor.
+    "pga-me": AlgorithmSpec(critic="td3", descriptor_aware=False),
+    # The critic takes the descriptor, trained on positives only (thesis [8]).
+    "bd-input": AlgorithmSpec(critic="positives", descriptor_aware=True),
+    # BD-aware PGA-ME (Algorithms 5-6): contrastive loss + M greedy actors.
+    "bd-pga": AlgorithmSpec(critic="contrastive", descriptor_aware=True),
+    # The thesis's future work: some PG offspring aim at a nearby empty cell.
+    "bd-pga-explore": AlgorithmSpec(
+        critic="contrastive", descriptor_aware=True, explore=True
+    ),
+}
+ALGORITHMS = tuple(ALGORITHM_SPECS)
 """Named algorithm configurations of the driver (:mod:`bdlab.algorithms`)."""
+
+PG_SETTINGS = {"pga22": (50, 0.005), "gecco21": (10, 0.001)}
+"""PG variation presets as (steps, learning rate): 'pga22' is the 2022 PGA-ME
+re-analysis and the thesis's Fig. 4.3; 'gecco21' is the original PGA-ME paper."""
 
 ARCHIVES = ("cvt", "grid")
 GA_OPERATORS = ("iso_line_dd", "gaussian")
@@ -43,6 +77,10 @@ class Budget:
     """Archive cells."""
     cvt_samples: int
     """Uniform samples the CVT's k-means runs on."""
+    critic_steps: int = 300
+    """Critic training steps per generation (n_crit)."""
+    pg_steps: int = 50
+    """Gradient steps per PG offspring (n_grad)."""
 
 
 BUDGETS = {
@@ -56,6 +94,8 @@ BUDGETS = {
             initial_population=20,
             n_cells=32,
             cvt_samples=5_000,
+            critic_steps=20,
+            pg_steps=5,
         ),
         # The README's main command: about 10 minutes on 2 cores for ant-omni.
         Budget(
@@ -116,6 +156,80 @@ class VariationConfig:
 
 
 @dataclass(frozen=True)
+class RLConfig:
+    """Critic, greedy actors and PG variation (PGA-ME's TD3 settings; see README)."""
+
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths of each of the twin critics."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
+    greedy_lr: float = 3e-4
+    """Adam learning rate of the greedy actors."""
+    critic_batch: int = 256
+    """Transitions per critic step (N; half positives, half negatives when contrastive)."""
+    critic_steps: int = 300
+    """Critic steps per generation (n_crit)."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.005
+    """Polyak rate of the target networks."""
+    policy_noise: float = 0.2
+    """Std of the target policy smoothing noise."""
+    noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    policy_delay: int = 2
+    """Greedy actors and target networks update every policy_delay-th critic step."""
+    pg_steps: int = 50
+    """Gradient steps per PG offspring (n_grad)."""
+    pg_lr: float = 0.005
+    """Adam learning rate of the PG variation."""
+    pg_batch: int = 256
+    """States per PG gradient step (shared by all PG offspring of a generation)."""
+    pg_share: float = 0.5
+    """Share of the non-greedy offspring made by PG variation (the rest by GA)."""
+    length_scale: float = 0.1
+    """Length scale l of the contrastive kernel exp(-||b_goal - b|| / l), with
+    descriptors in [-1, 1] (DCRL-ME's value)."""
+    reward_offset: float | None = None
+    """Constant added to rewards stored for the critic; None: the task's
+    reward_offset for contrastive training (rewards must be >= 0), else 0."""
+    buffer_capacity: int = 1_000_000
+    """Replay buffer capacity in transitions."""
+    explore_share: float = 0.5
+    """bd-pga-explore: share of PG offspring conditioned on a nearby empty cell."""
+    torch_threads: int = 1
+    """Threads torch may use for training (fixed, so results never depend on the machine)."""
+
+    def __post_init__(self):
+        if not self.critic_hidden or any(
+            not isinstance(h, int) or isinstance(h, bool) or h < 1
+            for h in self.critic_hidden
+        ):
+            raise ConfigError(
+                f"rl.critic_hidden = {self.critic_hidden!r} must be positive integers"
+            )
+        for name in ("critic_lr", "greedy_lr", "pg_lr", "length_scale"):
+            _positive(f"rl.{name}", getattr(self, name))
+        for name in ("gamma", "tau", "pg_share", "explore_share"):
+            _fraction(f"rl.{name}", getattr(self, name))
+        for name in ("policy_noise", "noise_clip"):
+            value = getattr(self, name)
+            if not _is_number(value) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"rl.{name} = {value!r} must be a number >= 0")
+        for name in ("critic_batch", "pg_batch", "policy_delay", "torch_threads"):
+            _int(f"rl.{name}", getattr(self, name), minimum=1)
+        for name in ("critic_steps", "pg_steps"):
+            _int(f"rl.{name}", getattr(self, name), minimum=0)
+        _int("rl.buffer_capacity", self.buffer_capacity, minimum=self.critic_batch)
+        if self.reward_offset is not None and (
+            not _is_number(self.reward_offset) or not math.isfinite(self.reward_offset)
+        ):
+            raise ConfigError(
+                f"rl.reward_offset = {self.reward_offset!r} must be a number or None"
+            )
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """One run: task, algorithm, budget, seed and every setting they need.
 
@@ -151,6 +265,12 @@ class RunConfig:
     """Hidden layer widths of the MLP policies."""
     variation: VariationConfig = field(default_factory=VariationConfig)
     """The GA operator."""
+    greedy_actors: int = 1
+    """Greedy actors M, each offered to the archive every generation (algorithms
+    with a critic; M > 1 needs a BD-aware one). Their target descriptors are the
+    M centroids of a CVT of the descriptor space; M = 1 is its centre."""
+    rl: RLConfig = field(default_factory=RLConfig)
+    """Critic, greedy actors and PG variation."""
     snapshots: tuple[float, ...] = (0.1, 0.5, 1.0)
     """Fractions of the budget at which the archive is saved as .npz."""
     workers: int = 0
@@ -192,6 +312,21 @@ class RunConfig:
             )
         if not isinstance(self.variation, VariationConfig):
             raise ConfigError("variation must be a VariationConfig")
+        if not isinstance(self.rl, RLConfig):
+            raise ConfigError("rl must be an RLConfig")
+        _int("greedy_actors", self.greedy_actors, minimum=1)
+        spec = ALGORITHM_SPECS[self.algo]
+        if self.greedy_actors > 1 and not spec.descriptor_aware:
+            raise ConfigError(
+                f"greedy_actors = {self.greedy_actors} needs a BD-aware critic; "
+                f"algo {self.algo!r} has {'no critic' if spec.critic is None else 'a plain one'}"
+                " (use bd-input, bd-pga or bd-pga-explore, or greedy_actors = 1)"
+            )
+        if spec.critic is not None and self.greedy_actors >= self.batch_size:
+            raise ConfigError(
+                f"greedy_actors = {self.greedy_actors} does not fit a batch of "
+                f"{self.batch_size} offspring; use at most {self.batch_size - 1}"
+            )
         try:
             task = get_task(self.task, self.descriptor_bounds)
         except TaskError as err:
@@ -213,6 +348,11 @@ class RunConfig:
 
         return get_task(self.task, self.descriptor_bounds)
 
+    @property
+    def spec(self) -> AlgorithmSpec:
+        """What :attr:`algo` switches on."""
+        return ALGORITHM_SPECS[self.algo]
+
     def n_workers(self) -> int:
         return self.workers or os.cpu_count() or 1
 
@@ -228,6 +368,11 @@ class RunConfig:
             raise ConfigError(f"unknown config keys {sorted(unknown)}")
         if "variation" in data and isinstance(data["variation"], dict):
             data["variation"] = VariationConfig(**data["variation"])
+        if "rl" in data and isinstance(data["rl"], dict):
+            rl = dict(data["rl"])
+            if isinstance(rl.get("critic_hidden"), list):
+                rl["critic_hidden"] = tuple(rl["critic_hidden"])
+            data["rl"] = RLConfig(**rl)
         for key in ("policy_hidden", "snapshots"):
             if key in data and isinstance(data[key], list):
                 data[key] = tuple(data[key])
@@ -239,10 +384,25 @@ class RunConfig:
 
 
 def make_config(budget: str = "demo", **overrides) -> RunConfig:
-    """A :class:`RunConfig` with ``budget``'s numbers, then ``overrides`` on top."""
+    """A :class:`RunConfig` with ``budget``'s numbers, then ``overrides`` on top.
+
+    ``rl`` may be an :class:`RLConfig` or a dict of its fields to change.
+    """
     _choice("budget", budget, BUDGETS)
     preset = BUDGETS[budget]
+    rl = overrides.pop("rl", None)
+    if not isinstance(rl, RLConfig):
+        known_rl = {f.name for f in dataclasses.fields(RLConfig)}
+        rl = {k: v for k, v in (rl or {}).items() if v is not None}
+        if set(rl) - known_rl:
+            raise ConfigError(
+                f"unknown rl keys {sorted(set(rl) - known_rl)}; known: {sorted(known_rl)}"
+            )
+        rl = RLConfig(
+            **{"critic_steps": preset.critic_steps, "pg_steps": preset.pg_steps, **rl}
+        )
     values = {
+        "rl": rl,
         "budget": budget,
         "evaluations": preset.evaluations,
         "batch_size": preset.batch_size,
@@ -296,6 +456,16 @@ def _int(name, value, minimum) -> None:
         raise ConfigError(f"{name} = {value!r} must be an integer >= {minimum}")
     if value < minimum:
         raise ConfigError(f"{name} = {value} must be >= {minimum}")
+
+
+def _positive(name, value) -> None:
+    if not _is_number(value) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{name} = {value!r} must be a finite number > 0")
+
+
+def _fraction(name, value) -> None:
+    if not _is_number(value) or not 0 <= value <= 1:
+        raise ConfigError(f"{name} = {value!r} must be a number in [0, 1]")
 
 
 def _bool(name, value) -> None:

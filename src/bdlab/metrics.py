@@ -8,7 +8,8 @@ evaluations            episodes run so far (the budget unit)
 env_steps              env steps run so far
 wall_time_s            seconds since the run started
 time_evaluation_s      seconds spent evaluating in this generation
-time_variation_s       seconds spent creating offspring in this generation
+time_critic_s          seconds spent training the critic and greedy actors
+time_variation_s       seconds spent creating offspring (GA and PG)
 filled_cells           number of filled cells
 coverage_frac          filled_cells / n_cells
 qd_score               sum of elite fitness (raw, as in PGA-MAP-Elites' files)
@@ -19,9 +20,15 @@ median_fitness         median elite fitness
 <op>_candidates        offspring of operator <op> evaluated this generation
 <op>_new_cells         of those, how many filled an empty cell
 <op>_improvements      of those, how many replaced a worse elite
+critic_loss            mean of MSE(Q1, y) + MSE(Q2, y) over this generation's
+                       critic steps (NaN without a critic)
+mean_q                 mean Q1(s, a[, b]) over those minibatches
+actor_loss             mean greedy-actor loss -Q1(s, pi(s)[, b_target])
 =====================  =====================================================
 
 Operators: ``random`` (initial population), ``ga``, ``pg``, ``greedy``.
+The critic columns describe the training *before* the generation's offspring
+were made (the critic that made its PG offspring).
 """
 
 from __future__ import annotations
@@ -61,3 +68,8 @@ def operator_counts(status: np.ndarray, operators: np.ndarray) -> dict[str, int]
         counts[f"{op}_new_cells"] = int((mine & (status == NEW)).sum())
         counts[f"{op}_improvements"] = int((mine & (status == IMPROVED)).sum())
     return counts
+
+
+def learning_columns() -> dict[str, float]:
+    """The critic diagnostics of a generation without critic training (NaN)."""
+    return {"critic_loss": float("nan"), "mean_q": float("nan"), "actor_loss": float("nan")}

@@ -1,4 +1,4 @@
-"""GA variation operators on flat genomes.
+"""Variation operators on flat genomes: GA (Iso+LineDD, Gaussian) and PG.
 
 ``iso_line_dd`` is the Iso+LineDD operator of Vassiliades & Mouret (2018), the
 GA operator of PGA-MAP-Elites (thesis section 2.1.1):
@@ -9,11 +9,20 @@ with x the parent and y a second parent drawn from the archive. The line
 coefficient is drawn once per parameter tensor when ``tensor_sizes`` is given
 (as PGA-MAP-Elites does, each weight matrix and bias its own draw), otherwise
 once per offspring (as QDax does).
+
+``pg_variation`` is PGA-MAP-Elites' PG operator (thesis Algorithm 3) and, given
+descriptors, its BD-aware form (Algorithm 5): each offspring is its parent
+after ``n_grad`` Adam steps of ascent on Q1(s, pi(s)[, b]). All offspring of a
+generation are one stack of networks (:mod:`bdlab.nets`) and take their steps
+together; ``pg_variation_loop`` is the plain per-offspring loop it equals.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from bdlab import nets
 
 
 def iso_line_dd(
@@ -49,3 +58,60 @@ def gaussian(
     """Plain Gaussian mutation: ``x + sigma * N(0, I)``."""
     parents = np.asarray(parents, dtype=np.float32)
     return (parents + rng.normal(0.0, sigma, size=parents.shape)).astype(np.float32)
+
+
+def pg_variation(
+    parents: np.ndarray,
+    shape,
+    critic,
+    states: torch.Tensor,
+    lr: float,
+    descriptors: np.ndarray | None = None,
+) -> np.ndarray:
+    """PG offspring ``(P, n_params)`` of ``parents (P, n_params)`` (Algorithms 3, 5).
+
+    ``states (n_grad, N, obs_dim)``: one minibatch of states per gradient step,
+    shared by every offspring (as in PGA-ME). ``descriptors (P, d)`` in [0, 1]:
+    the goal each offspring's critic values are conditioned on (its parent's
+    descriptor in Algorithm 5); None for a plain critic. Each offspring gets a
+    fresh Adam: one Adam over the stack is exactly that, since Adam is
+    element-wise and each offspring's loss only touches its own parameters.
+    """
+    params = nets.from_genomes(parents, shape)
+    optimiser = torch.optim.Adam(params, lr=lr)
+    goal = None
+    if descriptors is not None:
+        goal = torch.as_tensor(np.asarray(descriptors), dtype=torch.float32)[:, None, :]
+    for batch in states:
+        actions = nets.forward(params, batch, tanh_output=True)  # (P, N, a)
+        loss = -critic.q1(batch, actions, goal).mean(dim=1).sum()
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+    return nets.to_genomes(params)
+
+
+def pg_variation_loop(
+    parents: np.ndarray,
+    shape,
+    critic,
+    states: torch.Tensor,
+    lr: float,
+    descriptors: np.ndarray | None = None,
+) -> np.ndarray:
+    """The same as :func:`pg_variation`, one offspring at a time with its own
+    ``nn.Module`` and Adam (the reference that tests and benchmarks compare to)."""
+    offspring = []
+    for p, genome in enumerate(np.asarray(parents)):
+        net = shape.to_torch(genome)
+        optimiser = torch.optim.Adam(net.parameters(), lr=lr)
+        goal = None
+        if descriptors is not None:
+            goal = torch.as_tensor(np.asarray(descriptors[p]), dtype=torch.float32)[None]
+        for batch in states:
+            loss = -critic.q1(batch, net(batch), goal).mean()
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+        offspring.append(shape.from_torch(net))
+    return np.stack(offspring)

@@ -1,0 +1,204 @@
+"""The critic: TD3's twin Q-networks, optionally BD-aware, and how they are trained.
+
+One class serves PGA-MAP-Elites and the thesis's BD-aware variant: with
+``descriptor_dim > 0`` the critic's input is ``[obs, action, b]`` and it
+approximates Q(s, a, b), a value function over behaviour goals (thesis section
+3.1.2); with 0 it is TD3's Q(s, a). Descriptors enter the network rescaled from
+the archive's [0, 1] to [-1, 1] (:func:`critic_descriptor`, as DCRL-ME does).
+
+Training (:class:`ActorCritic`) is Algorithm 4 (PGA-ME, ``mode='td3'``) or
+Algorithm 6 (contrastive, ``mode='contrastive'``), or the earlier BD-input
+proposal where every sample is its own goal (``mode='positives'``). The
+pieces are small functions so that a test or a notebook can check each one:
+:func:`smoothed_actions`, :func:`td3_target`, :func:`kernel`,
+:func:`contrastive_goals`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from bdlab import nets
+from bdlab.greedy import GreedyActors
+from bdlab.replay import Batch, ReplayBuffer
+
+MODES = ("td3", "positives", "contrastive")
+
+
+def critic_descriptor(descriptor: torch.Tensor) -> torch.Tensor:
+    """Archive descriptors in [0, 1] -> the critic's scale [-1, 1]."""
+    return 2.0 * descriptor - 1.0
+
+
+class Critic:
+    """Twin critics Q1, Q2 (two stacked MLPs) and their target copies."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        descriptor_dim: int = 0,
+        hidden: tuple[int, ...] = (256, 256),
+        generator: torch.Generator | None = None,
+    ):
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.descriptor_dim = descriptor_dim
+        dims = [obs_dim + action_dim + descriptor_dim, *hidden, 1]
+        sizes = list(zip(dims[:-1], dims[1:], strict=True))
+        self.params = nets.init_linear(2, sizes, generator or torch.Generator())
+        self.target = nets.clone(self.params)
+
+    def _input(self, obs, action, descriptor) -> torch.Tensor:
+        parts = [obs, action]
+        if self.descriptor_dim:
+            if descriptor is None:
+                raise ValueError("this critic is BD-aware: give it a descriptor")
+            parts.append(critic_descriptor(descriptor))
+        lead = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
+        return torch.cat([p.expand(*lead, p.shape[-1]) for p in parts], dim=-1)
+
+    def q(self, obs, action, descriptor=None, target: bool = False) -> torch.Tensor:
+        """Q1 and Q2 ``(2, ...)`` of (s, a[, b]); leading shapes broadcast."""
+        x = self._input(obs, action, descriptor)
+        params = self.target if target else self.params
+        out = nets.forward(params, x.reshape(-1, x.shape[-1]), tanh_output=False)
+        return out.reshape(2, *x.shape[:-1])
+
+    def q1(self, obs, action, descriptor=None) -> torch.Tensor:
+        """Q1 of (s, a[, b]) with the critic's own parameters frozen: the
+        gradient flows to the action only (PG variation, greedy actors)."""
+        x = self._input(obs, action, descriptor)
+        params = [p.detach() for p in nets.select(self.params, 0)]
+        out = nets.forward(params, x.reshape(-1, x.shape[-1]), tanh_output=False)
+        return out.reshape(x.shape[:-1])
+
+
+# ---------------------------------------------------------------- targets
+
+
+def smoothed_actions(
+    actions: torch.Tensor, noise: float, clip: float, generator: torch.Generator
+) -> torch.Tensor:
+    """Target policy smoothing (TD3): a + clip(N(0, noise^2), -clip, clip), in [-1, 1]."""
+    eps = torch.randn(actions.shape, generator=generator) * noise
+    return (actions + eps.clamp(-clip, clip)).clamp(-1.0, 1.0)
+
+
+def td3_target(
+    reward: torch.Tensor, not_done: torch.Tensor, next_q: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Clipped double-Q target y = r + gamma * not_done * min_i Q'_i(s', a~)
+    (Algorithms 2 and 4). ``next_q (2, N)``; ``not_done`` is 0 only for a
+    terminated transition, so a time-limit truncation still bootstraps."""
+    return reward + gamma * not_done * next_q.min(dim=0).values
+
+
+def kernel(goal: torch.Tensor, descriptor: torch.Tensor, length_scale: float):
+    """The contrastive weight delta = exp(-||b_goal - b|| / l) (thesis section
+    3.2.2), with distances on the critic's [-1, 1] scale."""
+    distance = torch.linalg.vector_norm(
+        critic_descriptor(goal) - critic_descriptor(descriptor), dim=-1
+    )
+    return torch.exp(-distance / length_scale)
+
+
+def contrastive_goals(descriptor: torch.Tensor, length_scale: float):
+    """Goals and reward weights of a contrastive minibatch (Algorithm 6).
+
+    The first half of the rows are positives: their goal is their own
+    descriptor, weight 1. The rest are negatives: row ``half + j`` is
+    contrasted against the goal of positive ``j``, weight
+    ``kernel(goal, own descriptor)``. Returns ``(goal (N, d), delta (N,))``.
+    """
+    n = len(descriptor)
+    half = n // 2
+    if half == 0:
+        raise ValueError("a contrastive minibatch needs at least 2 transitions")
+    positives = descriptor[:half]
+    goal = torch.cat([positives, positives[torch.arange(n - half) % half]])
+    delta = torch.cat(
+        [torch.ones(half), kernel(goal[half:], descriptor[half:], length_scale)]
+    )
+    return goal, delta
+
+
+# ---------------------------------------------------------------- training
+
+
+class ActorCritic:
+    """The critic, its greedy actors and their optimisers: Algorithm 4 or 6.
+
+    ``mode``: 'td3' (plain critic, reward as is), 'positives' (BD-aware, each
+    sample's goal is its own descriptor) or 'contrastive' (Algorithm 6).
+    ``settings``: a :class:`bdlab.config.RLConfig`.
+    """
+
+    def __init__(
+        self,
+        critic: Critic,
+        greedy: GreedyActors,
+        mode: str,
+        settings,
+        generator: torch.Generator,
+    ):
+        if mode not in MODES:
+            raise ValueError(f"mode = {mode!r}; choose one of {MODES}")
+        if (mode != "td3") != bool(critic.descriptor_dim):
+            raise ValueError(f"mode {mode!r} does not fit this critic")
+        self.critic, self.greedy, self.mode, self.settings = (
+            critic,
+            greedy,
+            mode,
+            settings,
+        )
+        self.generator = generator
+        self.optimiser = torch.optim.Adam(critic.params, lr=settings.critic_lr)
+        self.updates = 0  # critic steps ever taken
+
+    def targets(self, batch: Batch):
+        """Goals (None for 'td3') and TD targets y of a minibatch, no grad."""
+        s = self.settings
+        goal, reward = None, batch.reward
+        if self.mode == "positives":
+            goal = batch.descriptor
+        elif self.mode == "contrastive":
+            goal, delta = contrastive_goals(batch.descriptor, s.length_scale)
+            reward = delta * batch.reward
+        with torch.no_grad():
+            which = None if goal is None else self.greedy.closest(goal)
+            next_action = smoothed_actions(
+                self.greedy.act(batch.next_obs, which, target=True),
+                s.policy_noise,
+                s.noise_clip,
+                self.generator,
+            )
+            next_q = self.critic.q(batch.next_obs, next_action, goal, target=True)
+            y = td3_target(reward, batch.not_done, next_q, s.gamma)
+        return goal, y
+
+    def step(self, batch: Batch) -> dict:
+        """One critic step; every ``policy_delay``-th also updates the greedy
+        actors and all target networks."""
+        goal, y = self.targets(batch)
+        q = self.critic.q(batch.obs, batch.action, goal)
+        loss = ((q - y) ** 2).mean(dim=1).sum()  # MSE(Q1, y) + MSE(Q2, y)
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        self.updates += 1
+        out = {"critic_loss": loss.item(), "mean_q": q[0].mean().item()}
+        if self.updates % self.settings.policy_delay == 0:
+            out["actor_loss"] = self.greedy.update(self.critic, batch.obs)
+            nets.soft_update(self.critic.target, self.critic.params, self.settings.tau)
+        return out
+
+    def train(self, buffer: ReplayBuffer, steps: int, rng: np.random.Generator):
+        """``steps`` critic steps on minibatches from ``buffer``; mean diagnostics."""
+        batch = self.settings.critic_batch
+        logs = [self.step(buffer.sample(batch, rng)) for _ in range(steps)]
+        means = {}
+        for key in ("critic_loss", "mean_q", "actor_loss"):
+            values = [log[key] for log in logs if key in log]
+            means[key] = float(np.mean(values)) if values else float("nan")
+        return means

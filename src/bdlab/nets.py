@@ -1,0 +1,88 @@
+"""Stacked MLPs: K networks of one shape held as batched tensors.
+
+The twin critics (K = 2), the M greedy actors and the PG offspring of a
+generation are each one stack: layer ``i`` is a weight ``(K, out, in)`` and a
+bias ``(K, out)``, and one forward pass runs all K networks with batched matrix
+products. Because Adam is element-wise, one Adam over a stack whose loss is
+the sum of the K networks' own losses updates each network exactly as its own
+Adam would, so training K networks at once needs no special optimiser.
+
+The weight layout is ``nn.Linear``'s, so a stack of policies converts to and
+from genomes (:mod:`bdlab.policy`) by reshaping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+Params = list[torch.Tensor]
+
+
+def init_linear(
+    k: int, layer_sizes: list[tuple[int, int]], generator: torch.Generator
+) -> Params:
+    """K freshly initialised MLPs, as torch's ``nn.Linear`` default does it:
+    weights and biases U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (the critic's init in
+    TD3 and PGA-ME). Leaf tensors that require grad."""
+    params = []
+    for fan_in, fan_out in layer_sizes:
+        bound = 1.0 / math.sqrt(fan_in)
+        for size in ((k, fan_out, fan_in), (k, fan_out)):
+            u = torch.rand(size, generator=generator, dtype=torch.float32)
+            params.append((u * 2 * bound - bound).requires_grad_(True))
+    return params
+
+
+def forward(params: Params, x: torch.Tensor, tanh_output: bool) -> torch.Tensor:
+    """Run the K networks of ``params`` on ``x``.
+
+    ``x (N, in)`` is fed to every network, ``x (K, N, in)`` gives each its own
+    batch; the result is ``(K, N, out)``. Hidden layers are ReLU; the output is
+    tanh (policies) or linear (critics).
+    """
+    n_layers = len(params) // 2
+    for i in range(n_layers):
+        w, b = params[2 * i], params[2 * i + 1]
+        x = torch.matmul(x, w.transpose(-1, -2)) + b.unsqueeze(-2)
+        if i < n_layers - 1:
+            x = torch.relu(x)
+    return torch.tanh(x) if tanh_output else x
+
+
+def select(params: Params, index: int | slice) -> Params:
+    """The networks ``index`` of a stack, still stacked (``index`` a slice) or not."""
+    if isinstance(index, int):
+        index = slice(index, index + 1)
+    return [p[index] for p in params]
+
+
+def from_genomes(genomes: np.ndarray, shape) -> Params:
+    """A stack of the policies ``genomes (K, n_params)`` of ``shape`` (a
+    :class:`bdlab.policy.PolicyShape`); leaf tensors that require grad."""
+    params = []
+    for w, b in shape.unflatten(np.asarray(genomes, dtype=np.float32)):
+        params.append(torch.tensor(np.array(w)).requires_grad_(True))
+        params.append(torch.tensor(np.array(b)).requires_grad_(True))
+    return params
+
+
+def to_genomes(params: Params) -> np.ndarray:
+    """The genomes ``(K, n_params)`` of a stack of policies."""
+    k = params[0].shape[0]
+    flat = [p.detach().reshape(k, -1) for p in params]
+    return torch.cat(flat, dim=1).numpy().astype(np.float32)
+
+
+def clone(params: Params) -> Params:
+    """A detached copy (target networks)."""
+    return [p.detach().clone() for p in params]
+
+
+@torch.no_grad()
+def soft_update(target: Params, source: Params, tau: float) -> None:
+    """Polyak averaging ``target <- tau * source + (1 - tau) * target``."""
+    for t, s in zip(target, source, strict=True):
+        t.lerp_(s.detach(), tau)

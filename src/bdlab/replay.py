@@ -1,0 +1,111 @@
+"""The replay buffer: every transition of every evaluation, with its episode's descriptor.
+
+Preallocated float32 arrays of fixed capacity, written as a ring. Each
+transition carries ``not_done`` for bootstrapping (0 only when the episode
+*terminated*; a time-limit truncation is not terminal, as in PGA-ME) and the
+final descriptor of the episode it came from (thesis section 3.2.2: "all
+transitions are associated with the final BD"), normalised to [0, 1].
+
+Rewards may be stored with a constant offset (``reward_offset``): the
+contrastive kernel weights rewards, so they must be positive (thesis section
+4.1). Only the critic sees the offset; fitness in the archive is the env's own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bdlab.evaluation import Transitions
+
+FIELDS = ("obs", "action", "reward", "next_obs", "not_done", "descriptor")
+
+
+@dataclass
+class Batch:
+    """A minibatch of transitions as float32 tensors (N rows each)."""
+
+    obs: torch.Tensor  # (N, obs_dim)
+    action: torch.Tensor  # (N, action_dim)
+    reward: torch.Tensor  # (N,) with the buffer's reward offset
+    next_obs: torch.Tensor  # (N, obs_dim)
+    not_done: torch.Tensor  # (N,) 0.0 where the episode terminated
+    descriptor: torch.Tensor  # (N, descriptor_dim) in [0, 1]
+
+    def __len__(self) -> int:
+        return len(self.reward)
+
+    def rows(self, index) -> Batch:
+        """The rows ``index`` of this batch."""
+        return Batch(*(getattr(self, f)[index] for f in FIELDS))
+
+
+class ReplayBuffer:
+    """A ring of the last ``capacity`` transitions."""
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        action_dim: int,
+        descriptor_dim: int,
+        reward_offset: float = 0.0,
+    ):
+        if capacity < 1:
+            raise ValueError(f"capacity = {capacity} must be >= 1")
+        self.capacity = int(capacity)
+        self.reward_offset = float(reward_offset)
+        # np.zeros maps pages lazily: an unused capacity costs no memory.
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.action = np.zeros((capacity, action_dim), np.float32)
+        self.reward = np.zeros(capacity, np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.not_done = np.zeros(capacity, np.float32)
+        self.descriptor = np.zeros((capacity, descriptor_dim), np.float32)
+        self.size = 0
+        self.added = 0  # transitions ever added
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, transitions: Transitions, descriptors: np.ndarray) -> None:
+        """Store ``transitions``; ``descriptors (n_episodes, d)`` are the final
+        descriptors of the episodes they came from (``transitions.episode``)."""
+        n = len(transitions)
+        if n == 0:
+            return
+        values = {
+            "obs": transitions.obs,
+            "action": transitions.action,
+            "reward": transitions.reward + self.reward_offset,
+            "next_obs": transitions.next_obs,
+            "not_done": 1.0 - transitions.terminated.astype(np.float32),
+            "descriptor": np.asarray(descriptors)[transitions.episode],
+        }
+        if n > self.capacity:  # only the newest fit
+            values = {k: v[-self.capacity :] for k, v in values.items()}
+            n = self.capacity
+        slots = (self.added + np.arange(n)) % self.capacity
+        for name, value in values.items():
+            getattr(self, name)[slots] = value
+        self.added += n
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, n: int, rng: np.random.Generator) -> Batch:
+        """``n`` transitions drawn uniformly with replacement."""
+        if self.size == 0:
+            raise ValueError("the replay buffer is empty")
+        index = rng.integers(0, self.size, n)
+        return Batch(*(torch.from_numpy(getattr(self, f)[index]) for f in FIELDS))
+
+    def sample_states(self, n: int, rng: np.random.Generator) -> torch.Tensor:
+        """``n`` observations drawn uniformly (the PG variation's states)."""
+        if self.size == 0:
+            raise ValueError("the replay buffer is empty")
+        return torch.from_numpy(self.obs[rng.integers(0, self.size, n)])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, f).nbytes for f in FIELDS)
