@@ -17,7 +17,9 @@ from bdlab.config import (
     ALGORITHMS,
     ARCHIVES,
     BUDGETS,
+    PG_SETTINGS,
     ConfigError,
+    RLConfig,
     RunConfig,
     field_docs,
     make_config,
@@ -83,6 +85,23 @@ def _parser() -> argparse.ArgumentParser:
         help="raw descriptor bounds as LOW HIGH per dimension, e.g. "
         "'-3 3 -3 3' for ant-omni (default: the task's)",
     )
+    run.add_argument(
+        "--greedy-actors", type=int, metavar="M", help=docs["greedy_actors"]
+    )
+    rl_docs = field_docs(RLConfig)
+    run.add_argument(
+        "--pg-settings",
+        choices=list(PG_SETTINGS),
+        help="PG variation preset (steps, learning rate): "
+        + ", ".join(f"{k} {v}" for k, v in PG_SETTINGS.items())
+        + " (default: pga22, the thesis's)",
+    )
+    run.add_argument(
+        "--critic-steps", type=int, help="override: " + rl_docs["critic_steps"]
+    )
+    run.add_argument(
+        "--length-scale", type=float, help="override: " + rl_docs["length_scale"]
+    )
     run.add_argument("--workers", type=int, help=docs["workers"])
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -100,6 +119,9 @@ def _run(args, parser) -> int:
                 "(an even number of values)"
             )
         bounds = tuple(zip(values[0::2], values[1::2], strict=True))
+    rl = {"critic_steps": args.critic_steps, "length_scale": args.length_scale}
+    if args.pg_settings is not None:
+        rl["pg_steps"], rl["pg_lr"] = PG_SETTINGS[args.pg_settings]
     try:
         config = make_config(
             args.budget,
@@ -112,6 +134,8 @@ def _run(args, parser) -> int:
             n_cells=args.n_cells,
             archive=args.archive,
             descriptor_bounds=bounds,
+            greedy_actors=args.greedy_actors,
+            rl=rl,
             workers=args.workers,
             progress=not args.no_progress,
         )
