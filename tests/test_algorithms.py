@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from bdlab.algorithms import Driver, run
+from bdlab.algorithms import Driver, make_archive, run
 from bdlab.archive import Archive
 from bdlab.config import make_config
 from bdlab.io import read_metrics
@@ -39,9 +39,10 @@ def test_same_seed_same_run_other_seed_other_run():
 
     def signature(cfg):
         d = run(cfg)
-        drop = {"wall_time_s", "time_evaluation_s", "time_variation_s"}
+        drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+        same = lambda v: "nan" if v != v else v  # noqa: E731  (NaN == NaN here)
         return [
-            {k: v for k, v in r.items() if k not in drop} for r in d.rows
+            {k: same(v) for k, v in r.items() if k not in drop} for r in d.rows
         ], d.archive
 
     rows_a, arch_a = signature(config)
@@ -109,3 +110,145 @@ def test_a_finished_run_is_finished():
         driver.step()
     with pytest.raises(RuntimeError, match="budget is spent"):
         driver.step()
+
+
+# ------------------------------------------------------------ the PGA-ME family
+
+from bdlab.algorithms import nearest_empty_cells, offspring_split  # noqa: E402
+from bdlab.config import ALGORITHMS  # noqa: E402
+
+
+def test_offspring_split_follows_pga_me():
+    pga = make_config("small", task="point-omni", algo="pga-me")
+    assert offspring_split(pga, 100) == (1, 49, 50)  # 1 greedy + 49 GA + 50 PG
+    many = make_config("small", task="point-omni", algo="bd-pga", greedy_actors=16)
+    assert offspring_split(many, 100) == (16, 42, 42)
+    assert offspring_split(make_config("small", algo="me"), 100) == (0, 100, 0)
+    assert sum(offspring_split(pga, 7)) == 7  # the budget's last, short batch
+
+
+def _algorithm_config(algo, task="point-omni", **extra):
+    m = 3 if algo.startswith("bd-") else 1
+    return make_config(
+        "smoke", task=task, algo=algo, greedy_actors=m, progress=False, **extra
+    )
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_every_algorithm_runs_on_point_omni(algo, tmp_path):
+    config = _algorithm_config(algo)
+    driver = run(config, tmp_path / algo)
+    m = read_metrics(tmp_path / algo / "metrics.csv")
+    assert m["evaluations"][-1] == config.evaluations
+    n_greedy, n_ga, n_pg = offspring_split(config, config.batch_size)
+    assert list(m["greedy_candidates"][1:]) == [n_greedy] * (len(m["generation"]) - 1)
+    assert list(m["pg_candidates"][1:]) == [n_pg] * (len(m["generation"]) - 1)
+    if config.spec.critic is None:
+        assert driver.buffer is None and np.isnan(m["critic_loss"]).all()
+    else:
+        # every evaluated transition entered the buffer, greedy actors' included
+        assert driver.buffer.added == m["env_steps"][-1]
+        assert np.isnan(m["critic_loss"][0])  # generation 0 trains nothing
+        for column in ("critic_loss", "mean_q", "actor_loss"):
+            assert np.isfinite(m[column][1:]).all()
+
+
+def test_pg_offspring_enter_the_archive():
+    """PG and greedy offspring are real candidates: some of them enter the archive."""
+    config = make_config(
+        "smoke",
+        task="point-omni",
+        algo="bd-pga",
+        evaluations=420,
+        batch_size=100,
+        initial_population=20,
+        n_cells=64,
+        rl={"critic_steps": 50, "pg_steps": 10},
+        progress=False,
+    )
+    rows = run(config).rows
+    pg = sum(r["pg_new_cells"] + r["pg_improvements"] for r in rows)
+    assert pg > 0
+
+
+def test_reward_offset_goes_to_the_buffer_for_contrastive_training_only():
+    walker_like = make_config("smoke", task="ant-omni", algo="bd-pga", workers=1)
+    assert Driver(walker_like).buffer.reward_offset == 3.0  # the task's
+    assert (
+        Driver(
+            make_config("smoke", task="ant-omni", algo="pga-me", workers=1)
+        ).buffer.reward_offset
+        == 0.0
+    )
+    explicit = make_config(
+        "smoke", task="ant-omni", algo="bd-pga", workers=1, rl={"reward_offset": 5.0}
+    )
+    assert Driver(explicit).buffer.reward_offset == 5.0
+
+
+def test_bd_pga_conditions_pg_offspring_on_their_parents_descriptors():
+    driver = Driver(_algorithm_config("bd-pga"))
+    driver.step()
+    parents = np.flatnonzero(driver.archive.filled)[:5]
+    np.testing.assert_array_equal(
+        driver.pg_goals(parents), driver.archive.descriptors[parents]
+    )
+    assert Driver(_algorithm_config("pga-me")).pg_goals(parents) is None
+
+
+def test_explore_offspring_aim_at_the_nearest_empty_cell():
+    driver = Driver(_algorithm_config("bd-pga-explore"))
+    driver.step()
+    archive = driver.archive
+    parents = np.flatnonzero(archive.filled)[:4]
+    goals = driver.pg_goals(parents)
+    k = round(driver.config.rl.explore_share * len(parents))
+    assert k == 2
+    np.testing.assert_array_equal(goals[k:], archive.descriptors[parents[k:]])
+    empty = archive.centroids[~archive.filled]
+    for goal, parent in zip(goals[:k], parents[:k], strict=True):
+        assert any((goal == e).all() for e in empty)
+        d = np.linalg.norm(empty - archive.descriptors[parent], axis=1)
+        assert np.linalg.norm(goal - archive.descriptors[parent]) == pytest.approx(
+            d.min()
+        )
+
+
+def test_nearest_empty_cell_of_a_full_archive_is_the_descriptor_itself():
+    archive = make_archive(make_config("smoke", task="point-omni"), 4)
+    archive.filled[:] = True
+    d = np.array([[0.2, 0.3]])
+    np.testing.assert_array_equal(nearest_empty_cells(archive, d), d)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", [a for a in ALGORITHMS if a != "me"])
+def test_every_critic_algorithm_runs_on_walker(algo, tmp_path):
+    config = _algorithm_config(algo, task="walker", workers=2)
+    driver = run(config, tmp_path / algo)
+    m = read_metrics(tmp_path / algo / "metrics.csv")
+    assert m["evaluations"][-1] == config.evaluations
+    assert driver.buffer.added == m["env_steps"][-1]
+    assert np.isfinite(m["critic_loss"][1:]).all()
+    assert (tmp_path / algo / "archive_final.npz").exists()
+
+
+@pytest.mark.parametrize("algo", ["pga-me", "bd-pga"])
+def test_critic_algorithms_repeat_exactly_from_the_same_seed(algo):
+    drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+
+    def rows(seed):
+        driver = run(_algorithm_config(algo, seed=seed))
+        return [
+            {k: v for k, v in r.items() if k not in drop} for r in driver.rows
+        ], driver
+
+    a, da = rows(0)
+    b, db = rows(0)
+    np.testing.assert_equal(a, b)  # NaN-aware
+    np.testing.assert_array_equal(da.archive.genomes, db.archive.genomes)
+    np.testing.assert_array_equal(
+        da.learner.greedy.genomes(), db.learner.greedy.genomes()
+    )
+    c, _ = rows(1)
+    assert c[-1]["qd_score"] != a[-1]["qd_score"]

@@ -33,6 +33,19 @@ def run_cli(args, capsys):
         (["--descriptor-bounds", "4", "-4", "-4", "4"], "low < high"),
         (["--archive", "grid", "--cells", "1000"], "not resolution^2"),
         (["--evaluations", "ten"], "invalid int value: 'ten'"),
+        (["--algo", "pga-me", "--greedy-actors", "4"], "needs a BD-aware critic"),
+        (["--algo", "me", "--greedy-actors", "2"], "has no critic"),
+        (
+            ["--algo", "bd-pga", "--greedy-actors", "0"],
+            "greedy_actors = 0 must be >= 1",
+        ),
+        (
+            ["--algo", "bd-pga", "--greedy-actors", "100"],
+            "greedy_actors = 100 does not fit a batch of 100",
+        ),
+        (["--pg-settings", "fast"], "invalid choice: 'fast'"),
+        (["--critic-steps", "-1"], "rl.critic_steps = -1 must be >= 0"),
+        (["--length-scale", "0"], "rl.length_scale = 0.0 must be a finite number > 0"),
     ],
 )
 def test_bad_input_gets_one_clear_message_and_exit_2(args, message, capsys, tmp_path):
@@ -79,9 +92,27 @@ def test_config_round_trips_through_json():
         ({"policy_hidden": ()}, "positive integers"),
         ({"cvt_samples": 10, "n_cells": 32}, "cvt_samples = 10 must be >= 32"),
         ({"colour": "red"}, "unknown config keys ['colour']"),
+        ({"rl": {"gamma": 1.5}}, "rl.gamma = 1.5 must be a number in [0, 1]"),
+        ({"rl": {"pg_share": -0.1}}, "rl.pg_share = -0.1 must be a number in [0, 1]"),
+        ({"rl": {"critic_lr": 0}}, "rl.critic_lr = 0 must be a finite number > 0"),
+        ({"rl": {"critic_batch": 0}}, "rl.critic_batch = 0 must be >= 1"),
+        ({"rl": {"reward_offset": "big"}}, "rl.reward_offset = 'big' must be a number"),
+        ({"rl": {"critic_hidden": (0,)}}, "rl.critic_hidden = (0,) must be positive"),
+        ({"rl": {"speed": 2}}, "unknown rl keys ['speed']"),
     ],
 )
 def test_config_validation_names_the_value(overrides, message):
     with pytest.raises(ConfigError) as err:
         make_config("smoke", **overrides)
     assert message in str(err.value)
+
+
+def test_pg_settings_and_greedy_actors_reach_the_config(capsys, tmp_path):
+    out = tmp_path / "run"
+    args = ["--task", "point-omni", "--budget", "smoke", "--algo", "bd-pga"]
+    args += ["--greedy-actors", "3", "--pg-settings", "gecco21", "--critic-steps", "7"]
+    assert main(["run", *args, "--no-progress", "--out", str(out)]) == 0
+    config = RunConfig.from_dict(json.loads((out / "config.json").read_text()))
+    assert config.greedy_actors == 3 and config.algo == "bd-pga"
+    assert (config.rl.pg_steps, config.rl.pg_lr) == (10, 0.001)
+    assert config.rl.critic_steps == 7

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from bdlab.variation import gaussian, iso_line_dd
 
@@ -52,3 +53,65 @@ def test_gaussian_mutation_std(rng):
     x = np.zeros((100, 1000))
     z = gaussian(x, rng, sigma=0.3)
     assert abs(z.std() - 0.3) < 0.005
+
+
+# ---------------------------------------------------------------- PG variation
+
+
+def _pg_setup(descriptor_dim, n_parents=6, seed=0):
+    import torch
+
+    from bdlab.critic import Critic
+    from bdlab.policy import PolicyShape
+
+    shape = PolicyShape(5, 3, (16, 16))
+    rng = np.random.default_rng(seed)
+    parents = shape.init(n_parents, rng)
+    g = torch.Generator().manual_seed(seed)
+    critic = Critic(5, 3, descriptor_dim, (32, 32), g)
+    states = torch.randn(4, 64, 5, generator=g)
+    goals = rng.uniform(size=(n_parents, descriptor_dim)) if descriptor_dim else None
+    return shape, parents, critic, states, goals
+
+
+@pytest.mark.parametrize("descriptor_dim", [0, 2])
+def test_vectorised_pg_equals_the_per_offspring_loop(descriptor_dim):
+    from bdlab.variation import pg_variation, pg_variation_loop
+
+    shape, parents, critic, states, goals = _pg_setup(descriptor_dim)
+    together = pg_variation(parents, shape, critic, states, 0.005, goals)
+    one_by_one = pg_variation_loop(parents, shape, critic, states, 0.005, goals)
+    assert np.abs(together - parents).max() > 1e-3  # the step did something
+    np.testing.assert_allclose(together, one_by_one, atol=1e-6)
+
+
+@pytest.mark.parametrize("descriptor_dim", [0, 2])
+def test_pg_variation_raises_the_critics_value_of_each_policy(descriptor_dim):
+    import torch
+
+    from bdlab import nets
+    from bdlab.variation import pg_variation
+
+    shape, parents, critic, states, goals = _pg_setup(descriptor_dim, seed=3)
+    goal = (
+        None if goals is None else torch.tensor(goals, dtype=torch.float32)[:, None, :]
+    )
+
+    def value(genomes):
+        with torch.no_grad():
+            actions = nets.forward(nets.from_genomes(genomes, shape), states[0], True)
+            return critic.q1(states[0], actions, goal).mean(dim=1).numpy()
+
+    offspring = pg_variation(parents, shape, critic, states, 0.005, goals)
+    assert (value(offspring) > value(parents)).all()
+    # the critic itself is not trained by the PG variation
+    assert all(p.grad is None for p in critic.params)
+
+
+def test_pg_goals_change_the_offspring():
+    from bdlab.variation import pg_variation
+
+    shape, parents, critic, states, goals = _pg_setup(2)
+    a = pg_variation(parents, shape, critic, states, 0.005, goals)
+    b = pg_variation(parents, shape, critic, states, 0.005, 1 - goals)
+    assert np.abs(a - b).max() > 1e-5

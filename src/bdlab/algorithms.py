@@ -81,7 +81,9 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     targets = None
     if spec.descriptor_aware:
         targets = target_descriptors(config.greedy_actors, d, config.centroid_seed)
-    genomes = shape.init(config.greedy_actors, seeding.generator(config.seed, "torch", 1))
+    genomes = shape.init(
+        config.greedy_actors, seeding.generator(config.seed, "torch", 1)
+    )
     greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets)
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
     learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
@@ -173,7 +175,9 @@ class Driver:
         self._learning = learning_columns()
         if self.learner is not None:
             rng = seeding.generator(config.seed, "torch", 3, g)
-            self._learning = self.learner.train(self.buffer, config.rl.critic_steps, rng)
+            self._learning = self.learner.train(
+                self.buffer, config.rl.critic_steps, rng
+            )
         t1 = time.perf_counter()
         parts, operators = [], []
         if n_greedy:
@@ -200,7 +204,9 @@ class Driver:
         if v.operator == "iso_line_dd":
             others = self.archive.genomes[self.archive.sample(n, select)]
             sizes = self.shape.tensor_sizes if v.line_per_tensor else None
-            return iso_line_dd(parents, others, mutate, v.sigma_iso, v.sigma_line, sizes)
+            return iso_line_dd(
+                parents, others, mutate, v.sigma_iso, v.sigma_line, sizes
+            )
         return gaussian(parents, mutate, v.sigma_gauss)
 
     def pg_goals(self, parents: np.ndarray) -> np.ndarray | None:

@@ -18,7 +18,6 @@ import textwrap
 from dataclasses import dataclass, field
 
 
-
 @dataclass(frozen=True)
 class AlgorithmSpec:
     """What a named algorithm switches on in the one driver (:mod:`bdlab.algorithms`)."""

@@ -39,9 +39,13 @@ class GreedyActors:
         self.target = nets.clone(self.params)
         self.optimiser = torch.optim.Adam(self.params, lr=lr)
         self.tau = tau
-        self.targets = None if targets is None else torch.as_tensor(targets, dtype=torch.float32)
+        self.targets = (
+            None if targets is None else torch.as_tensor(targets, dtype=torch.float32)
+        )
         if self.targets is not None and len(self.targets) != self.m:
-            raise ValueError(f"{self.m} actors but {len(self.targets)} target descriptors")
+            raise ValueError(
+                f"{self.m} actors but {len(self.targets)} target descriptors"
+            )
 
     @property
     def m(self) -> int:

@@ -72,4 +72,8 @@ def operator_counts(status: np.ndarray, operators: np.ndarray) -> dict[str, int]
 
 def learning_columns() -> dict[str, float]:
     """The critic diagnostics of a generation without critic training (NaN)."""
-    return {"critic_loss": float("nan"), "mean_q": float("nan"), "actor_loss": float("nan")}
+    return {
+        "critic_loss": float("nan"),
+        "mean_q": float("nan"),
+        "actor_loss": float("nan"),
+    }

@@ -107,7 +107,9 @@ def pg_variation_loop(
         optimiser = torch.optim.Adam(net.parameters(), lr=lr)
         goal = None
         if descriptors is not None:
-            goal = torch.as_tensor(np.asarray(descriptors[p]), dtype=torch.float32)[None]
+            goal = torch.as_tensor(np.asarray(descriptors[p]), dtype=torch.float32)[
+                None
+            ]
         for batch in states:
             loss = -critic.q1(batch, net(batch), goal).mean()
             optimiser.zero_grad(set_to_none=True)
