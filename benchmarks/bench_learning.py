@@ -114,9 +114,13 @@ def main() -> None:
     times = {}
     for m in (1, 16):
         ac = learner("contrastive", m)
-        times[m] = median_time(
-            lambda ac=ac: [ac.greedy.update(ac.critic, obs) for _ in range(10)], repeats
-        ) / 10
+        times[m] = (
+            median_time(
+                lambda ac=ac: [ac.greedy.update(ac.critic, obs) for _ in range(10)],
+                repeats,
+            )
+            / 10
+        )
         print(f"  M={m:<3d} {times[m] * 1e3:7.2f} ms per update")
     print(f"  M=16 / M=1 cost: {times[16] / times[1]:.2f}x")
 

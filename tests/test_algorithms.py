@@ -233,8 +233,8 @@ def test_every_critic_algorithm_runs_on_walker(algo, tmp_path):
     assert (tmp_path / algo / "archive_final.npz").exists()
 
 
-@pytest.mark.parametrize("algo", ["pga-me", "bd-pga"])
-def test_critic_algorithms_repeat_exactly_from_the_same_seed(algo):
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_every_algorithm_repeats_exactly_from_the_same_seed(algo):
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
 
     def rows(seed):
@@ -247,8 +247,21 @@ def test_critic_algorithms_repeat_exactly_from_the_same_seed(algo):
     b, db = rows(0)
     np.testing.assert_equal(a, b)  # NaN-aware
     np.testing.assert_array_equal(da.archive.genomes, db.archive.genomes)
-    np.testing.assert_array_equal(
-        da.learner.greedy.genomes(), db.learner.greedy.genomes()
-    )
+    if da.learner is not None:
+        np.testing.assert_array_equal(
+            da.learner.greedy.genomes(), db.learner.greedy.genomes()
+        )
     c, _ = rows(1)
     assert c[-1]["qd_score"] != a[-1]["qd_score"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["me", "bd-pga"])
+def test_walker_runs_are_identical_with_one_or_two_workers(algo):
+    drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+    runs = [run(_algorithm_config(algo, task="walker", workers=w)) for w in (1, 2)]
+    a, b = (
+        [{k: v for k, v in r.items() if k not in drop} for r in d.rows] for d in runs
+    )
+    np.testing.assert_equal(list(a), list(b))
+    np.testing.assert_array_equal(runs[0].archive.genomes, runs[1].archive.genomes)

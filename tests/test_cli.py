@@ -46,10 +46,23 @@ def run_cli(args, capsys):
         (["--pg-settings", "fast"], "invalid choice: 'fast'"),
         (["--critic-steps", "-1"], "rl.critic_steps = -1 must be >= 0"),
         (["--length-scale", "0"], "rl.length_scale = 0.0 must be a finite number > 0"),
+        (["--checkpoint-every", "-1"], "checkpoint_every = -1 must be >= 0"),
+        (["--greedy-actors", "two"], "invalid int value: 'two'"),
+        (
+            ["--resume", "/nonexistent/run"],
+            "holds no run to resume (no config.json there)",
+        ),
+        (["--resume", "/tmp", "--seed", "2"], "--seed cannot be given with it"),
+        (
+            ["--cells", "6000", "--budget", "smoke"],
+            "cvt_samples = 5000 must be >= 6000",
+        ),
+        (["--batch-size", "-3"], "batch_size = -3 must be >= 1"),
     ],
 )
 def test_bad_input_gets_one_clear_message_and_exit_2(args, message, capsys, tmp_path):
-    code, err = run_cli([*args, "--out", str(tmp_path / "x")], capsys)
+    out = [] if "--resume" in args else ["--out", str(tmp_path / "x")]
+    code, err = run_cli([*args, *out], capsys)
     assert code == 2
     assert message in err
     assert len(err.strip().splitlines()) == 1
@@ -116,3 +129,28 @@ def test_pg_settings_and_greedy_actors_reach_the_config(capsys, tmp_path):
     assert config.greedy_actors == 3 and config.algo == "bd-pga"
     assert (config.rl.pg_steps, config.rl.pg_lr) == (10, 0.001)
     assert config.rl.critic_steps == 7
+
+
+@pytest.mark.parametrize(
+    "files, message",
+    [
+        ({}, "holds no run to rerun (no config.json there)"),
+        (
+            {"config.json": '{"task": "point-omni", "colour": 1}'},
+            "unknown config keys ['colour']",
+        ),
+        ({"config.json": '{"task": "mars"}'}, "task = 'mars' is not known"),
+        ({"config.json": '{"seed": -4}'}, "seed = -4 must be >= 0"),
+    ],
+)
+def test_rerun_of_a_bad_folder_is_refused(files, message, tmp_path, capsys):
+    source = tmp_path / "source"
+    source.mkdir()
+    for name, text in files.items():
+        (source / name).write_text(text)
+    with pytest.raises(SystemExit) as exit_:
+        main(["rerun", str(source), "--out", str(tmp_path / "new")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "new").exists()

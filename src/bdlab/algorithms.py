@@ -24,7 +24,13 @@ generation by generation:
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import shutil
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import Executor
 from pathlib import Path
@@ -32,11 +38,18 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from bdlab import seeding
+from bdlab import checkpoint, seeding
 from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
+from bdlab.critic import NonFiniteError
 from bdlab.evaluation import Evaluations, Evaluator
-from bdlab.io import MetricsWriter, prepare_run_folder, write_json
+from bdlab.io import (
+    MetricsWriter,
+    RunFolderError,
+    prepare_run_folder,
+    write_json,
+    write_metrics,
+)
 from bdlab.manifest import manifest, now
 from bdlab.metrics import archive_metrics, learning_columns, operator_counts
 from bdlab.policy import PolicyShape, policy_shape_for
@@ -116,12 +129,37 @@ def nearest_empty_cells(archive: Archive, descriptors: np.ndarray) -> np.ndarray
     return empty[distance.argmin(axis=1)]
 
 
+class RunInterrupted(RuntimeError):
+    """A run stopped by SIGINT or SIGTERM, after writing its checkpoint."""
+
+
+def check_finite(generation: int, results: Evaluations) -> None:
+    """Refuse evaluation results holding NaN or infinity, naming what and where."""
+    parts = {"fitness": results.fitness, "descriptors": results.descriptors}
+    t = results.transitions
+    if t is not None:
+        parts |= {
+            "observations": t.obs,
+            "rewards": t.reward,
+            "next observations": t.next_obs,
+        }
+    for component, values in parts.items():
+        bad = ~np.isfinite(values)
+        if bad.any():
+            where = np.argwhere(bad)[0]
+            raise NonFiniteError(
+                f"generation {generation}: the evaluation's {component} hold a "
+                f"non-finite value ({values[tuple(where)]}) at index {tuple(where.tolist())}"
+            )
+
+
 class Driver:
     """State and steps of one run (see the module docstring).
 
     ``out``: run folder to write (None writes nothing, for notebooks and tests).
     ``executor``: a ``concurrent.futures.Executor`` for evaluations instead of
-    a local pool of ``config.workers`` processes.
+    a local pool of ``config.workers`` processes. :meth:`resume` continues a
+    run folder from its checkpoint.
     """
 
     def __init__(
@@ -134,11 +172,18 @@ class Driver:
         self.task = config.task_spec()
         self.shape = policy_shape_for(self.task, config.policy_hidden)
         self.folder = prepare_run_folder(out) if out is not None else None
+        self.executor = executor
         self.archive = make_archive(config, self.shape.n_params)
         self.learner, self.buffer = make_actor_critic(config, self.shape)
         self._learning = learning_columns()
         self._ask_timings = {}
-        self.evaluator = Evaluator(self.task, self.shape, config.n_workers(), executor)
+        self.evaluator = Evaluator(
+            self.task,
+            self.shape,
+            config.n_workers(),
+            executor,
+            config.episode_timeout_s,
+        )
         self.generation = -1
         self.evaluations = 0
         self.env_steps = 0
@@ -252,6 +297,7 @@ class Driver:
             "time_variation_s": 0.0,
             **(timings or {}),
         }
+        check_finite(self.generation + 1, results)
         status = self.archive.add(genomes, results.descriptors, results.fitness)
         if self.buffer is not None and results.transitions is not None:
             self.buffer.add(results.transitions, results.descriptors)
@@ -273,6 +319,10 @@ class Driver:
         if self._metrics is not None:
             self._metrics.append(row)
         self._save_due_snapshots()
+        every = self.config.checkpoint_every
+        due = every and (self.generation + 1) % every == 0 and not self.finished
+        if due and self.folder is not None:
+            self.checkpoint()
         return row
 
     # ------------------------------------------------------------ steps
@@ -280,34 +330,72 @@ class Driver:
         """One generation (generation 0 is the random initial population)."""
         if self.finished:
             raise RuntimeError("the budget is spent; the run is finished")
-        genomes, operators = self.ask()
-        t1 = time.perf_counter()
-        seeds = seeding.episode_seeds(
-            self.config.seed, self.generation + 1, len(genomes)
-        )
-        results = self.evaluator(genomes, seeds, collect=self.buffer is not None)
-        t2 = time.perf_counter()
-        return self.tell(
-            genomes,
-            operators,
-            results,
-            {"time_evaluation_s": t2 - t1, **self._ask_timings},
-        )
+        try:
+            genomes, operators = self.ask()
+            t1 = time.perf_counter()
+            seeds = seeding.episode_seeds(
+                self.config.seed, self.generation + 1, len(genomes)
+            )
+            results = self.evaluator(genomes, seeds, collect=self.buffer is not None)
+            t2 = time.perf_counter()
+            return self.tell(
+                genomes,
+                operators,
+                results,
+                {"time_evaluation_s": t2 - t1, **self._ask_timings},
+            )
+        except NonFiniteError as err:
+            message = str(err)
+            if not message.startswith("generation"):
+                message = f"generation {self.generation + 1}: {message}"
+            if self.folder is not None:
+                path = checkpoint.save_failure(self.folder, self.state_dict())
+                message += (
+                    f"; the state at the failure is in {path} (for inspection), "
+                    "the last good checkpoint is kept"
+                )
+                self._manifest.update(status="failed", error=message)
+                write_json(self.folder / "manifest.json", self._manifest)
+            raise NonFiniteError(message) from None
 
     @property
     def finished(self) -> bool:
         return self.evaluations >= self.config.evaluations
 
     def run(self) -> Driver:
-        """Generations until the budget is spent; then the final files."""
+        """Generations until the budget is spent; then the final files.
+
+        SIGINT or SIGTERM stops the run at the end of the current generation,
+        after writing a checkpoint (a second SIGINT stops it at once), and
+        raises :class:`RunInterrupted`.
+        """
         bar = tqdm(
             total=self.config.evaluations,
+            initial=self.evaluations,
             disable=not self.config.progress,
             unit="eval",
             desc=f"{self.config.algo} {self.config.task}",
         )
+        stop: list[str] = []
+        previous = {}
+
+        def request_stop(signum, frame):
+            if stop and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            stop.append(signal.Signals(signum).name)
+            print(
+                f"\nbdlab: {stop[-1]}: stopping after this generation "
+                "(checkpoint first)",
+                file=sys.stderr,
+            )
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, request_stop)
         try:
             while not self.finished:
+                if stop:
+                    self._interrupt(stop[0])
                 row = self.step()
                 bar.update(
                     row["random_candidates"]
@@ -321,8 +409,117 @@ class Driver:
         finally:
             bar.close()
             self.evaluator.close()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         self._finish()
         return self
+
+    def _interrupt(self, name: str) -> None:
+        where = ""
+        if self.folder is not None:
+            self.checkpoint()
+            self._manifest.update(status="interrupted", interrupted=now())
+            write_json(self.folder / "manifest.json", self._manifest)
+            where = f"; resume with: bdlab run --resume {self.folder}"
+        raise RunInterrupted(
+            f"{name} received: stopped after generation {self.generation} "
+            f"({self.evaluations} evaluations), checkpoint written{where}"
+        )
+
+    # ------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Everything needed to continue this run exactly (see :mod:`bdlab.checkpoint`)."""
+        a = self.archive
+        return {
+            "schema": checkpoint.SCHEMA,
+            "config": json.dumps(self.config.to_dict(), sort_keys=True),
+            "generation": self.generation,
+            "evaluations": self.evaluations,
+            "env_steps": self.env_steps,
+            "elapsed_s": time.perf_counter() - self._start,
+            "rows": list(self.rows),
+            "snapshot_due": list(self._snapshot_due),
+            "archive": {
+                "fitness": a.fitness,
+                "descriptors": a.descriptors,
+                "genomes": a.genomes,
+                "filled": a.filled,
+            },
+            "buffer": {} if self.buffer is None else self.buffer.state_dict(),
+            "learner": {} if self.learner is None else self.learner.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        a, saved = self.archive, state["archive"]
+        if saved["genomes"].shape != a.genomes.shape:
+            raise checkpoint.CheckpointError(
+                "the checkpoint's archive has another shape"
+            )
+        a.fitness[:] = saved["fitness"]
+        a.descriptors[:] = saved["descriptors"]
+        a.genomes[:] = saved["genomes"]
+        a.filled[:] = saved["filled"]
+        self.generation = int(state["generation"])
+        self.evaluations = int(state["evaluations"])
+        self.env_steps = int(state["env_steps"])
+        self.rows = list(state["rows"])
+        self._snapshot_due = list(state["snapshot_due"])
+        self._start = time.perf_counter() - float(state["elapsed_s"])
+        if self.buffer is not None:
+            self.buffer.load_state_dict(state["buffer"])
+        if self.learner is not None:
+            self.learner.load_state_dict(state["learner"])
+
+    def checkpoint(self) -> Path:
+        """Write the run's checkpoint now (atomically; the previous one is kept
+        until this one is complete)."""
+        if self.folder is None:
+            raise RuntimeError("this driver has no run folder to checkpoint into")
+        return checkpoint.save(self.folder, self.state_dict())
+
+    @classmethod
+    def resume(
+        cls,
+        folder: str | Path,
+        executor: Executor | None = None,
+        workers: int | None = None,
+        progress: bool | None = None,
+    ) -> Driver:
+        """Continue the run in ``folder`` from its newest checkpoint.
+
+        ``workers`` and ``progress`` may differ from the original run (they never
+        change results); everything else comes from the folder's config.json.
+        """
+        folder = Path(folder)
+        if not (folder / "config.json").is_file():
+            raise RunFolderError(
+                f"{str(folder)!r} holds no run to resume (no config.json there)"
+            )
+        run_manifest = json.loads((folder / "manifest.json").read_text())
+        if run_manifest.get("status") == "finished":
+            raise RunFolderError(f"the run in {str(folder)!r} is already finished")
+        config = RunConfig.from_dict(json.loads((folder / "config.json").read_text()))
+        changes = {"workers": workers, "progress": progress}
+        config = dataclasses.replace(
+            config, **{k: v for k, v in changes.items() if v is not None}
+        )
+        state = checkpoint.load(folder, config.to_dict())
+        driver = cls(config, None, executor)
+        driver.load_state_dict(state)
+        driver.folder = folder
+        write_metrics(folder / "metrics.csv", driver.rows)
+        driver._metrics = MetricsWriter(folder / "metrics.csv")
+        run_manifest.setdefault("resumed", []).append(
+            {
+                "at": now(),
+                "generation": driver.generation,
+                "workers": config.n_workers(),
+            }
+        )
+        run_manifest["status"] = "running"
+        driver._manifest = run_manifest
+        write_json(folder / "manifest.json", run_manifest)
+        return driver
 
     # ------------------------------------------------------------ files
     def _save_due_snapshots(self) -> None:
@@ -344,6 +541,10 @@ class Driver:
             f"{self.evaluations} evaluations",
             labels=tuple(f"{n} (normalised)" for n in self.task.descriptor_names[:2]),
         )
+        if self.config.keep_checkpoint:
+            self.checkpoint()
+        else:
+            shutil.rmtree(self.folder / "checkpoint", ignore_errors=True)
         self._manifest.update(
             status="finished",
             finished=now(),

@@ -1,9 +1,14 @@
 """``bdlab``: the command line.
 
     bdlab run --task ant-omni --algo me --budget demo --seed 0 --out runs/demo
+    bdlab run --resume runs/demo           # continue from its checkpoint
+    bdlab rerun runs/demo --out runs/again # the same config again, from scratch
 
 Every flag is checked before any compute; a bad one gets one message naming
-the value and what is allowed, and exit code 2.
+the value and what is allowed, and exit code 2. A run stopped by SIGINT or
+SIGTERM writes a checkpoint and exits with 130; a run that fails (non-finite
+numbers, evaluation workers that keep dying, a disk that is full) says why in
+one line and exits with 1.
 """
 
 from __future__ import annotations
@@ -47,20 +52,27 @@ def _parser() -> argparse.ArgumentParser:
         "manifest.json, metrics.csv, archive_<evals>.npz snapshots, archive.png.",
     )
     run.add_argument(
-        "--task", default="ant-omni", choices=sorted(TASKS), help=docs["task"]
+        "--resume",
+        type=Path,
+        metavar="FOLDER",
+        help="continue the run in FOLDER from its newest checkpoint (only "
+        "--workers and --no-progress may be given with it)",
     )
-    run.add_argument("--algo", default="me", choices=ALGORITHMS, help=docs["algo"])
+    run.add_argument(
+        "--task", choices=sorted(TASKS), help=docs["task"] + " Default: ant-omni."
+    )
+    run.add_argument("--algo", choices=ALGORITHMS, help=docs["algo"] + " Default: me.")
     run.add_argument(
         "--budget",
-        default="demo",
         choices=list(BUDGETS),
         help="budget preset: "
         + ", ".join(
             f"{b.name} ({b.evaluations} evals, {b.n_cells} cells)"
             for b in BUDGETS.values()
-        ),
+        )
+        + " (default: demo)",
     )
-    run.add_argument("--seed", type=int, default=0, help=docs["seed"])
+    run.add_argument("--seed", type=int, help=docs["seed"] + " Default: 0.")
     run.add_argument(
         "--out",
         type=Path,
@@ -102,14 +114,94 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--length-scale", type=float, help="override: " + rl_docs["length_scale"]
     )
+    run.add_argument(
+        "--checkpoint-every",
+        type=int,
+        metavar="G",
+        help=docs["checkpoint_every"] + " Default: 10.",
+    )
     run.add_argument("--workers", type=int, help=docs["workers"])
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rerun = sub.add_parser(
+        "rerun",
+        help="run a run folder's config again into a new folder",
+        description="Run the config.json of SOURCE again, from scratch, into "
+        "--out: the same seed and settings give the same metrics and archive. "
+        "Warns when the code or the lock file differ from SOURCE's manifest.",
+    )
+    rerun.add_argument("source", type=Path, help="a run folder")
+    rerun.add_argument("--out", type=Path, required=True, help="the new run folder")
+    rerun.add_argument("--workers", type=int, help=docs["workers"])
+    rerun.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+CONFIG_FLAGS = (
+    "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
+    "initial_population", "n_cells", "archive", "descriptor_bounds",
+    "greedy_actors", "pg_settings", "critic_steps", "length_scale",
+    "checkpoint_every",
+)  # fmt: skip
+
+
+def _execute(make_driver, parser) -> int:
+    """Build the driver (bad input: exit 2), run it, and report the outcome."""
+    from bdlab.algorithms import RunInterrupted
+    from bdlab.checkpoint import CheckpointError
+    from bdlab.critic import NonFiniteError
+    from bdlab.evaluation import EvaluationError
+
+    try:
+        driver = make_driver()
+    except (ConfigError, RunFolderError, CheckpointError) as err:
+        parser.error(str(err))
+    except OSError as err:
+        return _fail(f"cannot write the run folder: {err}")
+    try:
+        driver.run()
+    except RunInterrupted as err:
+        print(f"bdlab: {err}", file=sys.stderr)
+        return 130
+    except (NonFiniteError, EvaluationError) as err:
+        return _fail(str(err))
+    except OSError as err:
+        return _fail(f"cannot write to {driver.folder}: {err}")
+    last = driver.rows[-1]
+    print(f"run folder: {driver.folder}")
+    print(
+        f"evaluations {last['evaluations']}, coverage {last['coverage_frac']:.3f} "
+        f"({last['filled_cells']} cells), QD-score {last['qd_score']:.6g}, "
+        f"max fitness {last['max_fitness']:.6g}"
+    )
+    return 0
+
+
+def _fail(message: str) -> int:
+    print(f"bdlab: error: {message}", file=sys.stderr)
+    return 1
 
 
 def _run(args, parser) -> int:
     from bdlab.algorithms import Driver
 
+    if args.resume is not None:
+        given = [f for f in CONFIG_FLAGS if getattr(args, f) is not None]
+        if given:
+            flags = ", ".join("--" + f.replace("_", "-") for f in given)
+            parser.error(
+                f"--resume continues a run as it was configured; {flags} cannot "
+                "be given with it (only --workers and --no-progress)"
+            )
+        return _execute(
+            lambda: Driver.resume(
+                args.resume, workers=args.workers, progress=not args.no_progress
+            ),
+            parser,
+        )
+    args.task = args.task or "ant-omni"
+    args.algo = args.algo or "me"
+    args.budget = args.budget or "demo"
+    args.seed = 0 if args.seed is None else args.seed
     bounds = None
     if args.descriptor_bounds is not None:
         values = args.descriptor_bounds
@@ -136,28 +228,51 @@ def _run(args, parser) -> int:
             descriptor_bounds=bounds,
             greedy_actors=args.greedy_actors,
             rl=rl,
+            checkpoint_every=args.checkpoint_every,
             workers=args.workers,
             progress=not args.no_progress,
         )
-        out = args.out
-        if out is None:
-            stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-            out = (
-                Path("runs")
-                / f"{args.task}_{args.algo}_{args.budget}_s{args.seed}_{stamp}"
-            )
-        driver = Driver(config, out)
-    except (ConfigError, RunFolderError) as err:
+    except ConfigError as err:
         parser.error(str(err))
-    driver.run()
-    last = driver.rows[-1]
-    print(f"run folder: {driver.folder}")
-    print(
-        f"evaluations {last['evaluations']}, coverage {last['coverage_frac']:.3f} "
-        f"({last['filled_cells']} cells), QD-score {last['qd_score']:.6g}, "
-        f"max fitness {last['max_fitness']:.6g}"
-    )
-    return 0
+    out = args.out
+    if out is None:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = (
+            Path("runs") / f"{args.task}_{args.algo}_{args.budget}_s{args.seed}_{stamp}"
+        )
+    return _execute(lambda: Driver(config, out), parser)
+
+
+def _rerun(args, parser) -> int:
+    import dataclasses
+    import json
+
+    from bdlab.algorithms import Driver
+    from bdlab.manifest import manifest
+
+    source = args.source
+    if not (source / "config.json").is_file():
+        parser.error(f"{str(source)!r} holds no run to rerun (no config.json there)")
+    try:
+        config = RunConfig.from_dict(json.loads((source / "config.json").read_text()))
+        changes = {"workers": args.workers, "progress": not args.no_progress}
+        config = dataclasses.replace(
+            config, **{k: v for k, v in changes.items() if v is not None}
+        )
+    except (ConfigError, TypeError, ValueError) as err:
+        parser.error(f"{source / 'config.json'} is not a bdlab config: {err}")
+    recorded = {}
+    if (source / "manifest.json").is_file():
+        recorded = json.loads((source / "manifest.json").read_text())
+    here = manifest(config.to_dict(), config.n_workers())
+    for key in ("git_sha", "git_dirty", "lock_sha256"):
+        if key in recorded and recorded[key] != here.get(key):
+            print(
+                f"bdlab: warning: {key} was {recorded[key]!r} for {source}, "
+                f"is {here.get(key)!r} now; results may differ",
+                file=sys.stderr,
+            )
+    return _execute(lambda: Driver(config, args.out), parser)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser._subparsers._group_actions[0].choices[args.command]
     if args.command == "run":
         return _run(args, sub)
+    if args.command == "rerun":
+        return _rerun(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 

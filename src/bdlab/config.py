@@ -274,6 +274,14 @@ class RunConfig:
     """Fractions of the budget at which the archive is saved as .npz."""
     workers: int = 0
     """Evaluation worker processes; 0 means one per core. Never changes results."""
+    checkpoint_every: int = 10
+    """Write a checkpoint every this many generations (0: only when stopped by
+    SIGINT/SIGTERM). Never changes results."""
+    keep_checkpoint: bool = False
+    """Keep the last checkpoint when the run finishes (it holds the replay buffer)."""
+    episode_timeout_s: float = 600.0
+    """An evaluation worker that finishes no episode for this long is taken as
+    hung, replaced, and its episodes re-run."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -290,6 +298,9 @@ class RunConfig:
         _int("cvt_samples", self.cvt_samples, minimum=self.n_cells)
         _int("centroid_seed", self.centroid_seed, minimum=0)
         _int("workers", self.workers, minimum=0)
+        _int("checkpoint_every", self.checkpoint_every, minimum=0)
+        _bool("keep_checkpoint", self.keep_checkpoint)
+        _positive("episode_timeout_s", self.episode_timeout_s)
         _bool("progress", self.progress)
         if self.initial_population > self.evaluations:
             raise ConfigError(

@@ -26,6 +26,10 @@ from bdlab.replay import Batch, ReplayBuffer
 MODES = ("td3", "positives", "contrastive")
 
 
+class NonFiniteError(RuntimeError):
+    """A NaN or infinity where training needs finite numbers."""
+
+
 def critic_descriptor(descriptor: torch.Tensor) -> torch.Tensor:
     """Archive descriptors in [0, 1] -> the critic's scale [-1, 1]."""
     return 2.0 * descriptor - 1.0
@@ -183,6 +187,11 @@ class ActorCritic:
         goal, y = self.targets(batch)
         q = self.critic.q(batch.obs, batch.action, goal)
         loss = ((q - y) ** 2).mean(dim=1).sum()  # MSE(Q1, y) + MSE(Q2, y)
+        if not torch.isfinite(loss):
+            raise NonFiniteError(
+                f"the critic loss is {loss.item()} at critic step {self.updates + 1} "
+                "(before the update; the critic's parameters are unchanged)"
+            )
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         self.optimiser.step()
@@ -202,3 +211,37 @@ class ActorCritic:
             values = [log[key] for log in logs if key in log]
             means[key] = float(np.mean(values)) if values else float("nan")
         return means
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """Every tensor and counter of the critic and greedy actors, optimisers included."""
+        c, g = self.critic, self.greedy
+        return {
+            "critic": [p.detach().clone() for p in c.params],
+            "critic_target": [p.clone() for p in c.target],
+            "critic_optimiser": self.optimiser.state_dict(),
+            "greedy": [p.detach().clone() for p in g.params],
+            "greedy_target": [p.clone() for p in g.target],
+            "greedy_optimiser": g.optimiser.state_dict(),
+            "updates": self.updates,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        c, g = self.critic, self.greedy
+        with torch.no_grad():
+            for name, params in (
+                ("critic", c.params),
+                ("critic_target", c.target),
+                ("greedy", g.params),
+                ("greedy_target", g.target),
+            ):
+                saved = state[name]
+                if [tuple(p.shape) for p in saved] != [tuple(p.shape) for p in params]:
+                    raise ValueError(f"checkpoint's {name} networks have other shapes")
+                for p, v in zip(params, saved, strict=True):
+                    p.copy_(v)
+        self.optimiser.load_state_dict(state["critic_optimiser"])
+        g.optimiser.load_state_dict(state["greedy_optimiser"])
+        self.updates = int(state["updates"])
+        self.generator.set_state(state["generator"])

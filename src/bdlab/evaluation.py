@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+import signal
+import sys
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from itertools import repeat
 
@@ -117,7 +120,17 @@ def run_episode(
     return float(info["fitness"]), np.asarray(info["descriptor"]), t, arrays
 
 
+class EvaluationError(RuntimeError):
+    """Evaluation failed even after replacing its workers."""
+
+
+class _Hung(Exception):
+    pass
+
+
 def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: the main process decides.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
     try:
@@ -150,6 +163,12 @@ class Evaluator:
     ``executor``: any ``concurrent.futures.Executor`` to use instead of a local
     pool (it must be able to pickle module-level functions).
     Vectorised tasks ignore both and simulate the batch in-process.
+
+    Faults of the local pool: a worker that dies (the pool breaks) or finishes
+    no episode for ``episode_timeout_s`` (hung) is killed with its pool, a new
+    pool replaces it and the batch is re-run, up to ``max_attempts`` times.
+    Each episode's result depends only on its genome and seed, so a re-run
+    gives what the first run would have given.
     """
 
     def __init__(
@@ -158,9 +177,15 @@ class Evaluator:
         shape: PolicyShape,
         workers: int = 1,
         executor: Executor | None = None,
+        episode_timeout_s: float = 600.0,
+        max_attempts: int = 3,
     ):
         self.task = task
         self.shape = shape
+        self.workers = workers
+        self.episode_timeout_s = episode_timeout_s
+        self.max_attempts = max_attempts
+        self.replacements = 0  # pools replaced after a fault
         self._own_pool = False
         self.executor = executor
         if executor is None and workers > 1 and not task.vectorised:
@@ -178,9 +203,48 @@ class Evaluator:
         args = (repeat(self.task), repeat(self.shape), genomes, seeds, repeat(collect))
         if self.executor is None:
             results = list(map(run_episode, *args))
-        else:
+        elif not self._own_pool:
             results = list(self.executor.map(run_episode, *args))
+        else:
+            results = self._run_on_pool(list(zip(*args, strict=False)))
         return _gather(results, self.task.descriptor_dim, collect)
+
+    def _run_on_pool(self, calls: list) -> list:
+        for attempt in range(1, self.max_attempts + 1):
+            try:
+                futures = [self.executor.submit(run_episode, *c) for c in calls]
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(
+                        pending, self.episode_timeout_s, return_when=FIRST_COMPLETED
+                    )
+                    if not done:
+                        raise _Hung
+                return [f.result() for f in futures]
+            except (BrokenProcessPool, _Hung) as err:
+                what = (
+                    f"finished no episode for {self.episode_timeout_s:g} s (hung)"
+                    if isinstance(err, _Hung)
+                    else "died"
+                )
+                print(
+                    f"bdlab: an evaluation worker {what}; replacing the pool and "
+                    f"re-running the batch (attempt {attempt}/{self.max_attempts})",
+                    file=sys.stderr,
+                )
+                self._replace_pool()
+        raise EvaluationError(
+            f"evaluation failed {self.max_attempts} times in a row (workers died or "
+            f"hung); the last good checkpoint is kept"
+        )
+
+    def _replace_pool(self) -> None:
+        for process in list(getattr(self.executor, "_processes", {}).values()):
+            if process.is_alive():
+                process.kill()
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = make_pool(self.workers)
+        self.replacements += 1
 
     def _simulate(self, genomes: np.ndarray, collect: bool) -> Evaluations:
         out = point_task.simulate(
@@ -208,8 +272,15 @@ class Evaluator:
         )
 
     def close(self) -> None:
+        """Shut the local pool down; a worker that does not exit in 10 s is killed."""
         if self._own_pool and self.executor is not None:
-            self.executor.shutdown(wait=True, cancel_futures=True)
+            processes = list(getattr(self.executor, "_processes", {}).values())
+            self.executor.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.join(timeout=10)
+                if process.is_alive():
+                    process.kill()
+                    process.join()
             self.executor = None
 
     def __enter__(self):

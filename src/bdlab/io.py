@@ -87,6 +87,18 @@ class MetricsWriter:
             os.close(fd)
 
 
+def write_metrics(path: str | os.PathLike, rows: list[dict[str, Any]]) -> None:
+    """Rewrite ``metrics.csv`` whole (atomically) from ``rows`` (a resume
+    drops rows written after its checkpoint)."""
+    buf = _io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    if rows:
+        writer.writerow(list(rows[0]))
+        for row in rows:
+            writer.writerow([_fmt(v) for v in row.values()])
+    write_bytes(path, buf.getvalue().encode())
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, float | np.floating):
         return repr(float(value))

@@ -106,6 +106,21 @@ class ReplayBuffer:
             raise ValueError("the replay buffer is empty")
         return torch.from_numpy(self.obs[rng.integers(0, self.size, n)])
 
+    def state_dict(self) -> dict:
+        """The stored transitions and counters (for checkpoints)."""
+        state = {f: getattr(self, f)[: self.size].copy() for f in FIELDS}
+        return {**state, "size": self.size, "added": self.added}
+
+    def load_state_dict(self, state: dict) -> None:
+        size = int(state["size"])
+        if size > self.capacity:
+            raise ValueError(
+                f"{size} stored transitions exceed capacity {self.capacity}"
+            )
+        for f in FIELDS:
+            getattr(self, f)[:size] = np.asarray(state[f])
+        self.size, self.added = size, int(state["added"])
+
     @property
     def nbytes(self) -> int:
         return sum(getattr(self, f).nbytes for f in FIELDS)

@@ -1,0 +1,166 @@
+"""Checkpoints: the complete state of a run, written so that none is ever half-there.
+
+A run folder's ``checkpoint/`` holds ``gen_<generation>.pt`` (a ``torch.save``
+of the driver's state: archive, replay buffer, critic and greedy actors with
+their targets and optimiser states, generator states, the metrics rows, the
+config and a schema version) and ``latest.json``, which names the newest
+complete file and its sha256. A new checkpoint is written to a temporary file,
+fsync'd and renamed; only then does ``latest.json`` (written the same way)
+point at it, and only then is the previous file removed. A crash at any moment
+leaves ``latest.json`` naming a complete, verified checkpoint.
+
+Loading refuses, with a message saying why, a checkpoint of another schema,
+of another config, or whose bytes do not match their recorded digest.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bdlab.io import atomic_path, write_json
+
+SCHEMA = 1
+"""Version of the checkpoint layout; a checkpoint of another is refused."""
+
+RESULT_NEUTRAL = (
+    "workers",
+    "progress",
+    "checkpoint_every",
+    "keep_checkpoint",
+    "episode_timeout_s",
+)
+"""Config fields that never change results, so a resume may change them."""
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used, and why."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _tensors(tree):
+    """numpy arrays -> tensors, recursively (``torch.load(weights_only=True)``
+    reads tensors and plain Python values only)."""
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(tree))
+    if isinstance(tree, dict):
+        return {k: _tensors(v) for k, v in tree.items()}
+    return tree
+
+
+def _arrays(tree):
+    """The inverse of :func:`_tensors` for the numpy parts of a state."""
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    if isinstance(tree, dict):
+        return {k: _arrays(v) for k, v in tree.items()}
+    return tree
+
+
+def comparable(config: dict) -> dict:
+    return {k: v for k, v in config.items() if k not in RESULT_NEUTRAL}
+
+
+def save(folder: str | Path, state: dict) -> Path:
+    """Write ``state`` (from :meth:`bdlab.algorithms.Driver.state_dict`) as the
+    run's newest checkpoint; returns its path."""
+    folder = Path(folder) / "checkpoint"
+    folder.mkdir(parents=True, exist_ok=True)
+    name = f"gen_{state['generation']:06d}.pt"
+    payload = {
+        **state,
+        "archive": _tensors(state["archive"]),
+        "buffer": _tensors(state["buffer"]),
+    }
+    with atomic_path(folder / name) as tmp:
+        torch.save(payload, tmp)
+    previous = None
+    latest = folder / "latest.json"
+    if latest.exists():
+        try:
+            previous = json.loads(latest.read_text())["file"]
+        except (ValueError, KeyError):
+            previous = None
+    write_json(
+        latest,
+        {
+            "schema": SCHEMA,
+            "file": name,
+            "sha256": _sha256(folder / name),
+            "generation": state["generation"],
+            "evaluations": state["evaluations"],
+        },
+    )
+    if previous and previous != name and (folder / previous).exists():
+        (folder / previous).unlink()
+    return folder / name
+
+
+def save_failure(folder: str | Path, state: dict) -> Path:
+    """The state at a failure, for inspection only (never resumed from)."""
+    path = Path(folder) / "checkpoint" / "failure.pt"
+    payload = {**state, "archive": _tensors(state["archive"])}
+    payload["buffer"] = _tensors(state["buffer"])
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return path
+
+
+def load(folder: str | Path, config: dict) -> dict:
+    """The newest checkpoint of run ``folder``, checked against ``config``."""
+    folder = Path(folder)
+    latest = folder / "checkpoint" / "latest.json"
+    if not latest.exists():
+        raise CheckpointError(
+            f"{str(folder)!r} has no checkpoint ({latest} is missing)"
+        )
+    try:
+        meta = json.loads(latest.read_text())
+        name, digest = meta["file"], meta["sha256"]
+    except (ValueError, KeyError) as err:
+        raise CheckpointError(f"{latest} is corrupted ({err}); refusing it") from None
+    if meta.get("schema") != SCHEMA:
+        raise CheckpointError(
+            f"checkpoint schema {meta.get('schema')!r} is not this bdlab's ({SCHEMA}); "
+            "it cannot be resumed by this version"
+        )
+    path = folder / "checkpoint" / name
+    if not path.exists():
+        raise CheckpointError(f"checkpoint file {path} named by {latest} is missing")
+    if _sha256(path) != digest:
+        raise CheckpointError(
+            f"checkpoint {path} is truncated or corrupted (its sha256 does not match "
+            f"{latest}); refusing it"
+        )
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the same error
+        raise CheckpointError(f"checkpoint {path} cannot be read: {err}") from None
+    if state.get("schema") != SCHEMA:
+        raise CheckpointError(f"checkpoint {path} has schema {state.get('schema')!r}")
+    saved = json.loads(state["config"])
+    config = json.loads(json.dumps(config))  # tuples -> lists, as saved
+    if comparable(saved) != comparable(config):
+        differ = sorted(
+            k
+            for k in set(saved) | set(config)
+            if k not in RESULT_NEUTRAL and saved.get(k) != config.get(k)
+        )
+        raise CheckpointError(
+            f"checkpoint {path} belongs to another config (differs in {differ}); "
+            "refusing it"
+        )
+    state["archive"] = _arrays(state["archive"])
+    state["buffer"] = _arrays(state["buffer"])
+    return state
