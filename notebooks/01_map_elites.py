@@ -3,9 +3,9 @@
 #   jupytext:
 #     formats: py:percent
 #   kernelspec:
-#     display_name: Python 3 (ipykernel)
+#     display_name: bdlab
 #     language: python
-#     name: python3
+#     name: bdlab
 # ---
 
 # %% [markdown]

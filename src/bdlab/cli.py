@@ -122,6 +122,24 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--workers", type=int, help=docs["workers"])
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ablate = sub.add_parser(
+        "ablate",
+        help="run an ablation file's runs (papermill) and write its report",
+        description="Run every (arm, task, seed) of an ablation file with "
+        "notebooks/run_experiment (skipping finished runs, resuming interrupted "
+        "ones), then notebooks/ablation_report into a new "
+        "reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/ folder.",
+    )
+    ablate.add_argument("file", type=Path, help="an ablation file, e.g. ablations/greedy_actors.toml")
+    ablate.add_argument("--budget", choices=list(BUDGETS), help="override the file's budget")
+    ablate.add_argument(
+        "--task", action="append", choices=sorted(TASKS), help="override the file's tasks (repeatable)"
+    )
+    ablate.add_argument("--seeds", type=int, metavar="N", help="use seeds 0..N-1 instead of the file's")
+    ablate.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
+    ablate.add_argument("--workers", type=int, help="evaluation workers per run (default: cores / jobs)")
+    ablate.add_argument("--runs-dir", type=Path, default=Path("runs/ablations"), help="where runs go")
+    ablate.add_argument("--reports-dir", type=Path, default=Path("reports"), help="where reports go")
     rerun = sub.add_parser(
         "rerun",
         help="run a run folder's config again into a new folder",
@@ -275,6 +293,39 @@ def _rerun(args, parser) -> int:
     return _execute(lambda: Driver(config, args.out), parser)
 
 
+def _ablate(args, parser) -> int:
+    from bdlab.ablation import AblationError, load_ablation, run_ablation
+
+    if args.jobs < 1:
+        parser.error(f"--jobs {args.jobs} must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"--workers {args.workers} must be >= 1")
+    if args.seeds is not None and args.seeds < 1:
+        parser.error(f"--seeds {args.seeds} must be >= 1")
+    try:
+        ablation = load_ablation(args.file).with_overrides(
+            budget=args.budget,
+            tasks=args.task,
+            seeds=None if args.seeds is None else range(args.seeds),
+        )
+        from bdlab.ablation import job_state
+
+        for job in ablation.jobs():  # a folder of another run is refused up front
+            job_state(job, args.runs_dir)
+    except AblationError as err:
+        parser.error(str(err))
+    try:
+        run_ablation(
+            ablation, args.runs_dir, args.reports_dir, jobs=args.jobs, workers=args.workers
+        )
+    except KeyboardInterrupt:
+        print("bdlab: interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
+    except RuntimeError as err:
+        return _fail(str(err))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -283,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args, sub)
     if args.command == "rerun":
         return _rerun(args, sub)
+    if args.command == "ablate":
+        return _ablate(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 

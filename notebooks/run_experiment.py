@@ -1,0 +1,81 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#   kernelspec:
+#     display_name: bdlab
+#     language: python
+#     name: bdlab
+# ---
+
+# %% [markdown]
+# # run_experiment · one parameterised run
+#
+# **What it does.** One `(task, algo, greedy actors, budget, seed)` run into the
+# run folder `out`: `bdlab ablate` executes this notebook once per run of an
+# ablation, with papermill. A folder that holds an unfinished run with a
+# checkpoint is resumed; one that holds a finished run is left as it is.
+# The run is exactly `bdlab run` (see the README); this notebook only
+# orchestrates and plots.
+
+# %% tags=["parameters"]
+task: str = "point-omni"  # 'point-omni', 'walker', 'ant-omni', 'ant'
+algo: str = "bd-pga"  # 'me', 'pga-me', 'bd-input', 'bd-pga', 'bd-pga-explore'
+greedy_actors: int = 1  # M greedy actors (BD-aware algorithms)
+budget: str = "smoke"  # 'smoke', 'demo', 'small', 'paper'
+seed: int = 0  # root of the seed tree
+out: str = "runs/run_experiment"  # run folder to create (or resume)
+options: str = "{}"  # JSON of further RunConfig overrides, e.g. '{"rl": {"critic_steps": 100}}'
+workers: int = 0  # evaluation worker processes (0: one per core)
+progress: bool = False  # show a progress bar
+
+# %%
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+
+from bdlab.algorithms import Driver
+from bdlab.config import make_config
+from bdlab.io import read_metrics
+
+folder = Path(out)
+config = make_config(
+    budget,
+    task=task,
+    algo=algo,
+    greedy_actors=greedy_actors,
+    seed=seed,
+    workers=workers,
+    progress=progress,
+    **json.loads(options),
+)
+if (folder / "checkpoint" / "latest.json").exists():
+    driver = Driver.resume(folder, workers=workers, progress=progress)
+    print(f"resuming {folder} after generation {driver.generation}")
+else:
+    driver = Driver(config, folder)
+driver.run()
+last = driver.rows[-1]
+print(
+    f"{algo} on {task}, seed {seed}: {last['evaluations']} evaluations, "
+    f"coverage {last['coverage_frac']:.3f}, QD-score {last['qd_score']:.6g}"
+)
+
+# %% [markdown]
+# ## The run's curves and final archive
+
+# %%
+m = read_metrics(folder / "metrics.csv")
+fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+for ax, key in zip(axes, ("qd_score", "coverage_frac", "max_fitness"), strict=True):
+    ax.plot(m["evaluations"], m[key])
+    ax.set_xlabel("evaluations")
+    ax.set_title(key)
+fig.tight_layout()
+plt.show()
+
+# %%
+from IPython.display import Image  # noqa: E402
+
+Image(filename=str(folder / "archive.png"))
