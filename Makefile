@@ -1,9 +1,12 @@
 # bdlab's set-up and its two commands. Each target creates (or reuses) .venv
 # from environment.lock by itself, so on a fresh clone either one is enough:
 #
-#   make demo    set up, then run MAP-Elites on ant-omni at the demo budget
+#   make demo    set up, then run the contrastive_only ablation (MAP-Elites vs
+#                PGA-MAP-Elites vs BD-aware PGA) on point-omni at the demo
+#                budget into a versioned report under reports/
 #   make test    set up, then run the whole test suite (what CI runs)
 #
+# make lab        open the notebooks in JupyterLab (kernel 'bdlab')
 # make test-fast  the suite without tests marked slow
 # make lock       regenerate environment.lock from pyproject.toml
 
@@ -12,7 +15,9 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.bdlab-installed
 
-.PHONY: venv demo test test-fast lock lint
+KERNEL := $(VENV)/share/jupyter/kernels/bdlab
+
+.PHONY: venv demo test test-fast lock lint lab
 
 # Reused while environment.lock and pyproject.toml are unchanged; rebuilt otherwise.
 venv:
@@ -27,9 +32,14 @@ venv:
 	      --no-build-isolation -e . && \
 	  echo "$$want" > $(STAMP) && echo "$(VENV) ready"; \
 	fi
+	@[ -d $(KERNEL) ] || $(BIN)/python -m ipykernel install --sys-prefix \
+	    --name bdlab --display-name bdlab >/dev/null
 
 demo: venv
-	$(BIN)/bdlab run --task ant-omni --algo me --budget demo --seed 0
+	$(BIN)/bdlab ablate ablations/contrastive_only.toml --budget demo --task point-omni --jobs 2
+
+lab: venv
+	$(BIN)/jupyter lab notebooks/
 
 # pytest exits 5 when a selection collects no test; that is not a failure of
 # the suite, so it is reported and mapped to 0. Any other code is passed on.

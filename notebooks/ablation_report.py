@@ -45,7 +45,9 @@ ablation = load_ablation(ablation_file).with_overrides(
 runs, folder = Path(runs_dir), Path(report_dir)
 rows = report.collect(ablation, runs)
 display(Markdown(f"**{ablation.name}**: {ablation.description}"))
-print(f"{len(ablation.arms)} arms x {len(ablation.tasks)} task(s) x {len(ablation.seeds)} seeds, budget {budget}")
+print(
+    f"{len(ablation.arms)} arms x {len(ablation.tasks)} task(s) x {len(ablation.seeds)} seeds, budget {budget}"
+)
 
 # %% [markdown]
 # ## Curves

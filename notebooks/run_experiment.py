@@ -25,7 +25,7 @@ greedy_actors: int = 1  # M greedy actors (BD-aware algorithms)
 budget: str = "smoke"  # 'smoke', 'demo', 'small', 'paper'
 seed: int = 0  # root of the seed tree
 out: str = "runs/run_experiment"  # run folder to create (or resume)
-options: str = "{}"  # JSON of further RunConfig overrides, e.g. '{"rl": {"critic_steps": 100}}'
+options: str = "{}"  # JSON of more RunConfig overrides  # fmt: skip
 workers: int = 0  # evaluation worker processes (0: one per core)
 progress: bool = False  # show a progress bar
 

@@ -41,6 +41,45 @@ def test_map_elites_notebook_runs_and_reaches_its_result(tmp_path):
     assert images >= 4
 
 
+TEACHING = ["02_td3_critic", "03_pga_map_elites", "04_bd_aware_critic", "05_many_greedy_actors"]
+
+
+def _execute(name, tmp_path, parameters):
+    source = tmp_path / f"{name}.ipynb"
+    nbformat.write(jupytext.read(NOTEBOOKS / f"{name}.py"), source)
+    out = tmp_path / f"{name}_out.ipynb"
+    papermill.execute_notebook(
+        str(source), str(out), parameters=parameters, kernel_name="python3",
+        progress_bar=False, cwd=str(tmp_path),
+    )  # fmt: skip
+    executed = nbformat.read(out, as_version=4)
+    outputs = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    return "".join(o.get("text", "") for o in outputs), sum(
+        "image/png" in o.get("data", {}) for o in outputs
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name, parameters, expected_text, images",
+    [
+        ("02_td3_critic", {"critic_steps": 60, "pg_steps": 5}, "fitness of the offspring", 2),
+        ("03_pga_map_elites", {"evaluations": 400, "critic_steps": 10, "pg_steps": 3}, "pga-me", 3),
+        ("04_bd_aware_critic", {"evaluations": 400, "critic_steps": 20}, "bd-pga: coverage", 3),
+        ("05_many_greedy_actors", {"evaluations": 400, "critic_steps": 10}, "M = 16", 3),
+    ],
+)
+def test_teaching_notebooks_run_at_the_smoke_budget(name, parameters, expected_text, images, tmp_path):
+    text, n_images = _execute(name, tmp_path, {"budget": "smoke", **parameters})
+    assert expected_text in text
+    assert n_images >= images
+
+
+def test_every_teaching_notebook_is_tested():
+    names = {p.stem for p in NOTEBOOKS.glob("0*.py")}
+    assert names == {"01_map_elites", *TEACHING}
+
+
 def test_notebooks_declare_typed_parameters():
     for path in NOTEBOOKS.glob("*.py"):
         nb = jupytext.read(path)

@@ -341,8 +341,8 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
         "workers": workers,
         "progress": False,
     }
-    log = folder.parent / f"{folder.name}.run_experiment.ipynb"
-    execute_notebook("run_experiment", log, parameters)
+    executed = folder.with_suffix(".run_experiment.ipynb")  # beside the run folder
+    execute_notebook("run_experiment", executed, parameters)
 
 
 def run_ablation(
@@ -408,6 +408,9 @@ def run_ablation(
     )
     from bdlab.report import finalise_report
 
-    finalise_report(folder, [runs_dir.resolve(), Path.cwd().resolve()])
+    run_notebooks = [job.folder(runs_dir).with_suffix(".run_experiment.ipynb") for job in all_jobs]
+    run_notebooks = [nb for nb in run_notebooks if nb.exists()]
+    paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
+    finalise_report(folder, paths, run_notebooks)
     log(f"report: {folder}")
     return folder

@@ -317,12 +317,19 @@ def strip_paths(text: str, paths) -> str:
     return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
 
 
-def finalise_report(folder: Path, paths) -> None:
-    """Remove machine paths from the executed notebook, export it to HTML
-    without code, and list the report in ``reports/index.md``."""
+def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
+    """Copy the runs' executed notebooks in, remove machine paths from every
+    notebook, export the report to HTML without code, and list the report in
+    ``reports/index.md``."""
     import nbformat
     from nbconvert import HTMLExporter
 
+    for source in run_notebooks:  # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
+        arm, task = source.parent.name, source.parents[2].name
+        target = folder / "notebooks" / f"{task}_{arm}_{source.name}"
+        target.parent.mkdir(exist_ok=True)
+        text = strip_paths(source.read_text(), [*paths, folder.resolve()])
+        write_bytes(target, text.encode())
     nb_path = folder / "ablation_report.ipynb"
     text = strip_paths(nb_path.read_text(), [*paths, folder.resolve()])
     write_bytes(nb_path, text.encode())
