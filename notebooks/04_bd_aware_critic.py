@@ -94,7 +94,7 @@ for ax, (name, b) in zip(
     image = ax.imshow(q.reshape(41, 41).T, origin="lower", extent=(-1, 1, -1, 1))
     best = actions[q.argmax()]
     ax.plot(*best, "r*", ms=14)
-    ax.set(title=f"goal {name} {b}: best action {best.numpy().round(2)}",
+    ax.set(title=f"Q(s0, a, b), goal {name} b = {b}\nbest action {best.numpy().round(2)}",
            xlabel="action x", ylabel="action y")  # fmt: skip
     plt.colorbar(image, ax=ax)
 plt.show()
