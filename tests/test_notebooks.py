@@ -90,3 +90,15 @@ def test_notebooks_declare_typed_parameters():
                 assert ":" in line.split("=")[0] and "#" in line, (
                     f"{path.name}: parameter line {line!r} needs a type and a comment"
                 )
+
+
+def test_papermill_lists_every_notebooks_parameters(tmp_path):
+    """What ``papermill --help-notebook`` prints, for every notebook."""
+    for path in NOTEBOOKS.glob("*.py"):
+        source = tmp_path / f"{path.stem}.ipynb"
+        nbformat.write(jupytext.read(path), source)
+        parameters = papermill.inspect_notebook(str(source))
+        assert "seed" in parameters or path.stem == "ablation_report", path.name
+        for name, spec in parameters.items():
+            assert spec["inferred_type_name"] != "None", f"{path.name}: {name} has no type"
+            assert spec["help"], f"{path.name}: {name} has no comment"
