@@ -64,7 +64,9 @@ def test_a_good_file_lists_every_job(tmp_path):
         (("[arms.me]", "[arms.me"), "not valid TOML"),
     ],
 )  # fmt: skip
-def test_a_bad_ablation_file_names_the_line_and_what_is_allowed(edit, message, tmp_path):
+def test_a_bad_ablation_file_names_the_line_and_what_is_allowed(
+    edit, message, tmp_path
+):
     path = write(tmp_path, GOOD.replace(*edit))
     with pytest.raises(AblationError) as err:
         load_ablation(path)
@@ -100,19 +102,33 @@ def test_pairwise_tests_find_a_clear_difference():
 def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_path):
     path = write(tmp_path, GOOD)
     runs, reports = tmp_path / "runs", tmp_path / "reports"
-    folder = run_ablation(load_ablation(path), runs, reports, jobs=2, log=lambda *a: None)
+    folder = run_ablation(
+        load_ablation(path), runs, reports, jobs=2, log=lambda *a: None
+    )
     names = {p.name for p in folder.iterdir()}
     for expected in ("ablation_report.ipynb", "index.html", "metrics.csv", "stats.md",
                      "manifest.json", "figures", "notebooks"):  # fmt: skip
         assert expected in names
     figures = {p.name for p in (folder / "figures").iterdir()}
-    assert figures == {f"point-omni_{k}.png" for k in ("curves", "archives", "operators")}
+    assert figures == {
+        f"point-omni_{k}.png" for k in ("curves", "archives", "operators")
+    }
     assert len(list((folder / "notebooks").glob("*.ipynb"))) == 4
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["budget"] == "smoke"
-    for key in ("git_sha", "git_dirty", "lock_sha256", "packages", "machine_cores", "duration_s"):
+    for key in (
+        "git_sha",
+        "git_dirty",
+        "lock_sha256",
+        "packages",
+        "machine_cores",
+        "duration_s",
+    ):
         assert key in manifest
-    for notebook in [folder / "ablation_report.ipynb", *(folder / "notebooks").iterdir()]:
+    for notebook in [
+        folder / "ablation_report.ipynb",
+        *(folder / "notebooks").iterdir(),
+    ]:
         assert str(tmp_path) not in notebook.read_text()  # machine paths removed
     html = (folder / "index.html").read_text()
     assert "report.plot_curves" not in html  # exported without code

@@ -41,7 +41,12 @@ def test_map_elites_notebook_runs_and_reaches_its_result(tmp_path):
     assert images >= 4
 
 
-TEACHING = ["02_td3_critic", "03_pga_map_elites", "04_bd_aware_critic", "05_many_greedy_actors"]
+TEACHING = [
+    "02_td3_critic",
+    "03_pga_map_elites",
+    "04_bd_aware_critic",
+    "05_many_greedy_actors",
+]
 
 
 def _execute(name, tmp_path, parameters):
@@ -53,7 +58,9 @@ def _execute(name, tmp_path, parameters):
         progress_bar=False, cwd=str(tmp_path),
     )  # fmt: skip
     executed = nbformat.read(out, as_version=4)
-    outputs = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    outputs = [
+        o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
+    ]
     return "".join(o.get("text", "") for o in outputs), sum(
         "image/png" in o.get("data", {}) for o in outputs
     )
@@ -63,13 +70,35 @@ def _execute(name, tmp_path, parameters):
 @pytest.mark.parametrize(
     "name, parameters, expected_text, images",
     [
-        ("02_td3_critic", {"critic_steps": 60, "pg_steps": 5}, "fitness of the offspring", 2),
-        ("03_pga_map_elites", {"evaluations": 400, "critic_steps": 10, "pg_steps": 3}, "pga-me", 3),
-        ("04_bd_aware_critic", {"evaluations": 400, "critic_steps": 20}, "bd-pga: coverage", 3),
-        ("05_many_greedy_actors", {"evaluations": 400, "critic_steps": 10}, "M = 16", 3),
+        (
+            "02_td3_critic",
+            {"critic_steps": 60, "pg_steps": 5},
+            "fitness of the offspring",
+            2,
+        ),
+        (
+            "03_pga_map_elites",
+            {"evaluations": 400, "critic_steps": 10, "pg_steps": 3},
+            "pga-me",
+            3,
+        ),
+        (
+            "04_bd_aware_critic",
+            {"evaluations": 400, "critic_steps": 20},
+            "bd-pga: coverage",
+            3,
+        ),
+        (
+            "05_many_greedy_actors",
+            {"evaluations": 400, "critic_steps": 10},
+            "M = 16",
+            3,
+        ),
     ],
 )
-def test_teaching_notebooks_run_at_the_smoke_budget(name, parameters, expected_text, images, tmp_path):
+def test_teaching_notebooks_run_at_the_smoke_budget(
+    name, parameters, expected_text, images, tmp_path
+):
     text, n_images = _execute(name, tmp_path, {"budget": "smoke", **parameters})
     assert expected_text in text
     assert n_images >= images
@@ -100,5 +129,7 @@ def test_papermill_lists_every_notebooks_parameters(tmp_path):
         parameters = papermill.inspect_notebook(str(source))
         assert "seed" in parameters or path.stem == "ablation_report", path.name
         for name, spec in parameters.items():
-            assert spec["inferred_type_name"] != "None", f"{path.name}: {name} has no type"
+            assert spec["inferred_type_name"] != "None", (
+                f"{path.name}: {name} has no type"
+            )
             assert spec["help"], f"{path.name}: {name} has no comment"

@@ -96,7 +96,9 @@ class Ablation:
         if tasks is not None:
             for t in tasks:
                 if t not in TASKS:
-                    raise AblationError(f"task {t!r} is not known; choose one of {sorted(TASKS)}")
+                    raise AblationError(
+                        f"task {t!r} is not known; choose one of {sorted(TASKS)}"
+                    )
             changes["tasks"] = tuple(tasks)
         if seeds is not None:
             changes["seeds"] = tuple(seeds)
@@ -132,7 +134,14 @@ class Job:
 
     def folder(self, runs_dir: Path) -> Path:
         a = self.ablation
-        return Path(runs_dir) / a.name / self.task / a.budget / self.arm.name / f"s{self.seed}"
+        return (
+            Path(runs_dir)
+            / a.name
+            / self.task
+            / a.budget
+            / self.arm.name
+            / f"s{self.seed}"
+        )
 
 
 # ------------------------------------------------------------------ parsing
@@ -197,7 +206,9 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
     if not data["tasks"]:
         raise AblationError(f"{_where(path, text, 'tasks')}: tasks is empty")
     seeds = data["seeds"]
-    if not seeds or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
+    if not seeds or any(
+        not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds
+    ):
         raise AblationError(
             f"{_where(path, text, 'seeds')}: seeds = {seeds!r} must be a non-empty "
             "list of integers >= 0"
@@ -215,7 +226,9 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
     for name, spec in data["arms"].items():
         section = f"arms.{name}"
         if not isinstance(spec, dict):
-            raise AblationError(f"{_where(path, text, name, 'arms')}: arm {name!r} must be a table")
+            raise AblationError(
+                f"{_where(path, text, name, 'arms')}: arm {name!r} must be a table"
+            )
         for key, value in spec.items():
             where = _where(path, text, key, section)
             if key not in ARM_KEYS:
@@ -231,7 +244,9 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
                     f"{where}: {key} = {value!r} in arm {name!r} must be a {kind.__name__}"
                 )
         if "algo" not in spec:
-            raise AblationError(f"{_where(path, text, '', section)}: arm {name!r} has no algo")
+            raise AblationError(
+                f"{_where(path, text, '', section)}: arm {name!r} has no algo"
+            )
         if spec["algo"] not in ALGORITHMS:
             raise AblationError(
                 f"{_where(path, text, 'algo', section)}: algo {spec['algo']!r} in arm "
@@ -246,7 +261,9 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         try:  # every value the arm sets must make a valid config
             make_config(data["budget"], task=data["tasks"][0], **arm.overrides())
         except ConfigError as err:
-            raise AblationError(f"{_where(path, text, '', section)}: arm {name!r}: {err}") from None
+            raise AblationError(
+                f"{_where(path, text, '', section)}: arm {name!r}: {err}"
+            ) from None
         arms.append(arm)
     return Ablation(
         name=data["name"],
@@ -292,7 +309,9 @@ def notebook(name: str):
     return jupytext.read(NOTEBOOKS / f"{name}.py")
 
 
-def execute_notebook(name: str, output: Path, parameters: dict, attempts: int = 3) -> None:
+def execute_notebook(
+    name: str, output: Path, parameters: dict, attempts: int = 3
+) -> None:
     """Execute ``notebooks/<name>.py`` with papermill into ``output`` (its own
     kernel process), retrying when the kernel fails to start."""
     import nbformat
@@ -315,7 +334,10 @@ def execute_notebook(name: str, output: Path, parameters: dict, attempts: int = 
             except (RuntimeError, TimeoutError) as err:
                 if "kernel" not in str(err).lower() or attempt == attempts:
                     raise
-                print(f"bdlab: kernel failed to start ({err}); retry {attempt}", file=sys.stderr)
+                print(
+                    f"bdlab: kernel failed to start ({err}); retry {attempt}",
+                    file=sys.stderr,
+                )
                 time.sleep(2 * attempt)
     finally:
         source.unlink(missing_ok=True)
@@ -361,7 +383,9 @@ def run_ablation(
     runs_dir = Path(runs_dir).resolve()
     ablation = dataclasses.replace(ablation, path=str(Path(ablation.path).resolve()))
     all_jobs = ablation.jobs()
-    states = {job: job_state(job, runs_dir) for job in all_jobs}  # refuses foreign runs first
+    states = {
+        job: job_state(job, runs_dir) for job in all_jobs
+    }  # refuses foreign runs first
     todo = [job for job in all_jobs if states[job] != "finished"]
     cores = os.cpu_count() or 1
     workers = workers or max(1, cores // max(1, jobs))
@@ -373,16 +397,23 @@ def run_ablation(
     start = time.time()
     failures = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(_run_job, job, runs_dir, workers, states[job]): job for job in todo}
+        futures = {
+            pool.submit(_run_job, job, runs_dir, workers, states[job]): job
+            for job in todo
+        }
         for done, future in enumerate(as_completed(futures), 1):
             job = futures[future]
             label = f"{job.arm.name} {job.task} seed {job.seed}"
             try:
                 future.result()
-                log(f"  [{done}/{len(todo)}] {label}: done ({time.time() - start:.0f} s so far)")
+                log(
+                    f"  [{done}/{len(todo)}] {label}: done ({time.time() - start:.0f} s so far)"
+                )
             except Exception as err:  # noqa: BLE001 - report every failed run, then stop
                 failures.append((label, err))
-                log(f"  [{done}/{len(todo)}] {label}: FAILED: {str(err).splitlines()[-1]}")
+                log(
+                    f"  [{done}/{len(todo)}] {label}: FAILED: {str(err).splitlines()[-1]}"
+                )
     if failures:
         raise RuntimeError(
             f"{len(failures)} run(s) of {ablation.name} failed; first: {failures[0][0]}: "
@@ -408,7 +439,9 @@ def run_ablation(
     )
     from bdlab.report import finalise_report
 
-    run_notebooks = [job.folder(runs_dir).with_suffix(".run_experiment.ipynb") for job in all_jobs]
+    run_notebooks = [
+        job.folder(runs_dir).with_suffix(".run_experiment.ipynb") for job in all_jobs
+    ]
     run_notebooks = [nb for nb in run_notebooks if nb.exists()]
     paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
     finalise_report(folder, paths, run_notebooks)

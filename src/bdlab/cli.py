@@ -130,16 +130,33 @@ def _parser() -> argparse.ArgumentParser:
         "ones), then notebooks/ablation_report into a new "
         "reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/ folder.",
     )
-    ablate.add_argument("file", type=Path, help="an ablation file, e.g. ablations/greedy_actors.toml")
-    ablate.add_argument("--budget", choices=list(BUDGETS), help="override the file's budget")
     ablate.add_argument(
-        "--task", action="append", choices=sorted(TASKS), help="override the file's tasks (repeatable)"
+        "file", type=Path, help="an ablation file, e.g. ablations/greedy_actors.toml"
     )
-    ablate.add_argument("--seeds", type=int, metavar="N", help="use seeds 0..N-1 instead of the file's")
-    ablate.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
-    ablate.add_argument("--workers", type=int, help="evaluation workers per run (default: cores / jobs)")
-    ablate.add_argument("--runs-dir", type=Path, default=Path("runs/ablations"), help="where runs go")
-    ablate.add_argument("--reports-dir", type=Path, default=Path("reports"), help="where reports go")
+    ablate.add_argument(
+        "--budget", choices=list(BUDGETS), help="override the file's budget"
+    )
+    ablate.add_argument(
+        "--task",
+        action="append",
+        choices=sorted(TASKS),
+        help="override the file's tasks (repeatable)",
+    )
+    ablate.add_argument(
+        "--seeds", type=int, metavar="N", help="use seeds 0..N-1 instead of the file's"
+    )
+    ablate.add_argument(
+        "--jobs", type=int, default=1, help="runs at a time (default 1)"
+    )
+    ablate.add_argument(
+        "--workers", type=int, help="evaluation workers per run (default: cores / jobs)"
+    )
+    ablate.add_argument(
+        "--runs-dir", type=Path, default=Path("runs/ablations"), help="where runs go"
+    )
+    ablate.add_argument(
+        "--reports-dir", type=Path, default=Path("reports"), help="where reports go"
+    )
     rerun = sub.add_parser(
         "rerun",
         help="run a run folder's config again into a new folder",
@@ -316,10 +333,17 @@ def _ablate(args, parser) -> int:
         parser.error(str(err))
     try:
         run_ablation(
-            ablation, args.runs_dir, args.reports_dir, jobs=args.jobs, workers=args.workers
+            ablation,
+            args.runs_dir,
+            args.reports_dir,
+            jobs=args.jobs,
+            workers=args.workers,
         )
     except KeyboardInterrupt:
-        print("bdlab: interrupted; run the same command again to continue", file=sys.stderr)
+        print(
+            "bdlab: interrupted; run the same command again to continue",
+            file=sys.stderr,
+        )
         return 130
     except RuntimeError as err:
         return _fail(str(err))

@@ -62,7 +62,9 @@ def collect(ablation, runs_dir: Path) -> list[dict]:
     for job in ablation.jobs():
         path = job.folder(runs_dir) / "metrics.csv"
         if not path.exists():
-            raise FileNotFoundError(f"run {job.arm.name} {job.task} s{job.seed}: {path} missing")
+            raise FileNotFoundError(
+                f"run {job.arm.name} {job.task} s{job.seed}: {path} missing"
+            )
         m = read_metrics(path)
         for i in range(len(m["generation"])):
             rows.append(
@@ -140,7 +142,9 @@ def snapshot_at(folder: Path, fraction: float) -> Archive:
     taken = sorted(int(p.stem.split("_")[1]) for p in folder.glob("archive_[0-9]*.npz"))
     after = [e for e in taken if e >= target]
     if not after:
-        raise FileNotFoundError(f"{folder} has no snapshot at {fraction:g} of its budget")
+        raise FileNotFoundError(
+            f"{folder} has no snapshot at {fraction:g} of its budget"
+        )
     return Archive.load(folder / f"archive_{after[0]}.npz")
 
 
@@ -152,14 +156,21 @@ def plot_archives(ablation, runs_dir: Path, task: str, fractions=(0.1, 0.5)):
     seed = ablation.seeds[0]
     grid = []
     for arm in ablation.arms:
-        job = next(j for j in ablation.jobs() if j.arm == arm and j.task == task and j.seed == seed)
+        job = next(
+            j
+            for j in ablation.jobs()
+            if j.arm == arm and j.task == task and j.seed == seed
+        )
         folder = job.folder(runs_dir)
         grid.append([snapshot_at(folder, f) for f in fractions])
     fits = [a.fitness[a.filled] for row in grid for a in row if a.filled.any()]
     vmin = min(f.min() for f in fits) if fits else 0
     vmax = max(f.max() for f in fits) if fits else 1
     fig, axes = plt.subplots(
-        len(grid), len(fractions), figsize=(4.6 * len(fractions), 4 * len(grid)), squeeze=False
+        len(grid),
+        len(fractions),
+        figsize=(4.6 * len(fractions), 4 * len(grid)),
+        squeeze=False,
     )
     for i, (arm, row) in enumerate(zip(ablation.arms, grid, strict=True)):
         for j, (f, archive) in enumerate(zip(fractions, row, strict=True)):
@@ -184,7 +195,8 @@ def plot_operators(rows, task: str):
     for ax, kind in zip(axes, ("new_cells", "improvements"), strict=True):
         for k, op in enumerate(OPERATORS):
             medians = [
-                np.median(series(rows, task, arm, f"{op}_{kind}")[1].sum(axis=1)) for arm in arms
+                np.median(series(rows, task, arm, f"{op}_{kind}")[1].sum(axis=1))
+                for arm in arms
             ]
             ax.bar(np.arange(len(arms)) + k * width, medians, width, label=op)
         ax.set_xticks(np.arange(len(arms)) + width, arms, rotation=20)
@@ -277,7 +289,10 @@ def headline(rows, tasks) -> dict:
     """Median final QD-score and coverage per task and arm (for reports/index.md)."""
     return {
         task: {
-            e["arm"]: {"qd_score": e["qd_score"][0], "coverage_frac": e["coverage_frac"][0]}
+            e["arm"]: {
+                "qd_score": e["qd_score"][0],
+                "coverage_frac": e["coverage_frac"][0],
+            }
             for e in final_table(rows, task)
         }
         for task in tasks
@@ -324,7 +339,9 @@ def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
     import nbformat
     from nbconvert import HTMLExporter
 
-    for source in run_notebooks:  # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
+    for source in (
+        run_notebooks
+    ):  # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
         arm, task = source.parent.name, source.parents[2].name
         target = folder / "notebooks" / f"{task}_{arm}_{source.name}"
         target.parent.mkdir(exist_ok=True)
@@ -347,20 +364,35 @@ def update_index(reports_dir: Path) -> None:
     for manifest_path in sorted(Path(reports_dir).glob("*/*/manifest.json")):
         m = json.loads(manifest_path.read_text())
         folder = manifest_path.parent
-        head = json.loads((folder / "headline.json").read_text()) if (folder / "headline.json").exists() else {}
+        head = (
+            json.loads((folder / "headline.json").read_text())
+            if (folder / "headline.json").exists()
+            else {}
+        )
         numbers = "; ".join(
-            f"{task}: " + ", ".join(f"{arm} {v['qd_score']:.4g} ({v['coverage_frac']:.2f})" for arm, v in arms.items())
+            f"{task}: "
+            + ", ".join(
+                f"{arm} {v['qd_score']:.4g} ({v['coverage_frac']:.2f})"
+                for arm, v in arms.items()
+            )
             for task, arms in head.items()
         )
         entries.append((m.get("finished", ""), f"- [{m['ablation']} / {folder.name}]"
                         f"({folder.relative_to(reports_dir)}/stats.md): budget {m['budget']}, "
                         f"seeds {len(m['seeds'])}. QD-score (coverage): {numbers}"))  # fmt: skip
-    lines = ["# Reports", "", "Median final QD-score (coverage fraction) per arm; newest first.", ""]
+    lines = [
+        "# Reports",
+        "",
+        "Median final QD-score (coverage fraction) per arm; newest first.",
+        "",
+    ]
     lines += [e for _, e in sorted(entries, reverse=True)]
     write_bytes(Path(reports_dir) / "index.md", ("\n".join(lines) + "\n").encode())
 
 
-def write_report_files(folder: Path, ablation, rows, runs_dir: Path, started, parameters) -> None:
+def write_report_files(
+    folder: Path, ablation, rows, runs_dir: Path, started, parameters
+) -> None:
     """Everything but the notebook's own outputs: tidy table, figures, stats,
     headline numbers and the manifest."""
     figures = folder / "figures"
