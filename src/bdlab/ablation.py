@@ -329,6 +329,8 @@ def execute_notebook(
                     parameters=parameters,
                     kernel_name="python3",
                     progress_bar=False,
+                    # the kernel's start-up warnings are noise in a batch run
+                    extra_arguments=["--IPKernelApp.log_level=ERROR"],
                 )  # no cwd=: papermill's chdir is process-wide, and jobs run in threads
                 return
             except (RuntimeError, TimeoutError) as err:
