@@ -294,7 +294,8 @@ def job_state(job: Job, runs_dir: Path) -> str:
             f"{folder} holds a run of another config; it is never overwritten "
             "(choose another --runs-dir, or move that folder)"
         )
-    status = json.loads((folder / "manifest.json").read_text()).get("status")
+    manifest = folder / "manifest.json"
+    status = json.loads(manifest.read_text()).get("status") if manifest.exists() else None
     if status == "finished":
         return "finished"
     if (folder / "checkpoint" / "latest.json").exists():
@@ -347,9 +348,11 @@ def execute_notebook(
 
 def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
     folder = job.folder(runs_dir)
-    if state == "restart":  # started, no checkpoint yet: nothing worth keeping
+    if state == "restart":  # started, stopped before its first checkpoint
         import shutil
 
+        print(f"bdlab: {folder} stopped before its first checkpoint; starting it again",
+              file=sys.stderr)  # fmt: skip
         shutil.rmtree(folder)
     options = dict(job.arm.overrides())
     options.pop("algo")
