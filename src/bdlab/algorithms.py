@@ -172,7 +172,6 @@ class Driver:
         self.task = config.task_spec()
         self.shape = policy_shape_for(self.task, config.policy_hidden)
         self.folder = prepare_run_folder(out) if out is not None else None
-        self.executor = executor
         self.archive = make_archive(config, self.shape.n_params)
         self.learner, self.buffer = make_actor_critic(config, self.shape)
         self._learning = learning_columns()
