@@ -58,7 +58,7 @@ lint: venv
 # them (transitive ones included) into environment.lock.
 lock:
 	rm -rf .lock-venv && $(PYTHON) -m venv .lock-venv
-	.lock-venv/bin/pip install --quiet --disable-pip-version-check ".[dev]"
+	.lock-venv/bin/pip install --quiet --disable-pip-version-check ".[dev,dask]"
 	{ echo "# Exact versions of every package bdlab installs. Regenerate: make lock"; \
 	  .lock-venv/bin/pip freeze --all --exclude-editable \
 	    | grep -v -E '^(pip|bdlab)[= ]'; } > environment.lock

@@ -295,7 +295,9 @@ def job_state(job: Job, runs_dir: Path) -> str:
             "(choose another --runs-dir, or move that folder)"
         )
     manifest = folder / "manifest.json"
-    status = json.loads(manifest.read_text()).get("status") if manifest.exists() else None
+    status = (
+        json.loads(manifest.read_text()).get("status") if manifest.exists() else None
+    )
     if status == "finished":
         return "finished"
     if (folder / "checkpoint" / "latest.json").exists():
@@ -380,10 +382,15 @@ def run_ablation(
     workers: int | None = None,
     report: bool = True,
     log=print,
+    executor=None,
 ) -> Path | None:
     """Run every job of ``ablation`` (skipping finished ones), then its report.
 
-    Returns the report folder (None with ``report=False``).
+    Jobs run in a local pool of ``jobs`` threads, each starting its own kernel
+    process, or, given a ``concurrent.futures`` ``executor`` (a Dask cluster's),
+    as tasks on it; the runs' folders must then be on a file system that the
+    executor's workers share. Returns the report folder (None with
+    ``report=False``).
     """
     runs_dir = Path(runs_dir).resolve()
     ablation = dataclasses.replace(ablation, path=str(Path(ablation.path).resolve()))
@@ -401,7 +408,8 @@ def run_ablation(
     )
     start = time.time()
     failures = []
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    pool = executor or ThreadPoolExecutor(max_workers=jobs)
+    try:
         futures = {
             pool.submit(_run_job, job, runs_dir, workers, states[job]): job
             for job in todo
@@ -419,6 +427,9 @@ def run_ablation(
                 log(
                     f"  [{done}/{len(todo)}] {label}: FAILED: {str(err).splitlines()[-1]}"
                 )
+    finally:
+        if executor is None:
+            pool.shutdown()
     if failures:
         raise RuntimeError(
             f"{len(failures)} run(s) of {ablation.name} failed; first: {failures[0][0]}: "

@@ -121,6 +121,7 @@ def _parser() -> argparse.ArgumentParser:
         help=docs["checkpoint_every"] + " Default: 10.",
     )
     run.add_argument("--workers", type=int, help=docs["workers"])
+    _executor_flags(run, "evaluations")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     ablate = sub.add_parser(
         "ablate",
@@ -169,6 +170,37 @@ def _parser() -> argparse.ArgumentParser:
     rerun.add_argument("--workers", type=int, help=docs["workers"])
     rerun.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _executor_flags(parser, what: str) -> None:
+    from bdlab.executors import EXECUTORS
+
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="local",
+        help=f"where {what} run: 'local' (default) or 'dask' (a Dask cluster)",
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="with --executor dask: the scheduler, e.g. tcp://10.0.0.5:8786 "
+        "(default: a local Dask cluster, one worker process per core)",
+    )
+
+
+def _client(args, parser):
+    """The Dask client the flags ask for (None for local execution)."""
+    if args.executor == "local":
+        if args.scheduler:
+            parser.error("--scheduler needs --executor dask")
+        return None
+    from bdlab.executors import ExecutorError, dask_client
+
+    try:
+        return dask_client(args.scheduler)
+    except ExecutorError as err:
+        parser.error(str(err))
 
 
 CONFIG_FLAGS = (
@@ -275,7 +307,13 @@ def _run(args, parser) -> int:
         out = (
             Path("runs") / f"{args.task}_{args.algo}_{args.budget}_s{args.seed}_{stamp}"
         )
-    return _execute(lambda: Driver(config, out), parser)
+    client = _client(args, parser)
+    if client is None:
+        return _execute(lambda: Driver(config, out), parser)
+    from bdlab.executors import executor_for
+
+    with client:
+        return _execute(lambda: Driver(config, out, executor_for(client)), parser)
 
 
 def _rerun(args, parser) -> int:
@@ -331,6 +369,12 @@ def _ablate(args, parser) -> int:
             job_state(job, args.runs_dir)
     except AblationError as err:
         parser.error(str(err))
+    client = _client(args, parser)
+    executor = None
+    if client is not None:
+        from bdlab.executors import executor_for
+
+        executor = executor_for(client)
     try:
         run_ablation(
             ablation,
@@ -338,6 +382,7 @@ def _ablate(args, parser) -> int:
             args.reports_dir,
             jobs=args.jobs,
             workers=args.workers,
+            executor=executor,
         )
     except KeyboardInterrupt:
         print(
@@ -347,6 +392,9 @@ def _ablate(args, parser) -> int:
         return 130
     except RuntimeError as err:
         return _fail(str(err))
+    finally:
+        if client is not None:
+            client.close()
     return 0
 
 

@@ -17,7 +17,6 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from itertools import repeat
 
 import numpy as np
 
@@ -200,13 +199,20 @@ class Evaluator:
             raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
         if self.task.vectorised:
             return self._simulate(genomes, collect)
-        args = (repeat(self.task), repeat(self.shape), genomes, seeds, repeat(collect))
+        n = len(genomes)  # finite argument lists: Dask's map wants lengths
+        args = (
+            [self.task] * n,
+            [self.shape] * n,
+            list(genomes),
+            list(seeds),
+            [collect] * n,
+        )
         if self.executor is None:
             results = list(map(run_episode, *args))
         elif not self._own_pool:
             results = list(self.executor.map(run_episode, *args))
         else:
-            results = self._run_on_pool(list(zip(*args, strict=False)))
+            results = self._run_on_pool(list(zip(*args, strict=True)))
         return _gather(results, self.task.descriptor_dim, collect)
 
     def _run_on_pool(self, calls: list) -> list:

@@ -1,0 +1,79 @@
+"""A real Dask cluster (LocalCluster, worker processes) gives the local pool's results."""
+
+import numpy as np
+import pytest
+
+from bdlab.algorithms import run
+from bdlab.cli import main
+from bdlab.config import make_config
+
+distributed = pytest.importorskip("distributed")
+
+DROP = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    with distributed.Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+def rows(driver):
+    return [{k: v for k, v in r.items() if k not in DROP} for r in driver.rows]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["me", "bd-pga"])
+def test_evaluations_on_dask_equal_the_local_pool(algo, client):
+    config = make_config("smoke", task="walker", algo=algo, workers=2, progress=False)
+    local = run(config)
+    on_dask = run(config, executor=client.get_executor())
+    np.testing.assert_equal(rows(on_dask), rows(local))
+    np.testing.assert_array_equal(on_dask.archive.genomes, local.archive.genomes)
+
+
+@pytest.mark.slow
+def test_ablation_jobs_run_on_dask(client, tmp_path):
+    from bdlab.ablation import load_ablation, run_ablation
+
+    path = tmp_path / "a.toml"
+    path.write_text(
+        'name = "d"\ntasks = ["point-omni"]\nseeds = [0]\nbudget = "smoke"\n'
+        '[arms.me]\nalgo = "me"\n[arms.bd]\nalgo = "bd-pga"\n'
+    )
+    folder = run_ablation(
+        load_ablation(path),
+        tmp_path / "runs",
+        tmp_path / "reports",
+        executor=client.get_executor(),
+        log=lambda *a: None,
+    )
+    assert (folder / "stats.md").exists() and (folder / "index.html").exists()
+    local = run(make_config("smoke", task="point-omni", algo="bd-pga", progress=False))
+    from bdlab.io import read_metrics
+
+    m = read_metrics(
+        tmp_path / "runs" / "d" / "point-omni" / "smoke" / "bd" / "s0" / "metrics.csv"
+    )
+    assert m["qd_score"][-1] == local.rows[-1]["qd_score"]
+
+
+def test_a_scheduler_without_dask_executor_is_refused(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--task", "point-omni", "--scheduler", "tcp://nowhere:1"])
+    assert exit_.value.code == 2
+    assert "--scheduler needs --executor dask" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_clear_message(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--task", "point-omni", "--executor", "dask",
+              "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "cannot reach the Dask scheduler" in err
+    assert not (tmp_path / "x").exists()
