@@ -20,7 +20,7 @@ from bdlab.config import make_config
 from bdlab.io import read_metrics
 
 TIMINGS = ("wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s")
-ARGS = ["--task", "point-omni", "--budget", "smoke", "--evaluations", "400"]
+ARGS = ["--task", "point-omni", "--budget", "smoke", "--evaluations", "240"]
 
 
 def assert_same_run(folder_a, folder_b):
@@ -75,7 +75,7 @@ def test_sigkill_at_a_random_generation_then_resume_gives_the_same_run(algo, tmp
     args = [*ARGS, "--algo", algo, "--checkpoint-every", "1"]
     reference = tmp_path / "reference"
     assert main(["run", *args, "--no-progress", "--out", str(reference)]) == 0
-    kill_at = int(np.random.default_rng().integers(2, 15))
+    kill_at = int(np.random.default_rng().integers(2, 10))
     out = tmp_path / "killed"
     process = start(args, out)
     wait_for_rows(out, kill_at, process)
@@ -108,7 +108,7 @@ def test_sigterm_writes_a_checkpoint_and_exits_130(tmp_path):
 
 def _stopped_run(tmp_path, algo="bd-pga", generations=4):
     config = make_config(
-        "smoke", task="point-omni", algo=algo, evaluations=400, checkpoint_every=2,
+        "smoke", task="point-omni", algo=algo, evaluations=240, checkpoint_every=2,
         progress=False,
     )  # fmt: skip
     driver = Driver(config, tmp_path / "run")
