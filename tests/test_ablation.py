@@ -142,3 +142,16 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
     assert "4 runs (4 finished already)" in logs[0]
     assert second != folder and second.name.startswith(folder.name)
     assert (folder / "stats.md").read_text() == stats  # the first is untouched
+
+
+@pytest.mark.slow
+def test_bdlab_ablate_from_the_command_line(tmp_path, capsys):
+    path = write(tmp_path, GOOD.replace("seeds = [0, 1]", "seeds = [0]"))
+    args = ["ablate", str(path), "--runs-dir", str(tmp_path / "runs")]
+    args += ["--reports-dir", str(tmp_path / "reports"), "--jobs", "2"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "2 runs (0 finished already)" in out and "report:" in out
+    assert main([*args, "--seeds", "1"]) == 0
+    assert "2 runs (2 finished already)" in capsys.readouterr().out
+    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 2

@@ -158,6 +158,7 @@ def _parser() -> argparse.ArgumentParser:
     ablate.add_argument(
         "--reports-dir", type=Path, default=Path("reports"), help="where reports go"
     )
+    _executor_flags(ablate, "whole runs")
     rerun = sub.add_parser(
         "rerun",
         help="run a run folder's config again into a new folder",
