@@ -58,6 +58,13 @@ def run_cli(args, capsys):
             "cvt_samples = 5000 must be >= 6000",
         ),
         (["--batch-size", "-3"], "batch_size = -3 must be >= 1"),
+        (
+            ["--length-scale", "-1"],
+            "rl.length_scale = -1.0 must be a finite number > 0",
+        ),
+        (["--critic-steps", "many"], "invalid int value: 'many'"),
+        (["--descriptor-bounds", "a", "b", "c", "d"], "invalid float value: 'a'"),
+        (["--scheduler", "tcp://x:1"], "--scheduler needs --executor dask"),
     ],
 )
 def test_bad_input_gets_one_clear_message_and_exit_2(args, message, capsys, tmp_path):

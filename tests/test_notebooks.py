@@ -133,3 +133,17 @@ def test_papermill_lists_every_notebooks_parameters(tmp_path):
                 f"{path.name}: {name} has no type"
             )
             assert spec["help"], f"{path.name}: {name} has no comment"
+
+
+@pytest.mark.slow
+def test_a_bad_notebook_parameter_stops_before_any_compute(tmp_path):
+    source = tmp_path / "run_experiment.ipynb"
+    nbformat.write(jupytext.read(NOTEBOOKS / "run_experiment.py"), source)
+    out = tmp_path / "run"
+    with pytest.raises(papermill.PapermillExecutionError) as err:
+        papermill.execute_notebook(
+            str(source), str(tmp_path / "out.ipynb"), kernel_name="python3",
+            parameters={"algo": "sac", "out": str(out)}, progress_bar=False,
+        )  # fmt: skip
+    assert "algo = 'sac' is not known" in str(err.value)
+    assert not out.exists()
