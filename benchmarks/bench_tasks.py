@@ -1,9 +1,12 @@
 """Env steps per second per core, next to the simulator's limit, and parallel throughput.
 
 For each locomotion task: (a) raw ``stepSimulation`` calls per second on the
-same robot in the same world (the limit of any pybullet implementation),
-(b) bdlab env steps per second with a fixed policy in one process (policy
-forward, reward, descriptor bookkeeping and resets included), and their ratio.
+same robot in the same world, timed on the very states the envs step through
+(the limit of any pybullet implementation),
+(b) env steps per second of bdlab's ``fast`` simulator and of the ``reference``
+one (pybullet_envs_gymnasium), on a fixed action sequence in one process
+(reward, descriptor bookkeeping and resets included), and their ratios to (a);
+(c) the fast env with a policy computing each action (what an evaluation runs).
 For ``point-omni``: policy-steps per second of the vectorised simulation and
 the time of one generation of 100 policies. Then evaluation throughput of a
 batch with 1 vs 2 worker processes and the parallel efficiency.
@@ -36,30 +39,41 @@ def fixed_genome(task):
     return shape, shape.init(1, np.random.default_rng(0))[0] * 0.5
 
 
-def raw_step_rate(name: str, steps: int) -> float:
-    env = make_env(name)
-    env.reset(seed=0)
-    p = env._base._p
-    t = time.perf_counter()
-    for _ in range(steps):
-        p.stepSimulation()
-    return steps / (time.perf_counter() - t)
+def env_step_rates(name: str, steps: int, simulator: str, policy: bool):
+    """(env steps/s, stepSimulation calls/s within those same steps).
 
-
-def env_step_rate(name: str, steps: int) -> float:
-    task = get_task(name)
+    Both simulators make exactly one ``stepSimulation`` call per env step, on
+    the same states (their episodes are bit-identical), so the second figure is
+    the raw limit for exactly this work: the physics alone, without any Python
+    around it.
+    """
+    task = get_task(name, simulator=simulator)
     shape, genome = fixed_genome(task)
+    actions = 0.3 * np.random.default_rng(0).uniform(-1, 1, (steps, task.action_dim))
+    actions = actions.astype(np.float32)
     env = make_env(task)
-    done, n, seed = True, 0, 0
+    env.reset(seed=0)
+    physics = [0.0]
+    if simulator == "fast":  # time the physics inside the env's own step
+        step_simulation = env._step_simulation
+
+        def timed():
+            t = time.perf_counter()
+            step_simulation()
+            physics[0] += time.perf_counter() - t
+
+        env._step_simulation = timed
+    done, seed = True, 0
     t = time.perf_counter()
-    while n < steps:
+    for n in range(steps):
         if done:
             obs, _ = env.reset(seed=seed)
             seed += 1
-        obs, _, term, trunc, _ = env.step(shape.act(genome, obs))
+        action = shape.act(genome, obs) if policy else actions[n]
+        obs, _, term, trunc, _ = env.step(action)
         done = term or trunc
-        n += 1
-    return n / (time.perf_counter() - t)
+    elapsed = time.perf_counter() - t
+    return steps / elapsed, (steps / physics[0] if physics[0] else float("nan"))
 
 
 def point_rates(repeats: int) -> tuple[float, float]:
@@ -103,14 +117,27 @@ def main() -> None:
     batch = 8 if args.quick else 24
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
+    print("env steps per second (fixed actions; 'policy': the fast env + an MLP)")
     print(
-        f"{'task':<10} {'raw stepSimulation/s':>21} {'bdlab env steps/s':>18} "
-        f"{'env / raw':>10}"
+        f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
+        f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8}"
     )
     for name in LOCOMOTION:
-        raw = median_of(raw_step_rate, repeats, name, steps)
-        env = median_of(env_step_rate, repeats, name, steps)
-        print(f"{name:<10} {raw:>21,.0f} {env:>18,.0f} {env / raw:>10.2f}")
+        rates = [
+            (
+                *env_step_rates(name, steps, "fast", False),
+                env_step_rates(name, steps, "reference", False)[0],
+                env_step_rates(name, steps, "fast", True)[0],
+            )
+            for _ in range(repeats)
+        ]  # interleaved, so that machine noise hits all of them alike
+        fast, raw, ref, policy = (
+            statistics.median(r[i] for r in rates) for i in range(4)
+        )
+        print(
+            f"{name:<10} {raw:>12,.0f} {fast:>8,.0f} {ref:>10,.0f} {fast / raw:>9.2f} "
+            f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f}"
+        )
     rate, gen = point_rates(max(repeats, 5))
     print(
         f"{'point-omni':<10} {'(numpy, vectorised)':>21} {rate:>18,.0f}   "

@@ -84,3 +84,16 @@ def test_mismatched_seeds_are_refused(rng):
     shape = policy_shape_for(task)
     with pytest.raises(ValueError, match="3 genomes but 2 seeds"):
         Evaluator(task, shape)(shape.init(3, rng), [1, 2])
+
+
+@pytest.mark.parametrize("n, workers", [(1, 2), (7, 2), (100, 2), (100, 16), (3, 16)])
+def test_guided_chunks_cover_every_episode_once_in_order(n, workers):
+    from bdlab.evaluation import guided_chunks
+
+    chunks = guided_chunks(n, workers)
+    assert [i for c in chunks for i in range(n)[c]] == list(range(n))
+    sizes = [c.stop - c.start for c in chunks]
+    assert sizes == sorted(sizes, reverse=True)  # large first, shrinking
+    assert sizes[-1] == 1  # the last ones are single episodes
+    if n >= 8 * workers:  # fewer messages than episodes
+        assert len(chunks) <= n // 2

@@ -5,7 +5,7 @@ import pytest
 import bdlab  # noqa: F401  (registers the gymnasium ids)
 from bdlab.evaluation import Evaluator, run_episode
 from bdlab.policy import policy_shape_for
-from bdlab.tasks import TASKS, TaskError, get_task, make_env, point
+from bdlab.tasks import SIMULATORS, TASKS, TaskError, get_task, make_env, point
 
 LOCOMOTION = ["walker", "ant", "ant-omni"]
 
@@ -89,7 +89,7 @@ def test_ant_omni_is_deterministic(rng):
 
 
 def test_walker_fitness_is_the_sum_of_env_rewards(rng):
-    task = get_task("walker")
+    task = get_task("walker", simulator="reference")
     env = make_env(task)
     shape = policy_shape_for(task)
     genome = shape.init(1, rng)[0] * 0.3
@@ -116,9 +116,10 @@ def test_walker_init_is_stochastic_and_seeded(rng):
     assert not np.array_equal(a, c)
 
 
-def test_episode_does_not_depend_on_env_history(rng):
+@pytest.mark.parametrize("simulator", SIMULATORS)
+def test_episode_does_not_depend_on_env_history(rng, simulator):
     # an env that ran other episodes first gives exactly what a fresh env gives
-    task = get_task("walker")
+    task = get_task("walker", simulator=simulator)
     shape = policy_shape_for(task)
     g = shape.init(3, rng)
     reused = make_env(task)
@@ -138,9 +139,10 @@ def test_episode_does_not_depend_on_env_history(rng):
     assert episode(reused, g[2], 13)[0] == episode(fresh, g[2], 13)[0]
 
 
-def test_creating_and_running_envs_prints_nothing(capfd):
+@pytest.mark.parametrize("simulator", SIMULATORS)
+def test_creating_and_running_envs_prints_nothing(capfd, simulator):
     for name in LOCOMOTION:
-        env = make_env(name)
+        env = make_env(get_task(name, simulator=simulator))
         env.reset(seed=0)
         env.step(np.zeros(env.action_space.shape, np.float32))
         env.close()
@@ -158,3 +160,7 @@ def test_descriptor_bounds_override_and_validation():
         get_task("point-omni", [(2, -2), (0, 1)])
     with pytest.raises(TaskError, match="unknown task 'humanoid'"):
         get_task("humanoid")
+    with pytest.raises(
+        TaskError, match="unknown simulator 'mujoco'.*'fast', 'reference'"
+    ):
+        get_task("walker", simulator="mujoco")

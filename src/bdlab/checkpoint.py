@@ -33,6 +33,7 @@ RESULT_NEUTRAL = (
     "checkpoint_every",
     "keep_checkpoint",
     "episode_timeout_s",
+    "simulator",  # bit-identical episodes (tests/test_bullet.py)
 )
 """Config fields that never change results, so a resume may change them."""
 

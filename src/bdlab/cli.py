@@ -40,7 +40,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from bdlab.tasks import TASKS
+    from bdlab.tasks import SIMULATORS, TASKS
 
     docs = field_docs(RunConfig)
     parser = _Parser(prog="bdlab", description=__doc__.split("\n")[0])
@@ -96,6 +96,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="X",
         help="raw descriptor bounds as LOW HIGH per dimension, e.g. "
         "'-3 3 -3 3' for ant-omni (default: the task's)",
+    )
+    run.add_argument(
+        "--simulator", choices=SIMULATORS, help=docs["simulator"] + " Default: fast."
     )
     run.add_argument(
         "--greedy-actors", type=int, metavar="M", help=docs["greedy_actors"]
@@ -208,7 +211,7 @@ CONFIG_FLAGS = (
     "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
     "initial_population", "n_cells", "archive", "descriptor_bounds",
     "greedy_actors", "pg_settings", "critic_steps", "length_scale",
-    "checkpoint_every",
+    "checkpoint_every", "simulator",
 )  # fmt: skip
 
 
@@ -294,6 +297,7 @@ def _run(args, parser) -> int:
             n_cells=args.n_cells,
             archive=args.archive,
             descriptor_bounds=bounds,
+            simulator=args.simulator,
             greedy_actors=args.greedy_actors,
             rl=rl,
             checkpoint_every=args.checkpoint_every,

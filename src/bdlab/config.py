@@ -260,6 +260,9 @@ class RunConfig:
     """Seed of the CVT; shared by all run seeds so their archives compare."""
     descriptor_bounds: tuple[tuple[float, float], ...] | None = None
     """Raw (low, high) bounds per descriptor dimension; None keeps the task's."""
+    simulator: str = "fast"
+    """Locomotion tasks: 'fast' (bdlab's batched pybullet calls) or 'reference'
+    (pybullet_envs_gymnasium). Bit-identical episodes, so never changes results."""
     policy_hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the MLP policies."""
     variation: VariationConfig = field(default_factory=VariationConfig)
@@ -286,9 +289,10 @@ class RunConfig:
     """Show a progress bar."""
 
     def __post_init__(self):
-        from bdlab.tasks import TASKS, TaskError, get_task
+        from bdlab.tasks import SIMULATORS, TASKS, TaskError, get_task
 
         _choice("task", self.task, sorted(TASKS))
+        _choice("simulator", self.simulator, SIMULATORS)
         _choice("algo", self.algo, ALGORITHMS)
         _choice("budget", self.budget, [*BUDGETS, "custom"])
         _choice("archive", self.archive, ARCHIVES)
@@ -338,7 +342,7 @@ class RunConfig:
                 f"{self.batch_size} offspring; use at most {self.batch_size - 1}"
             )
         try:
-            task = get_task(self.task, self.descriptor_bounds)
+            task = get_task(self.task, self.descriptor_bounds, self.simulator)
         except TaskError as err:
             raise ConfigError(str(err)) from None
         if self.archive == "grid":
@@ -356,7 +360,7 @@ class RunConfig:
         """The :class:`bdlab.tasks.Task` this config runs."""
         from bdlab.tasks import get_task
 
-        return get_task(self.task, self.descriptor_bounds)
+        return get_task(self.task, self.descriptor_bounds, self.simulator)
 
     @property
     def spec(self) -> AlgorithmSpec:

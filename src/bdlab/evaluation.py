@@ -119,6 +119,28 @@ def run_episode(
     return float(info["fitness"]), np.asarray(info["descriptor"]), t, arrays
 
 
+def run_episodes(task: Task, shape: PolicyShape, calls: list) -> list:
+    """Several episodes ``[(genome, seed, collect), ...]`` in one worker call:
+    one message each way for the lot."""
+    return [run_episode(task, shape, g, s, c) for g, s, c in calls]
+
+
+def guided_chunks(n: int, workers: int) -> list[slice]:
+    """Split ``n`` episodes into chunks that shrink towards the end.
+
+    Each chunk takes ``remaining / (2 * workers)`` episodes (at least one), so
+    the first ones are large (few messages while every worker is busy) and the
+    last ones single episodes (the workers finish together, whatever the
+    episode lengths). Results never depend on it.
+    """
+    chunks, start = [], 0
+    while start < n:
+        size = max(1, (n - start) // (2 * workers))
+        chunks.append(slice(start, start + size))
+        start += size
+    return chunks
+
+
 class EvaluationError(RuntimeError):
     """Evaluation failed even after replacing its workers."""
 
@@ -212,13 +234,17 @@ class Evaluator:
         elif not self._own_pool:
             results = list(self.executor.map(run_episode, *args))
         else:
-            results = self._run_on_pool(list(zip(*args, strict=True)))
+            results = self._run_on_pool(list(zip(*args[2:], strict=True)))
         return _gather(results, self.task.descriptor_dim, collect)
 
     def _run_on_pool(self, calls: list) -> list:
+        chunks = [calls[c] for c in guided_chunks(len(calls), self.workers)]
         for attempt in range(1, self.max_attempts + 1):
             try:
-                futures = [self.executor.submit(run_episode, *c) for c in calls]
+                futures = [
+                    self.executor.submit(run_episodes, self.task, self.shape, chunk)
+                    for chunk in chunks
+                ]
                 pending = set(futures)
                 while pending:
                     done, pending = wait(
@@ -226,7 +252,7 @@ class Evaluator:
                     )
                     if not done:
                         raise _Hung
-                return [f.result() for f in futures]
+                return [r for f in futures for r in f.result()]
             except (BrokenProcessPool, _Hung) as err:
                 what = (
                     f"finished no episode for {self.episode_timeout_s:g} s (hung)"

@@ -2,11 +2,15 @@
 
 >>> task = get_task("ant-omni")
 >>> env = make_env(task)          # a gymnasium.Env
+
+Locomotion tasks have two simulators with bit-identical episodes: ``fast``
+(the default, :mod:`bdlab.tasks.bullet`) and ``reference``
+(``pybullet_envs_gymnasium``, :mod:`bdlab.tasks.locomotion`).
 """
 
 from __future__ import annotations
 
-from bdlab.tasks.base import Task, TaskError
+from bdlab.tasks.base import SIMULATORS, Task, TaskError
 from bdlab.tasks.locomotion import TASKS as _LOCOMOTION
 from bdlab.tasks.point import TASK as _POINT
 
@@ -14,13 +18,16 @@ TASKS: dict[str, Task] = {**_LOCOMOTION, _POINT.name: _POINT}
 """Every task bdlab knows, by name."""
 
 
-def get_task(name: str, descriptor_bounds=None) -> Task:
-    """The task called ``name``, optionally with other raw descriptor bounds."""
+def get_task(name: str, descriptor_bounds=None, simulator: str = "fast") -> Task:
+    """The task called ``name``, optionally with other raw descriptor bounds
+    or the ``reference`` simulator."""
     if name not in TASKS:
         raise TaskError(f"unknown task {name!r}; choose one of {sorted(TASKS)}")
     task = TASKS[name]
     if descriptor_bounds is not None:
         task = task.with_descriptor_bounds(descriptor_bounds)
+    if simulator != task.simulator:
+        task = task.with_simulator(simulator)
     return task
 
 
@@ -32,9 +39,13 @@ def make_env(task: Task | str):
         from bdlab.tasks.point import PointOmniEnv
 
         return PointOmniEnv(task)
-    from bdlab.tasks.locomotion import QDLocomotionEnv
+    if task.simulator == "reference":
+        from bdlab.tasks.locomotion import QDLocomotionEnv
 
-    return QDLocomotionEnv(task)
+        return QDLocomotionEnv(task)
+    from bdlab.tasks.bullet import BulletLocomotionEnv
+
+    return BulletLocomotionEnv(task)
 
 
 def _make_registered(name: str):
@@ -55,4 +66,12 @@ def register_gym_ids() -> None:
             )
 
 
-__all__ = ["TASKS", "Task", "TaskError", "get_task", "make_env", "register_gym_ids"]
+__all__ = [
+    "SIMULATORS",
+    "TASKS",
+    "Task",
+    "TaskError",
+    "get_task",
+    "make_env",
+    "register_gym_ids",
+]

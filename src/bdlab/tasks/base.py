@@ -7,6 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+SIMULATORS = ("fast", "reference")
+"""Implementations of the locomotion tasks (see :attr:`Task.simulator`)."""
+
 
 class TaskError(ValueError):
     """A task name or task setting that bdlab does not know or cannot use."""
@@ -41,6 +44,10 @@ class Task:
     vectorised: bool
     """True when a whole population is simulated at once in-process (numpy)."""
     description: str = ""
+    simulator: str = "fast"
+    """How a locomotion task is simulated: ``fast`` (bdlab's batched pybullet
+    calls, :mod:`bdlab.tasks.bullet`) or ``reference`` (``pybullet_envs_gymnasium``).
+    The two give bit-identical episodes; ``point-omni`` has one simulator."""
 
     @property
     def qd_offset(self) -> float:
@@ -52,6 +59,14 @@ class Task:
         low = np.asarray(self.descriptor_low)
         high = np.asarray(self.descriptor_high)
         return np.clip((np.asarray(raw) - low) / (high - low), 0.0, 1.0)
+
+    def with_simulator(self, simulator: str) -> Task:
+        """A copy simulated by ``simulator`` (one of :data:`SIMULATORS`)."""
+        if simulator not in SIMULATORS:
+            raise TaskError(
+                f"unknown simulator {simulator!r}; choose one of {list(SIMULATORS)}"
+            )
+        return dataclasses.replace(self, simulator=simulator)
 
     def with_descriptor_bounds(self, bounds) -> Task:
         """A copy with other raw descriptor bounds ``[(low, high), ...]``."""

@@ -1,4 +1,4 @@
-"""QDgym locomotion tasks on the robots of ``pybullet_envs_gymnasium``.
+"""QDgym locomotion tasks on the robots of ``pybullet_envs_gymnasium`` (the reference simulator).
 
 Three tasks, defined as in QDgym / QDgym_extended (see the README's task table):
 
@@ -10,6 +10,9 @@ Three tasks, defined as in QDgym / QDgym_extended (see the README's task table):
   reward off (fitness = alive bonus + energy and joint-limit penalties),
   30-D observation with yaw and (x - x0, y - y0), descriptor = final part-mean
   (x - x0, y - y0), raw bounds [-4, 4] m.
+
+This is ``simulator="reference"``; the default, ``simulator="fast"``
+(:mod:`bdlab.tasks.bullet`), gives bit-identical episodes at twice the speed.
 
 Each env returns ``info["descriptor"]`` (normalised to [0, 1]^d) and
 ``info["fitness"]`` on its last step. Episodes end when the robot dies (the base

@@ -1,0 +1,422 @@
+"""bdlab's own pybullet simulation of ``walker``, ``ant`` and ``ant-omni``.
+
+The reference (``locomotion.QDLocomotionEnv``) wraps ``pybullet_envs_gymnasium``,
+whose step makes one pybullet call per joint (torques, joint states) and per
+body part (link poses, foot contacts), each wrapped in Python objects. Here
+the same world is built with the same pybullet calls in the same order, and a
+step makes a fixed handful of batched calls whatever the robot:
+
+* ``setJointMotorControlArray``: every torque at once;
+* ``stepSimulation``;
+* ``getJointStates``: every actuated joint;
+* ``getLinkStates``: every body part's pose (and the torso's velocity);
+* ``getContactPoints(robot, floor)``: every foot contact.
+
+The arithmetic of the reward, observation and descriptor repeats the
+reference's operation by operation and dtype by dtype, so the two are the same
+task: ``tests/test_bullet.py`` rolls out fixed action sequences in both and
+compares observations, rewards, terminations, fitness and descriptors.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from dataclasses import dataclass
+
+import gymnasium
+import numpy as np
+
+from bdlab.io import quiet_c_output
+from bdlab.tasks.base import Task
+
+with quiet_c_output():  # pybullet prints its build time on import
+    import pybullet
+    import pybullet_data
+    from pybullet_utils import bullet_client
+
+
+@dataclass(frozen=True)
+class Robot:
+    """What differs between the robots of pybullet_envs_gymnasium's walkers."""
+
+    mjcf: str
+    body_name: str
+    power: float
+    feet: tuple[str, ...]
+    power_coefs: dict  # joint name -> coefficient other than the default 100
+    random_init: bool  # joints start at U(-0.1, 0.1) (else exactly 0)
+    min_z: float  # alive while the torso is above this height ...
+    max_pitch: float | None  # ... and, for the walker, pitches less than this
+
+
+WALKER_ROBOT = Robot(
+    mjcf="walker2d.xml",
+    body_name="torso",
+    power=0.40,
+    feet=("foot", "foot_left"),
+    power_coefs={"foot_joint": 30.0, "foot_left_joint": 30.0},
+    random_init=True,
+    min_z=0.8,
+    max_pitch=1.0,
+)
+ANT_ROBOT = Robot(
+    mjcf="ant.xml",
+    body_name="torso",
+    power=2.5,
+    feet=("front_left_foot", "front_right_foot", "left_back_foot", "right_back_foot"),
+    power_coefs={},
+    random_init=True,
+    min_z=0.26,
+    max_pitch=None,
+)
+ROBOTS = {
+    "walker": WALKER_ROBOT,
+    "ant": ANT_ROBOT,
+    "ant-omni": ANT_ROBOT.__class__(**{**ANT_ROBOT.__dict__, "random_init": False}),
+}
+
+# The stadium scene of pybullet_envs_gymnasium: 4 substeps of 0.0165 / 4 s.
+TIMESTEP = 0.0165 / 4
+FRAME_SKIP = 4
+DT = TIMESTEP * FRAME_SKIP
+GRAVITY = 9.8
+SOLVER_ITERATIONS = 5
+WALK_TARGET = (1e3, 0.0)  # the progress reward's target, a kilometre ahead
+ELECTRICITY_COST = -2.0
+STALL_TORQUE_COST = -0.1
+JOINTS_AT_LIMIT_COST = -0.1
+
+
+class BulletLocomotionEnv(gymnasium.Env):
+    """A QDgym locomotion task simulated with batched pybullet calls.
+
+    The same interface and results as ``locomotion.QDLocomotionEnv``:
+    ``info["fitness"]`` and ``info["descriptor"]`` on an episode's last step.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: Task):
+        if task.name not in ROBOTS:
+            raise KeyError(f"not a locomotion task: {task.name!r}")
+        self.task = task
+        self.robot = ROBOTS[task.name]
+        self.omni = task.name == "ant-omni"
+        self.observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (task.obs_dim,), np.float32
+        )
+        self.action_space = gymnasium.spaces.Box(
+            -1.0, 1.0, (task.action_dim,), np.float32
+        )
+        self._p = None
+        self._saved_state = -1
+
+    # ------------------------------------------------------------ the world
+
+    def _world_parameters(self):
+        p = self._p
+        p.setGravity(0, 0, -GRAVITY)
+        p.setDefaultContactERP(0.9)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=TIMESTEP * FRAME_SKIP,
+            numSolverIterations=SOLVER_ITERATIONS,
+            numSubSteps=FRAME_SKIP,
+        )
+
+    def _build_world(self):
+        """Connect and load floor and robot as pybullet_envs_gymnasium does."""
+        with quiet_c_output():
+            p = self._p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        p.resetSimulation()
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+        self._world_parameters()  # the scene's World() ...
+        self._world_parameters()  # ... and its first episode_restart
+        data = pybullet_data.getDataPath()
+        floor_bodies = p.loadSDF(os.path.join(data, "plane_stadium.sdf"))
+        for body in floor_bodies:
+            p.changeDynamics(body, -1, lateralFriction=0.8, restitution=0.5)
+        bodies = p.loadMJCF(
+            os.path.join(data, "mjcf", self.robot.mjcf),
+            flags=pybullet.URDF_USE_SELF_COLLISION
+            | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS
+            | pybullet.URDF_GOOGLEY_UNDEFINED_COLORS,
+        )
+        parts, joints, torso = self._parts_and_joints(bodies, floor_bodies)
+        if len(bodies) != 1:  # pragma: no cover - every robot here is one body
+            raise RuntimeError(f"{self.robot.mjcf}: expected one body, got {bodies}")
+        self._body = bodies[0]
+        (self._floor,) = [b for name, (b, link) in parts.items() if name == "floor"]
+
+        self._joint_ids = [j for _, j, _, _ in joints]
+        self._joint_limits = [(lo, hi - lo) for _, _, lo, hi in joints]
+        self._gains = [
+            self.robot.power * self.robot.power_coefs.get(n, 100.0) for n, *_ in joints
+        ]
+        # Body parts in the reference's order (the floor, static, included).
+        self._part_links = [link for b, link in parts.values() if b == self._body]
+        floor_xyz = [
+            p.getBasePositionAndOrientation(b)[0]
+            for b, link in parts.values()
+            if b != self._body
+        ]
+        self._floor_x = [xyz[0] for xyz in floor_xyz]
+        self._floor_y = [xyz[1] for xyz in floor_xyz]
+        self._to_target = np.zeros(2)
+        self._link_ids = [link for link in self._part_links if link >= 0]
+        # Row of each robot part in getLinkStates' answer (-1: the base).
+        self._part_rows = [
+            self._link_ids.index(link) if link >= 0 else -1 for link in self._part_links
+        ]
+        self._base_part = -1 in self._part_links
+        self._torso_row = self._part_links.index(torso)
+        self._vel = int(torso >= 0)  # the torso is a link: read its velocity there
+        self._feet = [parts[f][1] for f in self.robot.feet]
+        self._bind_step_calls()
+
+    def _parts_and_joints(self, bodies, floor_bodies):
+        """Name body parts and joints with pybullet_envs_gymnasium's rules.
+
+        Returns ``parts`` (name -> (body, link), in the reference's order),
+        the actuated joints ``(name, index, low, high)`` and the torso's link.
+        """
+        p = self._p
+        parts: dict[str, tuple[int, int]] = {}
+        joints = []
+        torso = None
+        for i, body in enumerate(bodies):
+            if p.getNumJoints(body) == 0:  # pragma: no cover - robots have joints
+                parts[p.getBodyInfo(body)[0].decode()] = (body, -1)
+            for j in range(p.getNumJoints(body)):
+                p.setJointMotorControl2(
+                    body, j, pybullet.POSITION_CONTROL,
+                    positionGain=0.1, velocityGain=0.1, force=0,
+                )  # fmt: skip
+                info = p.getJointInfo(body, j)
+                joint_name, part_name = info[1].decode(), info[12].decode()
+                parts[part_name] = (body, j)
+                if part_name == self.robot.body_name:
+                    torso = parts[part_name]
+                if i == 0 and j == 0 and torso is None:
+                    parts[self.robot.body_name] = torso = (body, -1)
+                if joint_name.startswith("ignore"):  # pragma: no cover
+                    self._disable_motor(body, j)
+                    continue
+                if not joint_name.startswith("jointfix"):
+                    joints.append((joint_name, j, info[8], info[9]))
+        for body in floor_bodies:
+            parts[p.getBodyInfo(body)[0].decode()] = (body, -1)
+        return parts, joints, torso[1]
+
+    def _disable_motor(self, body, joint):
+        self._p.setJointMotorControl2(
+            body, joint, controlMode=pybullet.POSITION_CONTROL,
+            targetPosition=0, targetVelocity=0,
+            positionGain=0.1, velocityGain=0.1, force=0,
+        )  # fmt: skip
+
+    # ----------------------------------------------------------- an episode
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(2**31))
+        rng, _ = gymnasium.utils.seeding.np_random(int(seed))
+        first = self._p is None
+        if first:
+            self._build_world()
+        else:
+            self._p.restoreState(self._saved_state)
+            self._world_parameters()
+        p, body = self._p, self._body
+        for j in self._joint_ids:
+            x = rng.uniform(low=-0.1, high=0.1) if self.robot.random_init else 0.0
+            p.resetJointState(body, j, targetValue=x, targetVelocity=0)
+            self._disable_motor(body, j)
+        if first:
+            self._saved_state = p.saveState()
+        # Link frames still hold the last pose until recomputed (see locomotion).
+        p.getLinkStates(
+            body, list(range(p.getNumJoints(body))), computeForwardKinematics=1
+        )
+        self._feet_contact = [0.0] * len(self._feet)
+        self._initial_z = None
+        self._start_xy = None
+        obs = self._clip(self._observe())
+        self._potential = -self._target_dist / DT
+        self._t = 0
+        self._fitness = 0.0
+        self._counts = [0.0] * len(self._feet)
+        return obs, {}
+
+    def _bind_step_calls(self):
+        """The batched pybullet calls of a step, bound to this world once.
+
+        (``BulletClient`` builds a ``functools.partial`` on every attribute
+        access, which alone costs more than some of these calls.)
+        """
+        cid, body = self._p._client, self._body
+        call = functools.partial
+        self._set_torques = call(
+            pybullet.setJointMotorControlArray,
+            body,
+            self._joint_ids,
+            pybullet.TORQUE_CONTROL,
+            physicsClientId=cid,
+        )
+        self._step_simulation = call(pybullet.stepSimulation, physicsClientId=cid)
+        self._joint_states = call(
+            pybullet.getJointStates, body, self._joint_ids, physicsClientId=cid
+        )
+        self._link_states = call(
+            pybullet.getLinkStates,
+            body,
+            self._link_ids,
+            computeLinkVelocity=self._vel,
+            physicsClientId=cid,
+        )
+        self._base_pose = call(
+            pybullet.getBasePositionAndOrientation, body, physicsClientId=cid
+        )
+        self._base_velocity = call(pybullet.getBaseVelocity, body, physicsClientId=cid)
+        self._floor_contacts = call(
+            pybullet.getContactPoints, body, self._floor, physicsClientId=cid
+        )
+
+    def _observe(self) -> np.ndarray:
+        """WalkerBase.calc_state's observation before its clipping, as float32.
+
+        Scalars are Python floats, which round exactly as the reference's
+        float64 numpy scalars do; numpy is kept where the reference reduces
+        arrays (means, norms) or calls numpy's trig functions, whose results
+        can differ in the last bit from ``math``'s. So every number matches the
+        reference bit for bit (tests/test_bullet.py checks it).
+        """
+        j = [
+            v
+            for (pos, vel, _, _), (low, span) in zip(
+                self._joint_states(), self._joint_limits, strict=True
+            )
+            for v in (2 * (pos - low) / span - 1.0, 0.1 * vel)
+        ]
+        links = self._link_states()
+        if self._base_part:
+            base = self._base_pose()
+            poses = [links[i] if i >= 0 else base for i in self._part_rows]
+        else:
+            poses = links
+        # The mean over body parts (floor included) as numpy's pairwise sum.
+        xs = np.array([pose[0][0] for pose in poses] + self._floor_x)
+        ys = np.array([pose[0][1] for pose in poses] + self._floor_y)
+        x = float(np.add.reduce(xs) / len(xs))
+        y = float(np.add.reduce(ys) / len(ys))
+        torso = poses[self._torso_row]
+        z = torso[0][2]
+        sx, sy, sz = torso[6] if self._vel else self._base_velocity()[0]
+        roll, pitch, yaw = pybullet.getEulerFromQuaternion(torso[1])
+        self._xy = (x, y)
+        self._pitch = pitch
+        if self._initial_z is None:
+            self._initial_z = z
+
+        to_target = self._to_target
+        to_target[0], to_target[1] = WALK_TARGET[1] - y, WALK_TARGET[0] - x
+        self._target_dist = math.sqrt(to_target.dot(to_target))  # = np.linalg.norm
+        angles = np.array([np.arctan2(*to_target.tolist()) - yaw, -yaw, yaw])
+        sin, cos = np.sin(angles).tolist(), np.cos(angles).tolist()
+        self._yaw_sin_cos = (sin[2], cos[2])
+        # The torso's velocity in its own heading, as np.dot(rotation, speed).
+        vx, vy, vz = np.dot(
+            np.array([[cos[1], -sin[1], 0.0], [sin[1], cos[1], 0.0], [0.0, 0.0, 1.0]]),
+            (sx, sy, sz),
+        ).tolist()
+        more = [z - self._initial_z, sin[0], cos[0], 0.3 * vx, 0.3 * vy, 0.3 * vz]
+        return np.array(more + [roll, pitch] + j + self._feet_contact, np.float32)
+
+    def _clip(self, state: np.ndarray) -> np.ndarray:
+        """Clip to [-5, 5]; for ant-omni, then put in the heading and (x, y) - (x0, y0)."""
+        np.minimum(state, 5, out=state)
+        np.maximum(state, -5, out=state)
+        if not self.omni:
+            return state
+        x, y = self._xy
+        if self._start_xy is None:
+            self._start_xy = (x, y)
+        obs = state.tolist()
+        obs[1], obs[2] = self._yaw_sin_cos
+        obs[8:8] = [x - self._start_xy[0], y - self._start_xy[1]]
+        obs = np.array(obs, dtype=np.float32)
+        np.minimum(obs, 5, out=obs)
+        np.maximum(obs, -5, out=obs)
+        return obs
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float32)
+        values = a.tolist()
+        if a.shape != self.action_space.shape or not all(map(math.isfinite, values)):
+            raise ValueError(
+                f"action {values} must be {self.action_space.shape[0]} finite numbers"
+            )
+        self._set_torques(
+            forces=[
+                g * min(max(v, -1.0), 1.0)
+                for g, v in zip(self._gains, values, strict=True)
+            ]
+        )
+        self._step_simulation()
+
+        state = self._observe()
+        n = len(values)
+        joints = state[8 : 8 + 2 * n]  # positions and speeds, before clipping
+        electricity = ELECTRICITY_COST * float(
+            np.add.reduce(np.abs(a * joints[1::2])) / n
+        )
+        electricity += STALL_TORQUE_COST * float(np.add.reduce(a * a) / n)
+        at_limit = JOINTS_AT_LIMIT_COST * int(
+            np.count_nonzero(np.abs(joints[0::2]) > 0.99)
+        )
+        state = self._clip(state)
+        alive = self._alive(float(state[0]) + self._initial_z, self._pitch)
+        terminated = alive < 0 or math.isnan(np.add.reduce(state))
+        potential_old = self._potential
+        self._potential = -self._target_dist / DT
+        progress = 0.0 if self.omni else self._potential - potential_old
+
+        touching = {c[3] for c in self._floor_contacts() if c[4] == -1}
+        self._feet_contact = [1.0 if foot in touching else 0.0 for foot in self._feet]
+        reward = alive + progress + electricity + at_limit + 0.0
+
+        self._t += 1
+        self._fitness += reward
+        self._counts = [
+            c + k for c, k in zip(self._counts, self._feet_contact, strict=True)
+        ]
+        truncated = not terminated and self._t >= self.task.episode_length
+        info = {}
+        if terminated or truncated:
+            info = {
+                "descriptor": self.descriptor(),
+                "fitness": self._fitness,
+                "steps": self._t,
+            }
+        return state, reward, terminated, truncated, info
+
+    def _alive(self, z: float, pitch: float) -> float:
+        ok = z > self.robot.min_z
+        if self.robot.max_pitch is not None:
+            ok = ok and abs(pitch) < self.robot.max_pitch
+        return 1.0 if ok else -1.0
+
+    def descriptor(self) -> np.ndarray:
+        """The normalised descriptor of the episode so far."""
+        if self.omni:
+            raw = np.asarray(self._xy) - np.asarray(self._start_xy)
+        else:
+            raw = np.array(self._counts) / max(self._t, 1)
+        return self.task.normalise(raw)
+
+    def close(self):
+        if self._p is not None:
+            self._p.disconnect()
+            self._p = None
