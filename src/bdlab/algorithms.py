@@ -50,7 +50,7 @@ from bdlab.io import (
     write_json,
     write_metrics,
 )
-from bdlab.manifest import manifest, now
+from bdlab.manifest import manifest, now, peak_memory_mb
 from bdlab.metrics import archive_metrics, learning_columns, operator_counts
 from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.variation import gaussian, iso_line_dd, pg_variation
@@ -548,6 +548,7 @@ class Driver:
             status="finished",
             finished=now(),
             duration_s=round(time.perf_counter() - self._start, 3),
+            peak_memory_mb=peak_memory_mb(),
         )
         write_json(self.folder / "manifest.json", self._manifest)
 

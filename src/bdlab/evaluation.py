@@ -152,14 +152,10 @@ class _Hung(Exception):
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group: the main process decides.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Workers run numpy policies only: they never import torch (about 190 MB
+    # and a second of start-up each); one BLAS thread, as set before spawning.
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
 
 
 def make_pool(workers: int) -> Executor:

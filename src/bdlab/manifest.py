@@ -71,6 +71,20 @@ def now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
+def peak_memory_mb() -> dict:
+    """Peak resident memory (MB) of this process and of its largest child
+    process that has finished (the evaluation workers, once their pool closed)."""
+    import resource
+
+    def mb(who) -> float:
+        return round(resource.getrusage(who).ru_maxrss / 1024, 1)  # KB on Linux
+
+    return {
+        "main": mb(resource.RUSAGE_SELF),
+        "largest_child": mb(resource.RUSAGE_CHILDREN),
+    }
+
+
 def manifest(config: dict, workers: int) -> dict:
     """The manifest of a run that starts now."""
     root = project_root()

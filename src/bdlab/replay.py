@@ -107,8 +107,11 @@ class ReplayBuffer:
         return torch.from_numpy(self.obs[rng.integers(0, self.size, n)])
 
     def state_dict(self) -> dict:
-        """The stored transitions and counters (for checkpoints)."""
-        state = {f: getattr(self, f)[: self.size].copy() for f in FIELDS}
+        """The stored transitions and counters (for checkpoints).
+
+        The arrays are views of the buffer, not copies (a full ant-omni buffer
+        is 288 MB): write them out before the buffer takes more transitions."""
+        state = {f: getattr(self, f)[: self.size] for f in FIELDS}
         return {**state, "size": self.size, "added": self.added}
 
     def load_state_dict(self, state: dict) -> None:
