@@ -9,7 +9,7 @@ one (pybullet_envs_gymnasium), on a fixed action sequence in one process
 (c) the fast env with a policy computing each action (what an evaluation runs).
 For ``point-omni``: policy-steps per second of the vectorised simulation and
 the time of one generation of 100 policies. Then evaluation throughput of a
-batch with 1 vs 2 worker processes and the parallel efficiency.
+batch with 1 vs N worker processes (N = the cores) and the parallel efficiency.
 
     .venv/bin/python benchmarks/bench_tasks.py            # full (a few minutes)
     .venv/bin/python benchmarks/bench_tasks.py --quick    # a rough look
@@ -90,10 +90,10 @@ def point_rates(repeats: int) -> tuple[float, float]:
     return 100 * task.episode_length / gen, gen
 
 
-def parallel_throughput(name: str, n: int, workers: int) -> float:
+def parallel_throughput(name: str, n: int, workers: int, scale: float) -> float:
     task = get_task(name)
     shape = policy_shape_for(task)
-    genomes = shape.init(n, np.random.default_rng(1)) * 0.5
+    genomes = shape.init(n, np.random.default_rng(1)) * scale
     seeds = episode_seeds(0, 0, n)
     with Evaluator(task, shape, workers=workers) as evaluator:
         evaluator(genomes[:workers], seeds[:workers])  # start the workers first
@@ -103,18 +103,17 @@ def parallel_throughput(name: str, n: int, workers: int) -> float:
     return results.env_steps / elapsed
 
 
-def median_of(fn, repeats, *args):
-    return statistics.median(fn(*args) for _ in range(repeats))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and repeats")
     parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="N of 1 vs N"
+    )
     args = parser.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
     steps = 2_000 if args.quick else 10_000
-    batch = 8 if args.quick else 24
+    batch = 4 * args.workers if args.quick else 16 * args.workers
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
     print("env steps per second (fixed actions; 'policy': the fast env + an MLP)")
@@ -144,18 +143,31 @@ def main() -> None:
         f"100 policies x 100 steps: {gen * 1000:.1f} ms"
     )
 
-    print(f"\nevaluation of {batch} episodes, env steps/s (policy 0.5 x random init)")
+    workers = args.workers
     print(
-        f"{'task':<10} {'1 worker':>10} {'2 workers':>10} {'speed-up':>9} "
-        f"{'efficiency':>11}"
+        f"\nevaluation of {batch} episodes, 1 vs {workers} worker processes, env "
+        "steps/s; 'walking': policies of 5 x the initial weights (most walk the "
+        "full 1000 steps, like a trained population), 'falling': 0.5 x (random "
+        "policies that fall within about 20-50 steps, like generation 0)"
+    )
+    print(
+        f"{'task':<10} {'episodes':<9} {'1 worker':>10} {f'{workers} workers':>10} "
+        f"{'speed-up':>9} {'efficiency':>11}"
     )
     for name in ("walker", "ant-omni"):
-        one = median_of(parallel_throughput, repeats, name, batch, 1)
-        two = median_of(parallel_throughput, repeats, name, batch, 2)
-        print(
-            f"{name:<10} {one:>10,.0f} {two:>10,.0f} {two / one:>9.2f} "
-            f"{two / one / 2:>11.2f}"
-        )
+        for label, scale in (("walking", 5.0), ("falling", 0.5)):
+            pairs = [
+                (
+                    parallel_throughput(name, batch, 1, scale),
+                    parallel_throughput(name, batch, workers, scale),
+                )
+                for _ in range(repeats)
+            ]
+            one, many = (statistics.median(p[i] for p in pairs) for i in range(2))
+            print(
+                f"{name:<10} {label:<9} {one:>10,.0f} {many:>10,.0f} "
+                f"{many / one:>9.2f} {many / one / workers:>11.2f}"
+            )
 
 
 if __name__ == "__main__":
