@@ -1,6 +1,7 @@
 import json
 
 import pytest
+import torch
 
 from bdlab.cli import main
 from bdlab.config import ConfigError, RunConfig, make_config
@@ -119,12 +120,32 @@ def test_config_round_trips_through_json():
         ({"rl": {"reward_offset": "big"}}, "rl.reward_offset = 'big' must be a number"),
         ({"rl": {"critic_hidden": (0,)}}, "rl.critic_hidden = (0,) must be positive"),
         ({"rl": {"speed": 2}}, "unknown rl keys ['speed']"),
+        ({"rl": {"device": "tpu"}}, "rl.device = 'tpu' is not a device; choose"),
+        ({"simulator": "mujoco"}, "simulator = 'mujoco' is not known"),
     ],
 )
 def test_config_validation_names_the_value(overrides, message):
     with pytest.raises(ConfigError) as err:
         make_config("smoke", **overrides)
     assert message in str(err.value)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_a_gpu_device_without_a_gpu_is_refused_before_any_compute():
+    with pytest.raises(ConfigError, match="rl.device = 'cuda' but torch sees no GPU"):
+        make_config("smoke", algo="pga-me", rl={"device": "cuda"})
+
+
+def test_an_older_config_without_the_newer_fields_still_matches():
+    # run folders written before `simulator` and `rl.device` existed
+    from bdlab.checkpoint import comparable
+
+    config = json.loads(json.dumps(make_config("smoke", algo="bd-pga").to_dict()))
+    older = {k: v for k, v in config.items() if k != "simulator"}
+    older["rl"] = {k: v for k, v in config["rl"].items() if k != "device"}
+    assert comparable(older) == comparable(config)
+    other = {**config, "rl": {**config["rl"], "critic_steps": 3}}
+    assert comparable(other) != comparable(config)
 
 
 def test_pg_settings_and_greedy_actors_reach_the_config(capsys, tmp_path):

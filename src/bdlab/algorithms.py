@@ -90,6 +90,7 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
         d if spec.descriptor_aware else 0,
         rl.critic_hidden,
         init,
+        rl.device,
     )
     targets = None
     if spec.descriptor_aware:
@@ -97,7 +98,7 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     genomes = shape.init(
         config.greedy_actors, seeding.generator(config.seed, "torch", 1)
     )
-    greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets)
+    greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets, rl.device)
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
     learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
     offset = rl.reward_offset
@@ -273,6 +274,7 @@ class Driver:
         rng = seeding.generator(self.config.seed, "torch", 4, g)
         states = self.buffer.sample_states(rl.pg_steps * rl.pg_batch, rng)
         states = states.reshape(rl.pg_steps, rl.pg_batch, self.task.obs_dim)
+        states = states.to(rl.device)
         return pg_variation(
             self.archive.genomes[parents],
             self.shape,

@@ -70,6 +70,15 @@ def _arrays(tree):
 
 
 def comparable(config: dict) -> dict:
+    """The result-affecting part of a config dict. It is read back through
+    ``RunConfig`` first, so fields added since it was written count with their
+    defaults (a run folder of an older bdlab still matches its own config)."""
+    from bdlab.config import ConfigError, RunConfig
+
+    try:
+        config = json.loads(json.dumps(RunConfig.from_dict(config).to_dict()))
+    except (ConfigError, TypeError):
+        pass  # not a config this bdlab can read: compared as written
     return {k: v for k, v in config.items() if k not in RESULT_NEUTRAL}
 
 
@@ -145,18 +154,17 @@ def load(folder: str | Path, config: dict) -> dict:
             f"{latest}); refusing it"
         )
     try:
-        state = torch.load(path, weights_only=True)
+        state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - any unreadable file is the same error
         raise CheckpointError(f"checkpoint {path} cannot be read: {err}") from None
     if state.get("schema") != SCHEMA:
         raise CheckpointError(f"checkpoint {path} has schema {state.get('schema')!r}")
     saved = json.loads(state["config"])
     config = json.loads(json.dumps(config))  # tuples -> lists, as saved
-    if comparable(saved) != comparable(config):
+    saved, config = comparable(saved), comparable(config)
+    if saved != config:
         differ = sorted(
-            k
-            for k in set(saved) | set(config)
-            if k not in RESULT_NEUTRAL and saved.get(k) != config.get(k)
+            k for k in set(saved) | set(config) if saved.get(k) != config.get(k)
         )
         raise CheckpointError(
             f"checkpoint {path} belongs to another config (differs in {differ}); "

@@ -117,6 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--length-scale", type=float, help="override: " + rl_docs["length_scale"]
     )
+    run.add_argument("--device", help=rl_docs["device"] + " Default: cpu.")
     run.add_argument(
         "--checkpoint-every",
         type=int,
@@ -211,7 +212,7 @@ CONFIG_FLAGS = (
     "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
     "initial_population", "n_cells", "archive", "descriptor_bounds",
     "greedy_actors", "pg_settings", "critic_steps", "length_scale",
-    "checkpoint_every", "simulator",
+    "checkpoint_every", "simulator", "device",
 )  # fmt: skip
 
 
@@ -282,7 +283,11 @@ def _run(args, parser) -> int:
                 "(an even number of values)"
             )
         bounds = tuple(zip(values[0::2], values[1::2], strict=True))
-    rl = {"critic_steps": args.critic_steps, "length_scale": args.length_scale}
+    rl = {
+        "critic_steps": args.critic_steps,
+        "length_scale": args.length_scale,
+        "device": args.device,
+    }
     if args.pg_settings is not None:
         rl["pg_steps"], rl["pg_lr"] = PG_SETTINGS[args.pg_settings]
     try:

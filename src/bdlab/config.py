@@ -14,6 +14,7 @@ import dataclasses
 import inspect
 import math
 import os
+import re
 import textwrap
 from dataclasses import dataclass, field
 
@@ -198,6 +199,10 @@ class RLConfig:
     """bd-pga-explore: share of PG offspring conditioned on a nearby empty cell."""
     torch_threads: int = 1
     """Threads torch may use for training (fixed, so results never depend on the machine)."""
+    device: str = "cpu"
+    """Where the critic, greedy actors and PG variation compute: 'cpu', or
+    'cuda' / 'cuda:N' for a GPU. Every random draw stays on the CPU, so a GPU
+    run equals a CPU run up to float rounding (not bit for bit)."""
 
     def __post_init__(self):
         if not self.critic_hidden or any(
@@ -226,6 +231,7 @@ class RLConfig:
             raise ConfigError(
                 f"rl.reward_offset = {self.reward_offset!r} must be a number or None"
             )
+        _device("rl.device", self.device)
 
 
 @dataclass(frozen=True)
@@ -456,6 +462,27 @@ def field_docs(cls) -> dict[str, str]:
 
 def _is_number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _device(name, value) -> None:
+    if not isinstance(value, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", value):
+        raise ConfigError(
+            f"{name} = {value!r} is not a device; choose 'cpu', 'cuda' or 'cuda:N'"
+        )
+    if value != "cpu":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"{name} = {value!r} but torch sees no GPU (torch "
+                f"{torch.__version__}, torch.cuda.is_available() is False); "
+                "use 'cpu' or install a CUDA build of torch"
+            )
+        index = int(value.partition(":")[2] or 0)
+        if index >= torch.cuda.device_count():
+            raise ConfigError(
+                f"{name} = {value!r} but torch sees {torch.cuda.device_count()} GPU(s)"
+            )
 
 
 def _choice(name, value, allowed) -> None:

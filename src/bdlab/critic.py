@@ -45,13 +45,20 @@ class Critic:
         descriptor_dim: int = 0,
         hidden: tuple[int, ...] = (256, 256),
         generator: torch.Generator | None = None,
+        device="cpu",
     ):
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.descriptor_dim = descriptor_dim
         dims = [obs_dim + action_dim + descriptor_dim, *hidden, 1]
         sizes = list(zip(dims[:-1], dims[1:], strict=True))
-        self.params = nets.init_linear(2, sizes, generator or torch.Generator())
+        # drawn on the CPU whatever the device, so every device starts alike
+        params = nets.init_linear(2, sizes, generator or torch.Generator())
+        self.params = nets.to_device(params, device)
         self.target = nets.clone(self.params)
+
+    @property
+    def device(self) -> torch.device:
+        return self.params[0].device
 
     def _input(self, obs, action, descriptor) -> torch.Tensor:
         parts = [obs, action]
@@ -85,7 +92,7 @@ def smoothed_actions(
     actions: torch.Tensor, noise: float, clip: float, generator: torch.Generator
 ) -> torch.Tensor:
     """Target policy smoothing (TD3): a + clip(N(0, noise^2), -clip, clip), in [-1, 1]."""
-    eps = torch.randn(actions.shape, generator=generator) * noise
+    eps = torch.randn(actions.shape, generator=generator).to(actions.device) * noise
     return (actions + eps.clamp(-clip, clip)).clamp(-1.0, 1.0)
 
 
@@ -120,14 +127,30 @@ def contrastive_goals(descriptor: torch.Tensor, length_scale: float):
     if half == 0:
         raise ValueError("a contrastive minibatch needs at least 2 transitions")
     positives = descriptor[:half]
-    goal = torch.cat([positives, positives[torch.arange(n - half) % half]])
+    pairs = torch.arange(n - half, device=descriptor.device) % half
+    goal = torch.cat([positives, positives[pairs]])
     delta = torch.cat(
-        [torch.ones(half), kernel(goal[half:], descriptor[half:], length_scale)]
+        [
+            torch.ones(half, device=descriptor.device),
+            kernel(goal[half:], descriptor[half:], length_scale),
+        ]
     )
     return goal, delta
 
 
 # ---------------------------------------------------------------- training
+
+
+def _cpu(tree):
+    """An optimiser's state_dict with its tensors on the CPU (checkpoints load
+    anywhere; ``Optimizer.load_state_dict`` moves them to the parameters' device)."""
+    if isinstance(tree, torch.Tensor):
+        return tree.cpu()
+    if isinstance(tree, dict):
+        return {k: _cpu(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_cpu(v) for v in tree]
+    return tree
 
 
 class ActorCritic:
@@ -204,8 +227,8 @@ class ActorCritic:
 
     def train(self, buffer: ReplayBuffer, steps: int, rng: np.random.Generator):
         """``steps`` critic steps on minibatches from ``buffer``; mean diagnostics."""
-        batch = self.settings.critic_batch
-        logs = [self.step(buffer.sample(batch, rng)) for _ in range(steps)]
+        batch, device = self.settings.critic_batch, self.critic.device
+        logs = [self.step(buffer.sample(batch, rng).to(device)) for _ in range(steps)]
         means = {}
         for key in ("critic_loss", "mean_q", "actor_loss"):
             values = [log[key] for log in logs if key in log]
@@ -217,12 +240,12 @@ class ActorCritic:
         """Every tensor and counter of the critic and greedy actors, optimisers included."""
         c, g = self.critic, self.greedy
         return {
-            "critic": [p.detach().clone() for p in c.params],
-            "critic_target": [p.clone() for p in c.target],
-            "critic_optimiser": self.optimiser.state_dict(),
-            "greedy": [p.detach().clone() for p in g.params],
-            "greedy_target": [p.clone() for p in g.target],
-            "greedy_optimiser": g.optimiser.state_dict(),
+            "critic": [p.detach().cpu().clone() for p in c.params],
+            "critic_target": [p.cpu().clone() for p in c.target],
+            "critic_optimiser": _cpu(self.optimiser.state_dict()),
+            "greedy": [p.detach().cpu().clone() for p in g.params],
+            "greedy_target": [p.cpu().clone() for p in g.target],
+            "greedy_optimiser": _cpu(g.optimiser.state_dict()),
             "updates": self.updates,
             "generator": self.generator.get_state(),
         }

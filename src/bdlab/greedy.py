@@ -33,14 +33,19 @@ class GreedyActors:
     ``targets (M, d)`` in [0, 1], or None for PGA-ME's single BD-unaware actor.
     """
 
-    def __init__(self, genomes: np.ndarray, shape, lr: float, tau: float, targets=None):
+    def __init__(
+        self, genomes: np.ndarray, shape, lr: float, tau: float, targets=None,
+        device="cpu",
+    ):  # fmt: skip
         self.shape = shape
-        self.params = nets.from_genomes(genomes, shape)
+        self.params = nets.from_genomes(genomes, shape, device)
         self.target = nets.clone(self.params)
         self.optimiser = torch.optim.Adam(self.params, lr=lr)
         self.tau = tau
         self.targets = (
-            None if targets is None else torch.as_tensor(targets, dtype=torch.float32)
+            None
+            if targets is None
+            else torch.as_tensor(targets, dtype=torch.float32, device=device)
         )
         if self.targets is not None and len(self.targets) != self.m:
             raise ValueError(
@@ -54,7 +59,7 @@ class GreedyActors:
     def closest(self, goal: torch.Tensor) -> torch.Tensor:
         """Index ``(N,)`` of the actor whose target descriptor is closest to each goal."""
         if self.targets is None or self.m == 1:
-            return torch.zeros(len(goal), dtype=torch.long)
+            return torch.zeros(len(goal), dtype=torch.long, device=goal.device)
         return torch.cdist(goal.float(), self.targets).argmin(dim=1)
 
     def act(self, obs: torch.Tensor, which=None, target: bool = False) -> torch.Tensor:
@@ -63,7 +68,7 @@ class GreedyActors:
         if which is None or self.m == 1:
             return nets.forward(nets.select(params, 0), obs, tanh_output=True)[0]
         every = nets.forward(params, obs, tanh_output=True)  # (M, N, a)
-        return every[which, torch.arange(len(obs))]
+        return every[which, torch.arange(len(obs), device=obs.device)]
 
     def losses(self, critic, obs: torch.Tensor) -> torch.Tensor:
         """Each actor's loss ``(M,)``: -mean_s Q1(s, pi_m(s)[, b_target_m])."""

@@ -59,20 +59,25 @@ def select(params: Params, index: int | slice) -> Params:
     return [p[index] for p in params]
 
 
-def from_genomes(genomes: np.ndarray, shape) -> Params:
+def from_genomes(genomes: np.ndarray, shape, device="cpu") -> Params:
     """A stack of the policies ``genomes (K, n_params)`` of ``shape`` (a
-    :class:`bdlab.policy.PolicyShape`); leaf tensors that require grad."""
+    :class:`bdlab.policy.PolicyShape`) on ``device``; leaf tensors that require grad."""
     params = []
     for w, b in shape.unflatten(np.asarray(genomes, dtype=np.float32)):
-        params.append(torch.tensor(np.array(w)).requires_grad_(True))
-        params.append(torch.tensor(np.array(b)).requires_grad_(True))
+        params.append(torch.tensor(np.array(w), device=device).requires_grad_(True))
+        params.append(torch.tensor(np.array(b), device=device).requires_grad_(True))
     return params
+
+
+def to_device(params: Params, device) -> Params:
+    """The same stack on ``device`` (leaf tensors that require grad as before)."""
+    return [p.detach().to(device).requires_grad_(p.requires_grad) for p in params]
 
 
 def to_genomes(params: Params) -> np.ndarray:
     """The genomes ``(K, n_params)`` of a stack of policies."""
     k = params[0].shape[0]
-    flat = [p.detach().reshape(k, -1) for p in params]
+    flat = [p.detach().cpu().reshape(k, -1) for p in params]
     return torch.cat(flat, dim=1).numpy().astype(np.float32)
 
 

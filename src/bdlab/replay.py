@@ -41,6 +41,12 @@ class Batch:
         """The rows ``index`` of this batch."""
         return Batch(*(getattr(self, f)[index] for f in FIELDS))
 
+    def to(self, device) -> Batch:
+        """This batch on ``device`` (itself when it is there already)."""
+        if self.obs.device == torch.device(device):
+            return self
+        return Batch(*(getattr(self, f).to(device) for f in FIELDS))
+
 
 class ReplayBuffer:
     """A ring of the last ``capacity`` transitions."""

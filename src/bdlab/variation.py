@@ -77,11 +77,13 @@ def pg_variation(
     fresh Adam: one Adam over the stack is exactly that, since Adam is
     element-wise and each offspring's loss only touches its own parameters.
     """
-    params = nets.from_genomes(parents, shape)
+    params = nets.from_genomes(parents, shape, states.device)
     optimiser = torch.optim.Adam(params, lr=lr)
     goal = None
     if descriptors is not None:
-        goal = torch.as_tensor(np.asarray(descriptors), dtype=torch.float32)[:, None, :]
+        goal = torch.as_tensor(
+            np.asarray(descriptors), dtype=torch.float32, device=states.device
+        )[:, None, :]
     for batch in states:
         actions = nets.forward(params, batch, tanh_output=True)  # (P, N, a)
         loss = -critic.q1(batch, actions, goal).mean(dim=1).sum()
@@ -103,17 +105,17 @@ def pg_variation_loop(
     ``nn.Module`` and Adam (the reference that tests and benchmarks compare to)."""
     offspring = []
     for p, genome in enumerate(np.asarray(parents)):
-        net = shape.to_torch(genome)
+        net = shape.to_torch(genome).to(states.device)
         optimiser = torch.optim.Adam(net.parameters(), lr=lr)
         goal = None
         if descriptors is not None:
-            goal = torch.as_tensor(np.asarray(descriptors[p]), dtype=torch.float32)[
-                None
-            ]
+            goal = torch.as_tensor(
+                np.asarray(descriptors[p]), dtype=torch.float32, device=states.device
+            )[None]
         for batch in states:
             loss = -critic.q1(batch, net(batch), goal).mean()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
-        offspring.append(shape.from_torch(net))
+        offspring.append(shape.from_torch(net.cpu()))
     return np.stack(offspring)
