@@ -49,7 +49,7 @@ def env_step_rates(name: str, steps: int, simulator: str, policy: bool):
     """
     task = get_task(name, simulator=simulator)
     shape, genome = fixed_genome(task)
-    actions = 0.3 * np.random.default_rng(0).uniform(-1, 1, (steps, task.action_dim))
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, task.action_dim))
     actions = actions.astype(np.float32)
     env = make_env(task)
     env.reset(seed=0)
@@ -113,10 +113,10 @@ def main() -> None:
     args = parser.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
     steps = 2_000 if args.quick else 10_000
-    batch = 4 * args.workers if args.quick else 16 * args.workers
+    batch = 4 * args.workers if args.quick else 50 * args.workers  # PGA-ME: 100
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
-    print("env steps per second (fixed actions; 'policy': the fast env + an MLP)")
+    print("env steps per second (uniform random actions; 'policy': the fast env + an MLP)")
     print(
         f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
         f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8}"
