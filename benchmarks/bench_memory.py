@@ -86,11 +86,11 @@ def main() -> None:
             workers = [rss_mb(pid) for pid in driver.evaluator.executor._processes]
         finally:
             driver.evaluator.close()
-        peak = peak_memory_mb()
+        peak = peak_memory_mb(driver.evaluator.worker_peak_mb)
     print(
         f"small ant-omni bd-pga run, full buffer and archive "
         f"({driver.archive.filled_cells} cells): peak resident memory "
-        f"{peak['main']:.0f} MB main process, {peak['largest_child']:.0f} MB "
+        f"{peak['main']:.0f} MB main process, {peak['largest_worker']:.0f} MB "
         f"largest worker ({args.workers} workers)"
     )
     print(

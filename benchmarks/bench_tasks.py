@@ -76,6 +76,18 @@ def env_step_rates(name: str, steps: int, simulator: str, policy: bool):
     return steps / elapsed, (steps / physics[0] if physics[0] else float("nan"))
 
 
+def resting_raw_rate(name: str, steps: int) -> float:
+    """stepSimulation calls/s from a reset with no torques: the robot falls and
+    rests on the floor (a costlier state than most, hence a looser baseline)."""
+    env = make_env(name)
+    env.reset(seed=0)
+    step_simulation = env._step_simulation
+    t = time.perf_counter()
+    for _ in range(steps):
+        step_simulation()
+    return steps / (time.perf_counter() - t)
+
+
 def point_rates(repeats: int) -> tuple[float, float]:
     task = get_task("point-omni")
     shape = policy_shape_for(task)
@@ -116,10 +128,13 @@ def main() -> None:
     batch = 4 * args.workers if args.quick else 50 * args.workers  # PGA-ME: 100
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
-    print("env steps per second (uniform random actions; 'policy': the fast env + an MLP)")
+    print(
+        "env steps per second (uniform random actions; 'policy': the fast env + an MLP)"
+    )
     print(
         f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
-        f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8}"
+        f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8} "
+        f"{'raw resting':>12} {'fast/rest':>9}"
     )
     for name in LOCOMOTION:
         rates = [
@@ -127,15 +142,17 @@ def main() -> None:
                 *env_step_rates(name, steps, "fast", False),
                 env_step_rates(name, steps, "reference", False)[0],
                 env_step_rates(name, steps, "fast", True)[0],
+                resting_raw_rate(name, steps),
             )
             for _ in range(repeats)
         ]  # interleaved, so that machine noise hits all of them alike
-        fast, raw, ref, policy = (
-            statistics.median(r[i] for r in rates) for i in range(4)
+        fast, raw, ref, policy, resting = (
+            statistics.median(r[i] for r in rates) for i in range(5)
         )
         print(
             f"{name:<10} {raw:>12,.0f} {fast:>8,.0f} {ref:>10,.0f} {fast / raw:>9.2f} "
-            f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f}"
+            f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f} "
+            f"{resting:>12,.0f} {fast / resting:>9.2f}"
         )
     rate, gen = point_rates(max(repeats, 5))
     print(

@@ -93,6 +93,9 @@ def test_smoke_map_elites_on_walker_writes_a_well_formed_run_folder(tmp_path):
         m["qd_score_offset"], m["qd_score"] + m["filled_cells"] * 1413.0, rtol=1e-9
     )
     assert (out / "archive.png").stat().st_size > 1000
+    # peak memory: each worker's own (not inflated by the parent it forked from)
+    peak = json.loads((out / "manifest.json").read_text())["peak_memory_mb"]
+    assert 50 < peak["main"] and 20 < peak["largest_worker"] < peak["main"]
     final = Archive.load(out / "archive_final.npz")
     assert final.filled_cells == m["filled_cells"][-1]
     assert final.fitness[final.filled].sum() == pytest.approx(m["qd_score"][-1])

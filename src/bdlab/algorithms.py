@@ -550,7 +550,7 @@ class Driver:
             status="finished",
             finished=now(),
             duration_s=round(time.perf_counter() - self._start, 3),
-            peak_memory_mb=peak_memory_mb(),
+            peak_memory_mb=peak_memory_mb(self.evaluator.worker_peak_mb),
         )
         write_json(self.folder / "manifest.json", self._manifest)
 

@@ -203,6 +203,7 @@ class Evaluator:
         self.episode_timeout_s = episode_timeout_s
         self.max_attempts = max_attempts
         self.replacements = 0  # pools replaced after a fault
+        self.worker_peak_mb = None  # largest worker's peak memory, once closed
         self._own_pool = False
         self.executor = executor
         if executor is None and workers > 1 and not task.vectorised:
@@ -266,7 +267,16 @@ class Evaluator:
             f"hung); the last good checkpoint is kept"
         )
 
+    def _note_worker_peaks(self) -> None:
+        from bdlab.manifest import peak_rss_mb
+
+        for pid in list(getattr(self.executor, "_processes", {})):
+            peak = peak_rss_mb(pid)
+            if peak is not None:
+                self.worker_peak_mb = max(peak, self.worker_peak_mb or 0.0)
+
     def _replace_pool(self) -> None:
+        self._note_worker_peaks()
         for process in list(getattr(self.executor, "_processes", {}).values()):
             if process.is_alive():
                 process.kill()
@@ -302,6 +312,7 @@ class Evaluator:
     def close(self) -> None:
         """Shut the local pool down; a worker that does not exit in 10 s is killed."""
         if self._own_pool and self.executor is not None:
+            self._note_worker_peaks()
             processes = list(getattr(self.executor, "_processes", {}).values())
             self.executor.shutdown(wait=False, cancel_futures=True)
             for process in processes:

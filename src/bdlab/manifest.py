@@ -71,18 +71,26 @@ def now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def peak_memory_mb() -> dict:
-    """Peak resident memory (MB) of this process and of its largest child
-    process that has finished (the evaluation workers, once their pool closed)."""
-    import resource
+def peak_rss_mb(pid: int | str = "self") -> float | None:
+    """A process's peak resident memory in MB (``VmHWM``; None off Linux).
 
-    def mb(who) -> float:
-        return round(resource.getrusage(who).ru_maxrss / 1024, 1)  # KB on Linux
+    Not ``getrusage``: a child's ``ru_maxrss`` counts the memory of the parent
+    it was forked from before its ``exec``, so every spawned worker (and git)
+    would report at least the main process's size."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024, 1)  # kB
+    except OSError:
+        pass
+    return None
 
-    return {
-        "main": mb(resource.RUSAGE_SELF),
-        "largest_child": mb(resource.RUSAGE_CHILDREN),
-    }
+
+def peak_memory_mb(largest_worker: float | None) -> dict:
+    """``{"main", "largest_worker"}``: peak resident MB of this process and of
+    the largest evaluation worker (None without workers)."""
+    return {"main": peak_rss_mb(), "largest_worker": largest_worker}
 
 
 def manifest(config: dict, workers: int) -> dict:
