@@ -20,10 +20,10 @@ compares observations, rewards, terminations, fitness and descriptors.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
-from dataclasses import dataclass
 
 import gymnasium
 import numpy as np
@@ -37,7 +37,7 @@ with quiet_c_output():  # pybullet prints its build time on import
     from pybullet_utils import bullet_client
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Robot:
     """What differs between the robots of pybullet_envs_gymnasium's walkers."""
 
@@ -74,7 +74,7 @@ ANT_ROBOT = Robot(
 ROBOTS = {
     "walker": WALKER_ROBOT,
     "ant": ANT_ROBOT,
-    "ant-omni": ANT_ROBOT.__class__(**{**ANT_ROBOT.__dict__, "random_init": False}),
+    "ant-omni": dataclasses.replace(ANT_ROBOT, random_init=False),  # joints at 0
 }
 
 # The stadium scene of pybullet_envs_gymnasium: 4 substeps of 0.0165 / 4 s.
