@@ -230,10 +230,22 @@ class BulletLocomotionEnv(gymnasium.Env):
             self._p.restoreState(self._saved_state)
             self._world_parameters()
         p, body = self._p, self._body
-        for j in self._joint_ids:
-            x = rng.uniform(low=-0.1, high=0.1) if self.robot.random_init else 0.0
-            p.resetJointState(body, j, targetValue=x, targetVelocity=0)
-            self._disable_motor(body, j)
+        n = len(self._joint_ids)
+        if self.robot.random_init:  # one draw per joint, in order, as the reference
+            x = [rng.uniform(low=-0.1, high=0.1) for _ in range(n)]
+        else:
+            x = [0.0] * n
+        p.resetJointStatesMultiDof(
+            body,
+            self._joint_ids,
+            targetValues=[[v] for v in x],
+            targetVelocities=[[0.0]] * n,
+        )
+        p.setJointMotorControlArray(  # the reference's disable_motor, every joint
+            body, self._joint_ids, pybullet.POSITION_CONTROL,
+            targetPositions=[0.0] * n, targetVelocities=[0.0] * n,
+            positionGains=[0.1] * n, velocityGains=[0.1] * n, forces=[0.0] * n,
+        )  # fmt: skip
         if first:
             self._saved_state = p.saveState()
         # Link frames still hold the last pose until recomputed (see locomotion).
