@@ -125,7 +125,7 @@ def main() -> None:
     args = parser.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
     steps = 2_000 if args.quick else 10_000
-    batch = 4 * args.workers if args.quick else 25 * args.workers
+    batch = 4 * args.workers if args.quick else 50 * args.workers  # PGA-ME: 100
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
     print(
