@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bdlab.manifest import peak_rss_mb
 from bdlab.policy import PolicyShape
 from bdlab.tasks import Task, make_env
 from bdlab.tasks import point as point_task
@@ -218,20 +219,14 @@ class Evaluator:
             raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
         if self.task.vectorised:
             return self._simulate(genomes, collect)
-        n = len(genomes)  # finite argument lists: Dask's map wants lengths
-        args = (
-            [self.task] * n,
-            [self.shape] * n,
-            list(genomes),
-            list(seeds),
-            [collect] * n,
-        )
-        if self.executor is None:
-            results = list(map(run_episode, *args))
-        elif not self._own_pool:
-            results = list(self.executor.map(run_episode, *args))
-        else:
-            results = self._run_on_pool(list(zip(*args[2:], strict=True)))
+        n = len(genomes)
+        if self._own_pool:
+            calls = list(zip(genomes, seeds, [collect] * n, strict=True))
+            results = self._run_on_pool(calls)
+        else:  # finite argument lists: Dask's map wants lengths
+            args = ([self.task] * n, [self.shape] * n, list(genomes), list(seeds))
+            mapper = map if self.executor is None else self.executor.map
+            results = list(mapper(run_episode, *args, [collect] * n))
         return _gather(results, self.task.descriptor_dim, collect)
 
     def _run_on_pool(self, calls: list) -> list:
@@ -268,8 +263,6 @@ class Evaluator:
         )
 
     def _note_worker_peaks(self) -> None:
-        from bdlab.manifest import peak_rss_mb
-
         for pid in list(getattr(self.executor, "_processes", {})):
             peak = peak_rss_mb(pid)
             if peak is not None:

@@ -11,6 +11,20 @@ SIMULATORS = ("fast", "reference")
 """Implementations of the locomotion tasks (see :attr:`Task.simulator`)."""
 
 
+def end_of_step(env, terminated: bool) -> tuple[bool, dict]:
+    """``(truncated, info)`` of a locomotion env's step: the time limit, and on
+    an episode's last step its ``descriptor``, ``fitness`` and ``steps``.
+
+    ``env`` counts its steps in ``_t``, sums rewards in ``_fitness`` and has
+    ``task`` and ``descriptor()``.
+    """
+    truncated = not terminated and env._t >= env.task.episode_length
+    if not (terminated or truncated):
+        return truncated, {}
+    info = {"descriptor": env.descriptor(), "fitness": env._fitness, "steps": env._t}
+    return truncated, info
+
+
 class TaskError(ValueError):
     """A task name or task setting that bdlab does not know or cannot use."""
 

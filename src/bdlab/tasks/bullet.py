@@ -29,7 +29,7 @@ import gymnasium
 import numpy as np
 
 from bdlab.io import quiet_c_output
-from bdlab.tasks.base import Task
+from bdlab.tasks.base import Task, end_of_step
 
 with quiet_c_output():  # pybullet prints its build time on import
     import pybullet
@@ -404,14 +404,7 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._counts = [
             c + k for c, k in zip(self._counts, self._feet_contact, strict=True)
         ]
-        truncated = not terminated and self._t >= self.task.episode_length
-        info = {}
-        if terminated or truncated:
-            info = {
-                "descriptor": self.descriptor(),
-                "fitness": self._fitness,
-                "steps": self._t,
-            }
+        truncated, info = end_of_step(self, terminated)
         return state, reward, terminated, truncated, info
 
     def _alive(self, z: float, pitch: float) -> float:

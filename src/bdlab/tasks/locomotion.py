@@ -34,7 +34,7 @@ import gymnasium
 import numpy as np
 
 from bdlab.io import quiet_c_output
-from bdlab.tasks.base import Task
+from bdlab.tasks.base import Task, end_of_step
 
 WALKER = Task(
     name="walker",
@@ -197,14 +197,7 @@ class QDLocomotionEnv(gymnasium.Env):
         self._t += 1
         self._fitness += reward
         self._contacts += self._base.robot.feet_contact
-        truncated = not terminated and self._t >= self.task.episode_length
-        info = {}
-        if terminated or truncated:
-            info = {
-                "descriptor": self.descriptor(),
-                "fitness": self._fitness,
-                "steps": self._t,
-            }
+        truncated, info = end_of_step(self, terminated)
         return obs, float(reward), bool(terminated), truncated, info
 
     def descriptor(self) -> np.ndarray:
