@@ -169,7 +169,7 @@ def main() -> None:
     )
     print(
         f"{'task':<10} {'episodes':<9} {'1 worker':>10} {f'{workers} workers':>10} "
-        f"{'speed-up':>9} {'efficiency':>11}"
+        f"{'speed-up':>9} {'efficiency':>11} (range over repeats)"
     )
     for name in ("walker", "ant-omni"):
         for label, scale in (("walking", 5.0), ("falling", 0.5)):
@@ -181,9 +181,11 @@ def main() -> None:
                 for _ in range(repeats)
             ]
             one, many = (statistics.median(p[i] for p in pairs) for i in range(2))
+            each = sorted(b / a / workers for a, b in pairs)  # efficiency per repeat
             print(
                 f"{name:<10} {label:<9} {one:>10,.0f} {many:>10,.0f} "
-                f"{many / one:>9.2f} {many / one / workers:>11.2f}"
+                f"{many / one:>9.2f} {many / one / workers:>11.2f} "
+                f"({each[0]:.2f}-{each[-1]:.2f})"
             )
 
 
