@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bdlab.ablation import AblationError, load_ablation, run_ablation
+from bdlab import report
 from bdlab.cli import main
 from bdlab.report import a12, holm, pairwise_tests
 
@@ -142,6 +143,10 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
     assert "4 runs (4 finished already)" in logs[0]
     assert second != folder and second.name.startswith(folder.name)
     assert (folder / "stats.md").read_text() == stats  # the first is untouched
+    # each row of archives is titled with its arm's name, at 1/10 and 1/2 of the budget
+    fig = report.plot_archives(load_ablation(path), runs, "point-omni")
+    titles = [ax.get_title().splitlines()[0] for ax in fig.axes if ax.get_title()]
+    assert titles == [f"{arm}, {f} of budget" for arm in ("me", "bd") for f in (0.1, 0.5)]
 
 
 @pytest.mark.slow

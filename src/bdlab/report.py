@@ -180,7 +180,7 @@ def plot_archives(ablation, runs_dir: Path, task: str, fractions=(0.1, 0.5)):
                 ax=axes[i, j],
                 vmin=vmin,
                 vmax=vmax,
-                title=f"{arm}, {f:g} of budget\nQD {fit.sum():.4g}, cells {archive.filled_cells}",
+                title=f"{arm.name}, {f:g} of budget\nQD {fit.sum():.4g}, cells {archive.filled_cells}",
             )
     fig.tight_layout()
     return fig
