@@ -6,8 +6,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from bdlab.ablation import AblationError, load_ablation, run_ablation
 from bdlab import report
+from bdlab.ablation import AblationError, load_ablation, run_ablation
 from bdlab.cli import main
 from bdlab.report import a12, holm, pairwise_tests
 
