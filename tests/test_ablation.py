@@ -146,7 +146,9 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
     # each row of archives is titled with its arm's name, at 1/10 and 1/2 of the budget
     fig = report.plot_archives(load_ablation(path), runs, "point-omni")
     titles = [ax.get_title().splitlines()[0] for ax in fig.axes if ax.get_title()]
-    assert titles == [f"{arm}, {f} of budget" for arm in ("me", "bd") for f in (0.1, 0.5)]
+    assert titles == [
+        f"{arm}, {f} of budget" for arm in ("me", "bd") for f in (0.1, 0.5)
+    ]
 
 
 @pytest.mark.slow
