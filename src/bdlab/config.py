@@ -289,8 +289,10 @@ class RunConfig:
     keep_checkpoint: bool = False
     """Keep the last checkpoint when the run finishes (it holds the replay buffer)."""
     episode_timeout_s: float = 600.0
-    """An evaluation worker that finishes no episode for this long is taken as
-    hung, replaced, and its episodes re-run."""
+    """A pool that finishes no chunk of episodes for this long (the largest
+    chunk of a batch is batch / (2 * workers) episodes, see
+    ``evaluation.guided_chunks``) is taken as hung, replaced, and its batch
+    re-run."""
     progress: bool = True
     """Show a progress bar."""
 

@@ -247,7 +247,7 @@ class Evaluator:
                 return [r for f in futures for r in f.result()]
             except (BrokenProcessPool, _Hung) as err:
                 what = (
-                    f"finished no episode for {self.episode_timeout_s:g} s (hung)"
+                    f"finished no chunk of episodes for {self.episode_timeout_s:g} s (hung)"
                     if isinstance(err, _Hung)
                     else "died"
                 )
