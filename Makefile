@@ -3,7 +3,8 @@
 #
 #   make demo    set up, then run the contrastive_only ablation (MAP-Elites vs
 #                PGA-MAP-Elites vs BD-aware PGA) on point-omni at the demo
-#                budget into a versioned report under reports/
+#                budget into a versioned report under runs/reports/ (outside
+#                the tracked tree; committed reports use --reports-dir reports)
 #   make test    set up, then run the whole test suite (what CI runs)
 #
 # make lab        open the notebooks in JupyterLab (kernel 'bdlab')

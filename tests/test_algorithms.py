@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from bdlab.algorithms import Driver, make_archive, run
+from bdlab.algorithms import Driver, make_archive, offspring_split, run
 from bdlab.archive import Archive
-from bdlab.config import make_config
+from bdlab.config import ConfigError, make_config
 from bdlab.io import read_metrics
 from bdlab.metrics import OPERATORS
 
@@ -174,19 +174,66 @@ def test_pg_offspring_enter_the_archive():
     assert pg > 0
 
 
-def test_reward_offset_goes_to_the_buffer_for_contrastive_training_only():
-    walker_like = make_config("smoke", task="ant-omni", algo="bd-pga", workers=1)
-    assert Driver(walker_like).buffer.reward_offset == 3.0  # the task's
-    assert (
-        Driver(
-            make_config("smoke", task="ant-omni", algo="pga-me", workers=1)
+def test_every_critic_gets_the_same_reward_offset():
+    """One reward policy: every algorithm that trains a critic stores rewards
+    with the task's offset (ant-omni +3.0) unless the config names another."""
+    offsets = {
+        algo: Driver(
+            make_config("smoke", task="ant-omni", algo=algo, workers=1)
         ).buffer.reward_offset
-        == 0.0
+        for algo in ("pga-me", "bd-input", "bd-pga", "bd-pga-explore")
+    }
+    assert offsets == dict.fromkeys(offsets, 3.0)
+    for algo in ("pga-me", "bd-pga"):
+        explicit = make_config(
+            "smoke", task="ant-omni", algo=algo, workers=1, rl={"reward_offset": 0.0}
+        )
+        assert Driver(explicit).buffer.reward_offset == 0.0
+    assert make_config("smoke", task="ant-omni", algo="me").critic_reward_offset() == 0
+
+
+@pytest.mark.parametrize(
+    ("slots", "m", "split"),
+    [
+        ("shared", 1, (1, 49, 50)),
+        ("shared", 16, (16, 42, 42)),
+        ("extra", 1, (1, 49, 50)),
+        ("extra", 16, (16, 49, 50)),
+        ("extra", 4, (4, 49, 50)),
+    ],
+)
+def test_greedy_slots_split_a_full_generation(slots, m, split):
+    config = make_config(
+        "demo", task="point-omni", algo="bd-pga", greedy_actors=m, greedy_slots=slots
     )
-    explicit = make_config(
-        "smoke", task="ant-omni", algo="bd-pga", workers=1, rl={"reward_offset": 5.0}
+    assert offspring_split(config, config.generation_size()) == split
+
+
+def test_extra_greedy_slots_spend_the_budget_exactly():
+    """'extra' generations are larger, and the last one is cut to the budget."""
+    config = make_config(
+        "smoke",
+        task="point-omni",
+        algo="bd-pga",
+        greedy_actors=4,
+        greedy_slots="extra",
+        evaluations=70,
+        progress=False,
     )
-    assert Driver(explicit).buffer.reward_offset == 5.0
+    rows = run(config).rows
+    assert [r["evaluations"] for r in rows] == [20, 43, 66, 70]
+    assert [r["greedy_candidates"] for r in rows] == [0, 4, 4, 4]
+    assert [r["ga_candidates"] + r["pg_candidates"] for r in rows] == [0, 19, 19, 0]
+
+
+def test_shared_greedy_slots_must_fit_the_batch():
+    with pytest.raises(ConfigError, match="greedy_slots = 'extra'"):
+        make_config("smoke", task="point-omni", algo="bd-pga", greedy_actors=20)
+    config = make_config(
+        "smoke", task="point-omni", algo="bd-pga", greedy_actors=20,
+        greedy_slots="extra",
+    )  # fmt: skip
+    assert config.generation_size() == 39
 
 
 def test_bd_pga_conditions_pg_offspring_on_their_parents_descriptors():

@@ -377,7 +377,7 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
 def run_ablation(
     ablation: Ablation,
     runs_dir: str | os.PathLike = "runs/ablations",
-    reports_dir: str | os.PathLike = "reports",
+    reports_dir: str | os.PathLike = "runs/reports",
     jobs: int = 1,
     workers: int | None = None,
     report: bool = True,

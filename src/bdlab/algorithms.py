@@ -101,9 +101,7 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets, rl.device)
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
     learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
-    offset = rl.reward_offset
-    if offset is None:
-        offset = task.reward_offset if spec.critic == "contrastive" else 0.0
+    offset = config.critic_reward_offset()
     buffer = ReplayBuffer(rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset)
     return learner, buffer
 
@@ -111,7 +109,9 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
 def offspring_split(config: RunConfig, n: int) -> tuple[int, int, int]:
     """How ``n`` offspring divide into (greedy, GA, PG): the greedy actors
     first, then the GA share int(rest * (1 - pg_share)) and PG the rest
-    (PGA-ME: 100 = 1 + 49 + 50)."""
+    (PGA-ME: 100 = 1 + 49 + 50). A full generation has
+    ``config.generation_size()`` offspring, so with ``greedy_slots = 'extra'``
+    the GA and PG counts are those of M = 1 (116 = 16 + 49 + 50)."""
     if config.spec.critic is None:
         return 0, n, 0
     greedy = min(config.greedy_actors, n)
@@ -215,7 +215,7 @@ class Driver:
             rng = seeding.generator(config.seed, "init")
             self._ask_timings = {"time_critic_s": 0.0, "time_variation_s": 0.0}
             return self.shape.init(n, rng), np.array(["random"] * n)
-        n = min(config.batch_size, left)
+        n = min(config.generation_size(), left)
         n_greedy, n_ga, n_pg = offspring_split(config, n)
         self._learning = learning_columns()
         if self.learner is not None:

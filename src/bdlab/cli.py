@@ -22,6 +22,7 @@ from bdlab.config import (
     ALGORITHMS,
     ARCHIVES,
     BUDGETS,
+    GREEDY_SLOTS,
     PG_SETTINGS,
     ConfigError,
     RLConfig,
@@ -103,6 +104,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--greedy-actors", type=int, metavar="M", help=docs["greedy_actors"]
     )
+    run.add_argument(
+        "--greedy-slots",
+        choices=GREEDY_SLOTS,
+        help=docs["greedy_slots"] + " Default: shared.",
+    )
     rl_docs = field_docs(RLConfig)
     run.add_argument(
         "--pg-settings",
@@ -116,6 +122,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--length-scale", type=float, help="override: " + rl_docs["length_scale"]
+    )
+    run.add_argument(
+        "--reward-offset",
+        type=float,
+        metavar="C",
+        help="override: " + rl_docs["reward_offset"],
     )
     run.add_argument("--device", help=rl_docs["device"] + " Default: cpu.")
     run.add_argument(
@@ -160,7 +172,12 @@ def _parser() -> argparse.ArgumentParser:
         "--runs-dir", type=Path, default=Path("runs/ablations"), help="where runs go"
     )
     ablate.add_argument(
-        "--reports-dir", type=Path, default=Path("reports"), help="where reports go"
+        "--reports-dir",
+        type=Path,
+        default=Path("runs/reports"),
+        help="where the report and its index.md go (default: runs/reports, "
+        "outside the tracked tree; the committed reports are written with "
+        "--reports-dir reports)",
     )
     _executor_flags(ablate, "whole runs")
     rerun = sub.add_parser(
@@ -211,8 +228,8 @@ def _client(args, parser):
 CONFIG_FLAGS = (
     "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
     "initial_population", "n_cells", "archive", "descriptor_bounds",
-    "greedy_actors", "pg_settings", "critic_steps", "length_scale",
-    "checkpoint_every", "simulator", "device",
+    "greedy_actors", "greedy_slots", "pg_settings", "critic_steps",
+    "length_scale", "reward_offset", "checkpoint_every", "simulator", "device",
 )  # fmt: skip
 
 
@@ -286,6 +303,7 @@ def _run(args, parser) -> int:
     rl = {
         "critic_steps": args.critic_steps,
         "length_scale": args.length_scale,
+        "reward_offset": args.reward_offset,
         "device": args.device,
     }
     if args.pg_settings is not None:
@@ -304,6 +322,7 @@ def _run(args, parser) -> int:
             descriptor_bounds=bounds,
             simulator=args.simulator,
             greedy_actors=args.greedy_actors,
+            greedy_slots=args.greedy_slots,
             rl=rl,
             checkpoint_every=args.checkpoint_every,
             workers=args.workers,

@@ -55,6 +55,8 @@ PG_SETTINGS = {"pga22": (50, 0.005), "gecco21": (10, 0.001)}
 re-analysis and the thesis's Fig. 4.3; 'gecco21' is the original PGA-ME paper."""
 
 ARCHIVES = ("cvt", "grid")
+GREEDY_SLOTS = ("shared", "extra")
+"""How M greedy actors enter a generation's batch (:attr:`RunConfig.greedy_slots`)."""
 GA_OPERATORS = ("iso_line_dd", "gaussian")
 
 
@@ -191,8 +193,9 @@ class RLConfig:
     """Length scale l of the contrastive kernel exp(-||b_goal - b|| / l), with
     descriptors in [-1, 1] (DCRL-ME's value)."""
     reward_offset: float | None = None
-    """Constant added to rewards stored for the critic; None: the task's
-    reward_offset for contrastive training (rewards must be >= 0), else 0."""
+    """Constant added to every reward stored for the critic, the same for every
+    algorithm that trains one; None: the task's ``reward_offset`` (which makes
+    rewards >= 0, as the contrastive kernel weighting needs)."""
     buffer_capacity: int = 1_000_000
     """Replay buffer capacity in transitions."""
     explore_share: float = 0.5
@@ -277,6 +280,11 @@ class RunConfig:
     """Greedy actors M, each offered to the archive every generation (algorithms
     with a critic; M > 1 needs a BD-aware one). Their target descriptors are the
     M centroids of a CVT of the descriptor space; M = 1 is its centre."""
+    greedy_slots: str = "shared"
+    """Where M greedy actors' evaluations come from: 'shared' takes them out of
+    the batch (batch_size = M + GA + PG, so more actors mean fewer GA and PG
+    offspring), 'extra' keeps the GA and PG counts of M = 1 and grows the
+    batch by M - 1. Either way every evaluation counts against the budget."""
     rl: RLConfig = field(default_factory=RLConfig)
     """Critic, greedy actors and PG variation."""
     snapshots: tuple[float, ...] = (0.1, 0.5, 1.0)
@@ -337,6 +345,7 @@ class RunConfig:
         if not isinstance(self.rl, RLConfig):
             raise ConfigError("rl must be an RLConfig")
         _int("greedy_actors", self.greedy_actors, minimum=1)
+        _choice("greedy_slots", self.greedy_slots, GREEDY_SLOTS)
         spec = ALGORITHM_SPECS[self.algo]
         if self.greedy_actors > 1 and not spec.descriptor_aware:
             raise ConfigError(
@@ -344,10 +353,15 @@ class RunConfig:
                 f"algo {self.algo!r} has {'no critic' if spec.critic is None else 'a plain one'}"
                 " (use bd-input, bd-pga or bd-pga-explore, or greedy_actors = 1)"
             )
-        if spec.critic is not None and self.greedy_actors >= self.batch_size:
+        if (
+            spec.critic is not None
+            and self.greedy_slots == "shared"
+            and self.greedy_actors >= self.batch_size
+        ):
             raise ConfigError(
                 f"greedy_actors = {self.greedy_actors} does not fit a batch of "
-                f"{self.batch_size} offspring; use at most {self.batch_size - 1}"
+                f"{self.batch_size} offspring with greedy_slots = 'shared'; use at "
+                f"most {self.batch_size - 1}, or greedy_slots = 'extra'"
             )
         try:
             task = get_task(self.task, self.descriptor_bounds, self.simulator)
@@ -374,6 +388,23 @@ class RunConfig:
     def spec(self) -> AlgorithmSpec:
         """What :attr:`algo` switches on."""
         return ALGORITHM_SPECS[self.algo]
+
+    def critic_reward_offset(self) -> float:
+        """The constant added to every reward the critic is trained on: the
+        same for every algorithm with a critic (``rl.reward_offset``, or the
+        task's when that is None); 0.0 when there is no critic."""
+        if self.spec.critic is None:
+            return 0.0
+        if self.rl.reward_offset is not None:
+            return float(self.rl.reward_offset)
+        return float(self.task_spec().reward_offset)
+
+    def generation_size(self) -> int:
+        """Offspring per generation after generation 0: ``batch_size``, plus
+        M - 1 extra greedy actors with ``greedy_slots = 'extra'``."""
+        if self.spec.critic is not None and self.greedy_slots == "extra":
+            return self.batch_size + self.greedy_actors - 1
+        return self.batch_size
 
     def n_workers(self) -> int:
         return self.workers or os.cpu_count() or 1
