@@ -117,7 +117,7 @@ def test_a_finished_run_is_finished():
 
 # ------------------------------------------------------------ the PGA-ME family
 
-from bdlab.algorithms import nearest_empty_cells, offspring_split  # noqa: E402
+from bdlab.algorithms import nearest_empty_cells  # noqa: E402
 from bdlab.config import ALGORITHMS  # noqa: E402
 
 
