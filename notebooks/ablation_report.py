@@ -13,11 +13,15 @@
 #
 # **What it shows.** For each task: QD-score, coverage, max and median fitness
 # against evaluations (median and interquartile band over seeds, one colour
-# per arm); the archives at 1/10 and 1/2 of the budget (thesis Fig. 5.2, 5.4);
-# which operator filled and improved cells (Fig. 4.3); the final metrics
-# (median and IQR); and pairwise Mann-Whitney U tests on the final QD-score,
-# Holm-corrected, with Vargha-Delaney A12. `bdlab ablate` executes it after
-# the runs; every computation is in `bdlab.report`.
+# per arm), and against env steps and wall time; the archives of each arm's
+# median-QD seed at 1/10, 1/2 and the end of the budget (thesis Fig. 5.2,
+# 5.4); which operator filled and improved cells (Fig. 4.3); the final metrics
+# (median and IQR); each arm against the file's baseline (Mann-Whitney U,
+# Holm over the k - 1 tests, Vargha-Delaney A12, the smallest p the seeds
+# allow), what each arm varies against the baseline and what it cost; all
+# pairs; and every seed's final archive. `bdlab ablate` executes it after the
+# runs; every computation is in `bdlab.report`. Each figure is written once,
+# to `figures/`, and shown here by reference.
 
 # %% tags=["parameters"]
 ablation_file: str = "ablations/contrastive_only.toml"  # the ablation's TOML file
@@ -25,13 +29,12 @@ budget: str = "smoke"  # budget the runs used
 tasks: str = "point-omni"  # comma-separated tasks the runs used
 seeds: str = "0,1"  # comma-separated seeds the runs used
 runs_dir: str = "runs/ablations"  # where the ablation's runs are
-report_dir: str = "reports/example"  # the (new, empty) report folder to fill
+report_dir: str = "runs/reports/example"  # the (new, empty) report folder to fill
 started: float = 0.0  # when the ablation started (Unix time), for the manifest
 
 # %%
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
 from bdlab import report
@@ -44,42 +47,53 @@ ablation = load_ablation(ablation_file).with_overrides(
 )
 runs, folder = Path(runs_dir), Path(report_dir)
 rows = report.collect(ablation, runs)
+figures = report.write_figures(folder, ablation, rows, runs)
 display(Markdown(f"**{ablation.name}**: {ablation.description}"))
 print(
-    f"{len(ablation.arms)} arms x {len(ablation.tasks)} task(s) x {len(ablation.seeds)} seeds, budget {budget}"
+    f"{len(ablation.arms)} arms x {len(ablation.tasks)} task(s) x "
+    f"{len(ablation.seeds)} seeds, budget {budget}, baseline {ablation.baseline}"
 )
+
+
+def show(task, name, caption):
+    path = figures[f"{task}_{name}"].relative_to(folder).as_posix()
+    display(Markdown(f"**{task}: {caption}**\n\n![{task} {name}]({path})"))
+
 
 # %% [markdown]
 # ## Curves
 
 # %%
 for task in ablation.tasks:
-    report.plot_curves(rows, task)
-    plt.show()
+    show(task, "curves", "against evaluations (the budget)")
+    show(task, "compute", "against env steps")
+    show(task, "compute_time", "against wall time (one core per run)")
 
 # %% [markdown]
-# ## Archives at 1/10 and 1/2 of the budget (first seed)
+# ## Archives of each arm's median-QD seed at 1/10, 1/2 and the end of the budget
 
 # %%
 for task in ablation.tasks:
-    report.plot_archives(ablation, runs, task)
-    plt.show()
+    show(task, "archives", "median-QD seed of each arm")
 
 # %% [markdown]
 # ## Operator contributions
 
 # %%
 for task in ablation.tasks:
-    report.plot_operators(rows, task)
-    plt.show()
+    show(task, "operators", "new cells and improvements per operator")
 
 # %% [markdown]
-# ## Final metrics and statistical tests
-
-# %%
-display(Markdown(report.stats_markdown(rows, ablation.tasks)))
+# ## Final metrics, tests against the baseline, compute
 
 # %%
 parameters = {"budget": budget, "tasks": tasks, "seeds": seeds}
 report.write_report_files(folder, ablation, rows, runs, started, parameters)
-print("report files:", sorted(p.name for p in folder.iterdir()))
+display(Markdown((folder / "stats.md").read_text()))
+
+# %% [markdown]
+# ## Appendix: every seed's final archive
+
+# %%
+for task in ablation.tasks:
+    show(task, "final_archives", "final archive of every seed")

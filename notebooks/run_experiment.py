@@ -25,7 +25,7 @@ greedy_actors: int = 1  # M greedy actors (BD-aware algorithms)
 budget: str = "smoke"  # 'smoke', 'demo', 'small', 'paper'
 seed: int = 0  # root of the seed tree
 out: str = "runs/run_experiment"  # run folder to create (or resume)
-options: str = "{}"  # JSON of more RunConfig overrides  # fmt: skip
+options: str = "{}"  # JSON object of more settings, e.g. {"critic_steps": 100}  # fmt: skip
 workers: int = 0  # evaluation worker processes (0: one per core)
 progress: bool = False  # show a progress bar
 
@@ -36,9 +36,15 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from bdlab.algorithms import Driver
-from bdlab.config import make_config
+from bdlab.config import ConfigError, make_config, override
 from bdlab.io import read_metrics
 
+try:
+    settings = json.loads(options)
+except json.JSONDecodeError as err:
+    raise ConfigError(f"parameter options = {options!r} is not JSON: {err}") from None
+if not isinstance(settings, dict):
+    raise ConfigError(f"parameter options = {options!r} must be a JSON object")
 folder = Path(out)
 config = make_config(
     budget,
@@ -48,8 +54,8 @@ config = make_config(
     seed=seed,
     workers=workers,
     progress=progress,
-    **json.loads(options),
 )
+config = override(config, settings)
 if (folder / "checkpoint" / "latest.json").exists():
     driver = Driver.resume(folder, workers=workers, progress=progress)
     print(f"resuming {folder} after generation {driver.generation}")

@@ -17,6 +17,7 @@ description = "two arms"
 tasks = ["point-omni"]
 seeds = [0, 1]
 budget = "smoke"
+baseline = "me"
 
 [arms.me]
 algo = "me"
@@ -54,13 +55,27 @@ def test_a_good_file_lists_every_job(tmp_path):
         (("seeds = [0, 1]", "seeds = [0, -1]"), "line 4: seeds = [0, -1] must be"),
         (("seeds = [0, 1]", "seeds = \"0\""), "line 4: seeds = '0' must be a list"),
         (("seeds = [0, 1]", "seeds = [1, 1]"), "line 4: seeds [1, 1] repeat"),
-        (("algo = \"me\"", "algo = \"sac\""), "line 8: algo 'sac' in arm 'me' is not known"),
-        (("greedy_actors = 2", "greedy_actors = \"2\""), "line 12: greedy_actors = '2' in arm 'bd' must be a int"),
-        (("greedy_actors = 2", "greedy_actor = 2"), "line 12: unknown key 'greedy_actor' in arm 'bd'"),
-        (("greedy_actors = 2", "greedy_actors = 0"), "arm 'bd': greedy_actors = 0 must be >= 1"),
-        (("greedy_actors = 2", "greedy_actors = 2\npg_settings = \"x\""), "pg_settings 'x' is not known"),
-        (("description", "colour = 1\ndescription"), "line 2: unknown key 'colour'"),
-        (("name = \"tiny\"", "name = \"a b\""), "line 1: name 'a b' must be letters"),
+        (("algo = \"me\"", "algo = \"sac\""), "line 9: arm 'me' on point-omni: algo = 'sac' is not known"),
+        (("greedy_actors = 2", "greedy_actors = \"2\""), "line 13: arm 'bd' on point-omni: greedy_actors = '2' must be an integer"),
+        (("greedy_actors = 2", "greedy_actor = 2"), "line 13: unknown setting 'greedy_actor' in arm 'bd'; did you mean 'greedy_actors'?"),
+        (("greedy_actors = 2", "rl.critic_step = 2"), "line 13: unknown setting 'rl.critic_step' in arm 'bd'; did you mean 'rl.critic_steps'?"),
+        (("greedy_actors = 2", "greedy_actors = 0"), "arm 'bd' on point-omni: greedy_actors = 0 must be >= 1"),
+        (("greedy_actors = 2", "critic_steps = -1"), "line 13: arm 'bd' on point-omni: rl.critic_steps = -1 must be >= 0"),
+        (("greedy_actors = 2", "greedy_actors = 2\npg_settings = \"x\""), "pg_settings 'x' in arm 'bd' is not known"),
+        (("description", "colour = 1\ndescription"), "line 2: unknown setting 'colour' in the file's top level"),
+        (("description", "workers = 2\ndescription"), "line 2: 'workers' in the file's top level never changes results"),
+        (("greedy_actors = 2", "device = \"cpu\""), "line 13: 'rl.device' in arm 'bd' never changes results"),
+        (("greedy_actors = 2", "checkpoint_every = 1"), "'checkpoint_every' in arm 'bd' never changes results"),
+        (("greedy_actors = 2", "seed = 3"), "line 13: 'seed' in arm 'bd' is set for every run by the file's"),
+        (("greedy_actors = 2", "task = \"walker\""), "'task' in arm 'bd' is set for every run"),
+        (("name = \"tiny\"", "name = \"a b\""), "line 1: name 'a b' must start with a letter or digit"),
+        (("name = \"tiny\"", "name = \"..\""), "line 1: name '..' must start"),
+        (("[arms.me]", "[arms.\"../../esc\"]"), "line 8: arm name '../../esc' must start"),
+        (("[arms.me]", "[arms.\"\"]"), "arm name '' must start"),
+        (("[arms.bd]", "[arms.ME]"), "line 11: arm 'ME' and arm 'me' would share one folder"),
+        (("baseline = \"me\"", "baseline = \"pga\""), "line 6: baseline 'pga' is not an arm; choose one of ['me', 'bd']"),
+        (("baseline = \"me\"\n", ""), "missing key 'baseline'; name the arm every other arm is tested against"),
+        (("algo = \"me\"", "greedy_actors = 1"), "arm 'me' has no algo"),
         (("name = \"tiny\"\n", ""), "missing key 'name'"),
         (("[arms.me]", "[arms.me"), "not valid TOML"),
     ],
@@ -78,7 +93,7 @@ def test_the_cli_refuses_a_bad_file_before_running(tmp_path, capsys):
     path = write(tmp_path, GOOD.replace('algo = "me"', 'algo = "sac"'))
     with pytest.raises(SystemExit) as exit_:
         main(["ablate", str(path), "--runs-dir", str(tmp_path / "runs")])
-    assert exit_.value.code == 2 and "algo 'sac'" in capsys.readouterr().err
+    assert exit_.value.code == 2 and "algo = 'sac'" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
 
 
@@ -111,9 +126,10 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
                      "manifest.json", "figures", "notebooks"):  # fmt: skip
         assert expected in names
     figures = {p.name for p in (folder / "figures").iterdir()}
-    assert figures == {
-        f"point-omni_{k}.png" for k in ("curves", "archives", "operators")
-    }
+    assert figures == {f"point-omni_{k}.png" for k in report.FIGURES}
+    notebook_text = (folder / "ablation_report.ipynb").read_text()
+    assert "image/png" not in notebook_text  # figures are stored once, as files
+    assert "figures/point-omni_curves.png" in (folder / "index.html").read_text()
     assert len(list((folder / "notebooks").glob("*.ipynb"))) == 4
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["budget"] == "smoke"
@@ -124,8 +140,16 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
         "packages",
         "machine_cores",
         "duration_s",
+        "runs",
+        "run_commits",
+        "runs_from_several_commits",
     ):
         assert key in manifest
+    assert len(manifest["runs"]) == 4 and manifest["baseline"] == "me"
+    for run in manifest["runs"]:
+        assert run["status"] == "finished" and run["duration_s"] > 0
+        assert len(run["config_sha256"]) == 64 and "git_sha" in run
+    assert manifest["runs_from_several_commits"] is False
     for notebook in [
         folder / "ablation_report.ipynb",
         *(folder / "notebooks").iterdir(),
@@ -134,7 +158,10 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
     html = (folder / "index.html").read_text()
     assert "report.plot_curves" not in html  # exported without code
     stats = (folder / "stats.md").read_text()
-    assert "| me | bd | 2 vs 2 |" in stats
+    assert "| me | bd | 2 vs 2 |" in stats  # all pairs
+    assert "| QD-score | bd | 2 vs 1 |" not in stats
+    assert "| QD-score | bd | 2 vs 2 |" in stats  # against the baseline
+    assert "- **bd**: `algo` 'me' -> 'bd-pga'; `greedy_actors` 1 -> 2" in stats
     index = (reports / "index.md").read_text()
     assert folder.name in index and "bd " in index
     # a second invocation reruns nothing and writes a new report beside the first
@@ -143,12 +170,17 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
     assert "4 runs (4 finished already)" in logs[0]
     assert second != folder and second.name.startswith(folder.name)
     assert (folder / "stats.md").read_text() == stats  # the first is untouched
-    # each row of archives is titled with its arm's name, at 1/10 and 1/2 of the budget
+    # each row of archives is its arm's median-QD seed at 1/10, 1/2 and the end
+    rows = report.collect(load_ablation(path), runs)
     fig = report.plot_archives(load_ablation(path), runs, "point-omni")
     titles = [ax.get_title().splitlines()[0] for ax in fig.axes if ax.get_title()]
+    seeds = {arm: report.median_seed(rows, "point-omni", arm) for arm in ("me", "bd")}
     assert titles == [
-        f"{arm}, {f} of budget" for arm in ("me", "bd") for f in (0.1, 0.5)
+        f"{arm} (median seed {seeds[arm]}), {f}"
+        for arm in ("me", "bd")
+        for f in ("0.1 of budget", "0.5 of budget", "end")
     ]
+    assert fig.axes[0].get_xlabel() == "x (m)"
 
 
 @pytest.mark.slow
@@ -162,3 +194,196 @@ def test_bdlab_ablate_from_the_command_line(tmp_path, capsys):
     assert main([*args, "--seeds", "1"]) == 0
     assert "2 runs (2 finished already)" in capsys.readouterr().out
     assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 2
+
+
+# ------------------------------------------------------------------ arm schema
+
+from bdlab.config import EXECUTION_ONLY, RUN_AXES, make_config, setting_paths  # noqa: E402
+
+
+def _science_settings():
+    config = make_config("smoke", task="point-omni", algo="bd-pga").to_dict()
+    for name, path in sorted(setting_paths().items()):
+        if path in EXECUTION_ONLY or name in RUN_AXES or "." in name:
+            continue
+        section, _, field = path.rpartition(".")
+        value = (config[section] if section else config)[field]
+        yield name, path, value
+
+
+def _default(path):
+    config = make_config("smoke", task="point-omni", algo="bd-pga").to_dict()
+    section, _, field = path.rpartition(".")
+    return (config[section] if section else config)[field]
+
+
+def _toml(value) -> str:
+    if value is None:
+        return None
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return json.dumps(value)
+
+
+OTHER = {"descriptor_bounds": ((-2.0, 2.0), (-2.0, 2.0)), "reward_offset": 1.5,
+         "greedy_actors": 2, "archive": "grid", "operator": "gaussian",
+         "greedy_slots": "extra", "policy_hidden": (8, 8), "critic_hidden": (16, 16),
+         "snapshots": (0.5, 1.0), "n_cells": 36, "algo": "pga-me"}  # fmt: skip
+
+
+def _different(name, value):
+    """A valid value of setting ``name`` other than its default."""
+    if name in OTHER:
+        return OTHER[name]
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return value * 0.5
+    raise AssertionError(f"no other value for {name} = {value!r}")
+
+
+@pytest.mark.parametrize(("name", "path", "value"), list(_science_settings()))
+def test_every_science_setting_is_an_arm_key(name, path, value, tmp_path):
+    """Any config field (flat or dotted) can be set per arm, here to a value of
+    the right type, and reaches the run's config; the schema comes from the
+    dataclasses, so it cannot drift from them."""
+    value = _different(name, value)
+    text = GOOD.replace("greedy_actors = 2", f"{name} = {_toml(value)}")
+    if name == "algo":
+        text = text.replace('algo = "bd-pga"\n', "")
+    if name == "archive":
+        text = text.replace("archive = ", "n_cells = 36\narchive = ")
+    ablation = load_ablation(write(tmp_path, text))
+    config = ablation.jobs()[-1].config().to_dict()
+    section, _, field = path.rpartition(".")
+    got = (config[section] if section else config)[field]
+    assert json.loads(json.dumps(got)) == json.loads(json.dumps(value))
+    assert got != _default(path)  # it really changed
+
+
+def test_top_level_settings_apply_to_every_arm_and_arms_override_them(tmp_path):
+    text = GOOD.replace(
+        'baseline = "me"', 'baseline = "me"\ncritic_steps = 7\nrl.pg_lr = 0.01'
+    )
+    text = text.replace("greedy_actors = 2", "greedy_actors = 2\ncritic_steps = 9")
+    ablation = load_ablation(write(tmp_path, text))
+    me, bd = ablation.jobs()[0].config(), ablation.jobs()[-1].config()
+    assert (me.rl.critic_steps, me.rl.pg_lr) == (7, 0.01)
+    assert (bd.rl.critic_steps, bd.rl.pg_lr) == (9, 0.01)
+
+
+def test_every_committed_ablation_file_loads_and_names_its_baseline():
+    from pathlib import Path
+
+    files = sorted(Path(__file__).parents[1].glob("ablations/*.toml"))
+    assert len(files) >= 6
+    for path in files:
+        ablation = load_ablation(path)
+        assert ablation.baseline in [a.name for a in ablation.arms]
+        for job in ablation.jobs()[:: len(ablation.seeds)]:
+            job.config()  # every arm makes a valid config on every task
+
+
+# ------------------------------------------------------------------ statistics
+
+
+def _rows(values_by_arm, metric="qd_score"):
+    return [
+        {"arm": arm, "task": "t", "seed": s, "generation": 0.0, "evaluations": 10.0,
+         metric: float(v), "coverage_frac": float(v), "median_fitness": float(v)}
+        for arm, values in values_by_arm.items()
+        for s, v in enumerate(values)
+    ]  # fmt: skip
+
+
+def test_smallest_attainable_p_is_that_of_a_complete_separation():
+    assert report.smallest_p(5, 5) == pytest.approx(2 / 252)
+    assert report.smallest_p(3, 3) == pytest.approx(0.1)
+    # 6 arms, 5 seeds, all pairs with Holm: 15 tests cannot reach 0.05 ...
+    assert 15 * report.smallest_p(5, 5) > 0.05
+    # ... but 5 tests against a baseline with 10 seeds can
+    assert 5 * report.smallest_p(10, 10) < 0.05
+
+
+def test_baseline_tests_use_holm_over_k_minus_1_and_name_the_arm():
+    rows = _rows({"base": range(10), "win": range(100, 110), "same": range(10)})
+    tests = report.baseline_tests(rows, "t", "base")
+    assert [t["a"] for t in tests] == ["win", "same"]  # the file's order
+    win, same = tests
+    assert win["b"] == "base" and win["a12"] == 1.0 and same["a12"] == 0.5
+    assert win["p_holm"] == pytest.approx(2 * win["p"])  # k - 1 = 2 tests
+    assert win["p_holm"] < 0.05 and same["p_holm"] == 1.0
+    assert win["p_holm_min"] == pytest.approx(2 * report.smallest_p(10, 10))
+
+
+def test_identical_constant_arms_give_no_evidence():
+    rows = _rows({"base": [100.0] * 5, "same": [100.0] * 5})
+    (test,) = report.baseline_tests(rows, "t", "base")
+    assert test["p"] == 1.0 and test["a12"] == 0.5
+
+
+def test_the_median_seed_is_the_middle_final_qd_score():
+    rows = _rows({"a": [5.0, 1.0, 9.0, 3.0, 7.0]})
+    assert report.median_seed(rows, "t", "a") == 0  # 5 is the median
+    rows = _rows({"a": [4.0, 1.0, 9.0, 3.0]})  # even: the lower middle, 3
+    assert report.median_seed(rows, "t", "a") == 3
+
+
+def test_a_flat_metric_says_so_instead_of_drawing_noise():
+    rows = [
+        {"arm": arm, "task": "t", "seed": s, "evaluations": float(g),
+         "max_fitness": 100.0 + 1e-9 * (s + g)}
+        for arm in ("a", "b") for s in range(3) for g in range(10)
+    ]  # fmt: skip
+    fig = report.plot_curves(rows, "t", metrics=("max_fitness",))
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert texts and texts[0].startswith("all arms at 100")
+    assert fig.axes[0].get_ylabel() == "max fitness"
+
+
+def test_differences_from_the_baseline_and_an_offset_mismatch_are_reported(tmp_path):
+    text = GOOD.replace('tasks = ["point-omni"]', 'tasks = ["ant-omni"]')
+    text = text.replace('algo = "me"', 'algo = "pga-me"')
+    same = load_ablation(write(tmp_path, text))
+    assert report.offset_mismatch(same, "ant-omni") is None  # both +3.0
+    diffs = report.config_differences(same, "ant-omni")
+    assert diffs["me"] == {}
+    assert diffs["bd"] == {"algo": ("pga-me", "bd-pga"), "greedy_actors": (1, 2)}
+    mixed = load_ablation(write(tmp_path, text.replace(
+        'algo = "pga-me"', 'algo = "pga-me"\nreward_offset = 0.0')))  # fmt: skip
+    warning = report.offset_mismatch(mixed, "ant-omni")
+    assert "me 0" in warning and "bd 3" in warning
+    assert report.config_differences(mixed, "ant-omni")["bd"][
+        "critic reward offset"
+    ] == (0.0, 3.0)
+
+
+def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
+    def fake(name, finished, budget="small"):
+        folder = tmp_path / "abl" / name
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(json.dumps({
+            "ablation": "abl", "tasks": ["point-omni"], "budget": budget,
+            "seeds": [0, 1], "finished": finished}))  # fmt: skip
+        (folder / "headline.json").write_text(json.dumps(
+            {"point-omni": [{"arm": "z", "qd_score": 1.0, "coverage_frac": 0.5},
+                            {"arm": "a", "qd_score": 2.0, "coverage_frac": 0.6}]}))  # fmt: skip
+        return folder
+
+    fake("old", "2026-12-01T00:00:00+00:00")
+    fake("new", "2026-12-02T00:00:00+00:00")
+    fake("other", "2026-11-01T00:00:00+00:00", budget="demo")
+    report.update_index(tmp_path)
+    text = (tmp_path / "index.md").read_text()
+    lines = [line for line in text.splitlines() if line.startswith("- ")]
+    assert [line.split("/")[1].split("]")[0].strip() for line in lines] == [
+        "new",
+        "old",
+        "other",
+    ]
+    assert "(abl/new/index.html)" in lines[0] and "Superseded" not in lines[0]
+    assert "**Superseded by [new](abl/new/index.html).**" in lines[1]
+    assert "Superseded" not in lines[2]  # another budget: its own current report
+    assert "z 1 (0.50), a 2 (0.60)" in lines[0]  # the file's order, one format

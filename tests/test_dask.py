@@ -43,7 +43,7 @@ def test_ablation_jobs_run_on_dask(client, tmp_path):
     path = tmp_path / "a.toml"
     path.write_text(
         'name = "d"\ntasks = ["point-omni"]\nseeds = [0]\nbudget = "smoke"\n'
-        '[arms.me]\nalgo = "me"\n[arms.bd]\nalgo = "bd-pga"\n'
+        'baseline = "me"\n[arms.me]\nalgo = "me"\n[arms.bd]\nalgo = "bd-pga"\n'
     )
     folder = run_ablation(
         load_ablation(path),

@@ -39,12 +39,26 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from bdlab.config import ALGORITHMS, BUDGETS, PG_SETTINGS, ConfigError, make_config
+from bdlab.config import (
+    BUDGETS,
+    EXECUTION_ONLY,
+    PG_SETTINGS,
+    RUN_AXES,
+    ConfigError,
+    make_config,
+    normalise_settings,
+    override,
+)
 
 TOP_KEYS = {"name": str, "description": str, "tasks": list, "seeds": list,
-            "budget": str, "arms": dict}  # fmt: skip
-ARM_KEYS = {"algo": str, "greedy_actors": int, "pg_settings": str,
-            "critic_steps": int, "length_scale": float, "label": str}  # fmt: skip
+            "budget": str, "baseline": str, "arms": dict}  # fmt: skip
+"""The keys of an ablation file itself; any other top-level key is a setting
+for every arm."""
+ARM_KEYS = {"label": str, "pg_settings": str}
+"""Keys of an arm that are not config fields: a display label, and a PG preset
+(``pg_settings`` expands to ``rl.pg_steps`` and ``rl.pg_lr``)."""
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""Ablation and arm names name folders: one path component, no '..' tricks."""
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 
 
@@ -54,22 +68,32 @@ class AblationError(ValueError):
 
 @dataclass(frozen=True)
 class Arm:
-    """One configuration of an ablation."""
+    """One configuration of an ablation: its settings on top of the budget.
+
+    ``settings`` holds ``(dotted config path, value)`` pairs, the file's
+    top-level settings first and the arm's own on top.
+    """
 
     name: str
-    algo: str
-    greedy_actors: int = 1
-    pg_settings: str | None = None
-    critic_steps: int | None = None
-    length_scale: float | None = None
+    settings: tuple[tuple[str, object], ...]
     label: str | None = None
 
+    @property
+    def algo(self) -> str:
+        return dict(self.settings).get("algo", "me")
+
+    @property
+    def greedy_actors(self) -> int:
+        return dict(self.settings).get("greedy_actors", 1)
+
+    @property
+    def title(self) -> str:
+        """What figures and tables call this arm."""
+        return self.label or self.name
+
     def overrides(self) -> dict:
-        """RunConfig overrides of this arm (on top of a budget and a task)."""
-        rl = {"critic_steps": self.critic_steps, "length_scale": self.length_scale}
-        if self.pg_settings is not None:
-            rl["pg_steps"], rl["pg_lr"] = PG_SETTINGS[self.pg_settings]
-        return {"algo": self.algo, "greedy_actors": self.greedy_actors, "rl": rl}
+        """The arm's settings as ``{dotted path: value}``."""
+        return dict(self.settings)
 
 
 @dataclass(frozen=True)
@@ -80,7 +104,12 @@ class Ablation:
     seeds: tuple[int, ...]
     budget: str
     arms: tuple[Arm, ...]
+    baseline: str = ""
+    """The arm every other arm is tested against."""
     path: str = ""
+
+    def arm(self, name: str) -> Arm:
+        return next(a for a in self.arms if a.name == name)
 
     def with_overrides(self, budget=None, tasks=None, seeds=None) -> Ablation:
         """The same ablation at another budget, on other tasks or seeds (checked)."""
@@ -123,14 +152,14 @@ class Job:
     seed: int
 
     def config(self, workers: int = 0):
-        return make_config(
+        base = make_config(
             self.ablation.budget,
             task=self.task,
             seed=self.seed,
             workers=workers,
             progress=False,
-            **self.arm.overrides(),
         )
+        return override(base, self.arm.overrides())
 
     def folder(self, runs_dir: Path) -> Path:
         a = self.ablation
@@ -153,11 +182,15 @@ def _line(text: str, key: str, section: str | None = None) -> int | None:
     for number, raw in enumerate(text.splitlines(), 1):
         line = raw.strip()
         if line.startswith("["):
-            inside = section is not None and line.strip("[] ") == section
+            header = line.strip("[] ")
+            inside = section is not None and header.replace('"', "") == section
             if section is not None and inside and key == "":
                 return number
+            if section is None:
+                break  # top-level keys come before the first table
             continue
-        if inside and re.match(rf'^"?{re.escape(key)}"?\s*=', line):
+        dotted = r"(?:rl\.|variation\.)?"
+        if inside and re.match(rf'^{dotted}"?{re.escape(key)}"?\s*=', line):
             return number
     return None
 
@@ -165,6 +198,74 @@ def _line(text: str, key: str, section: str | None = None) -> int | None:
 def _where(path, text, key, section=None) -> str:
     number = _line(text, key, section)
     return f"{path}, line {number}" if number else str(path)
+
+
+def _settings(spec: dict, where, whose: str) -> tuple[dict, str | None]:
+    """An arm's (or the file's top-level) config settings as ``{dotted path:
+    value}`` and its label. Names are checked here (an unknown one gets the
+    nearest known one; execution-only settings and the run axes are refused);
+    values are checked when the arm's config is built."""
+    spec = dict(spec)
+    extra = {k: spec.pop(k) for k in ARM_KEYS if k in spec}
+    for key, kind in ARM_KEYS.items():
+        if key in extra and not isinstance(extra[key], kind):
+            raise AblationError(
+                f"{where(key)}: {key} = {extra[key]!r} in {whose} must be a "
+                f"{kind.__name__}"
+            )
+    preset = extra.get("pg_settings")
+    if preset is not None and preset not in PG_SETTINGS:
+        raise AblationError(
+            f"{where('pg_settings')}: pg_settings {preset!r} in {whose} is not "
+            f"known; choose one of {list(PG_SETTINGS)}"
+        )
+    settings, flat = {}, []
+    for key, value in spec.items():  # TOML reads rl.x = 1 as a table rl
+        if key in ("rl", "variation") and isinstance(value, dict):
+            flat += [(f"{key}.{k}", v, k) for k, v in value.items()]
+        else:
+            flat.append((key, value, key))
+    for key, value, written in flat:
+        if key in RUN_AXES:
+            raise AblationError(
+                f"{where(key)}: {key!r} in {whose} is set for every run by the "
+                "file's 'tasks', 'seeds' and 'budget' (and --task, --seeds, --budget)"
+            )
+        try:
+            settings |= normalise_settings({key: value}, f" in {whose}")
+        except ConfigError as err:
+            raise AblationError(f"{where(written)}: {err}") from None
+    for path in settings:
+        if path in EXECUTION_ONLY:
+            raise AblationError(
+                f"{where(path.rpartition('.')[2])}: {path!r} in {whose} never "
+                "changes results (it is where and how a run executes), so it is "
+                "not an ablation setting; bdlab ablate --workers sets workers"
+            )
+    if preset is not None:
+        settings["rl.pg_steps"], settings["rl.pg_lr"] = PG_SETTINGS[preset]
+    return settings, extra.get("label")
+
+
+def _culprit(message: str, settings: dict) -> str | None:
+    """The setting (dotted path) a ConfigError message is about: its messages
+    start with ``name = value``."""
+    for path in settings:
+        if message.startswith((f"{path} ", f"{path.rpartition('.')[2]} ")):
+            return path
+    return None
+
+
+def _check_name(name, where, what: str) -> None:
+    if (
+        not isinstance(name, str)
+        or not SAFE_NAME.fullmatch(name)
+        or name in (".", "..")
+    ):
+        raise AblationError(
+            f"{where}: {what} {name!r} must start with a letter or digit and hold "
+            "only letters, digits, '_', '.' or '-' (it names a folder)"
+        )
 
 
 def load_ablation(path: str | os.PathLike) -> Ablation:
@@ -179,24 +280,23 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise AblationError(f"{path}: not valid TOML: {err}") from None
-    for key, value in data.items():
-        if key not in TOP_KEYS:
+    common = {k: v for k, v in data.items() if k not in TOP_KEYS}
+    for key, kind in TOP_KEYS.items():
+        if key in data and not isinstance(data[key], kind):
             raise AblationError(
-                f"{_where(path, text, key)}: unknown key {key!r}; allowed: {sorted(TOP_KEYS)}"
+                f"{_where(path, text, key)}: {key} = {data[key]!r} must be a "
+                f"{kind.__name__}"
             )
-        if not isinstance(value, TOP_KEYS[key]):
-            raise AblationError(
-                f"{_where(path, text, key)}: {key} = {value!r} must be a "
-                f"{TOP_KEYS[key].__name__}"
-            )
-    for key in ("name", "tasks", "seeds", "budget", "arms"):
+    for key in ("name", "tasks", "seeds", "budget", "baseline", "arms"):
         if key not in data:
-            raise AblationError(f"{path}: missing key {key!r}")
-    if not re.fullmatch(r"[A-Za-z0-9_.-]+", data["name"]):
-        raise AblationError(
-            f"{_where(path, text, 'name')}: name {data['name']!r} must be letters, "
-            "digits, '_', '.' or '-' (it names folders)"
-        )
+            hint = ""
+            if key == "baseline" and isinstance(data.get("arms"), dict):
+                hint = (
+                    "; name the arm every other arm is tested against, one of "
+                    f"{list(data['arms'])}"
+                )
+            raise AblationError(f"{path}: missing key {key!r}{hint}")
+    _check_name(data["name"], _where(path, text, "name"), "name")
     for task in data["tasks"]:
         if task not in TASKS:
             raise AblationError(
@@ -220,51 +320,47 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
             f"{_where(path, text, 'budget')}: budget {data['budget']!r} is not known; "
             f"choose one of {list(BUDGETS)}"
         )
-    arms = []
+    top, _ = _settings(common, lambda k: _where(path, text, k), "the file's top level")
+    arms, seen = [], {}
     if not data["arms"]:
         raise AblationError(f"{path}: no arms")
     for name, spec in data["arms"].items():
         section = f"arms.{name}"
+        _check_name(name, _where(path, text, "", section), "arm name")
+        if name.casefold() in seen:
+            raise AblationError(
+                f"{_where(path, text, '', section)}: arm {name!r} and arm "
+                f"{seen[name.casefold()]!r} would share one folder"
+            )
+        seen[name.casefold()] = name
         if not isinstance(spec, dict):
             raise AblationError(
                 f"{_where(path, text, name, 'arms')}: arm {name!r} must be a table"
             )
-        for key, value in spec.items():
-            where = _where(path, text, key, section)
-            if key not in ARM_KEYS:
-                raise AblationError(
-                    f"{where}: unknown key {key!r} in arm {name!r}; allowed: {sorted(ARM_KEYS)}"
-                )
-            kind = ARM_KEYS[key]
-            ok = isinstance(value, kind) and not isinstance(value, bool)
-            if kind is float:
-                ok = isinstance(value, int | float) and not isinstance(value, bool)
-            if not ok:
-                raise AblationError(
-                    f"{where}: {key} = {value!r} in arm {name!r} must be a {kind.__name__}"
-                )
-        if "algo" not in spec:
+        mine, label = _settings(
+            spec, lambda k, s=section: _where(path, text, k, s), f"arm {name!r}"
+        )
+        settings = {**top, **mine}
+        if "algo" not in settings:
             raise AblationError(
                 f"{_where(path, text, '', section)}: arm {name!r} has no algo"
             )
-        if spec["algo"] not in ALGORITHMS:
-            raise AblationError(
-                f"{_where(path, text, 'algo', section)}: algo {spec['algo']!r} in arm "
-                f"{name!r} is not known; choose one of {list(ALGORITHMS)}"
-            )
-        if spec.get("pg_settings", "pga22") not in PG_SETTINGS:
-            raise AblationError(
-                f"{_where(path, text, 'pg_settings', section)}: pg_settings "
-                f"{spec['pg_settings']!r} is not known; choose one of {list(PG_SETTINGS)}"
-            )
-        arm = Arm(name=name, **spec)
-        try:  # every value the arm sets must make a valid config
-            make_config(data["budget"], task=data["tasks"][0], **arm.overrides())
-        except ConfigError as err:
-            raise AblationError(
-                f"{_where(path, text, '', section)}: arm {name!r}: {err}"
-            ) from None
-        arms.append(arm)
+        for task in data["tasks"]:  # every value must make a valid config
+            try:
+                override(make_config(data["budget"], task=task), settings)
+            except ConfigError as err:
+                culprit = _culprit(str(err), settings)
+                key = (culprit or "").rpartition(".")[2]
+                where = _where(path, text, key, section if culprit in mine else None)
+                if culprit is None or where == str(path):
+                    where = _where(path, text, "", section)
+                raise AblationError(f"{where}: arm {name!r} on {task}: {err}") from None
+        arms.append(Arm(name=name, settings=tuple(settings.items()), label=label))
+    if data["baseline"] not in data["arms"]:
+        raise AblationError(
+            f"{_where(path, text, 'baseline')}: baseline {data['baseline']!r} is not "
+            f"an arm; choose one of {list(data['arms'])}"
+        )
     return Ablation(
         name=data["name"],
         description=data.get("description", ""),
@@ -272,6 +368,7 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         seeds=tuple(seeds),
         budget=data["budget"],
         arms=tuple(arms),
+        baseline=data["baseline"],
         path=str(path),
     )
 
@@ -356,9 +453,11 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
         print(f"bdlab: {folder} stopped before its first checkpoint; starting it again",
               file=sys.stderr)  # fmt: skip
         shutil.rmtree(folder)
-    options = dict(job.arm.overrides())
-    options.pop("algo")
-    options.pop("greedy_actors")
+    options = {
+        k: v
+        for k, v in job.arm.overrides().items()
+        if k not in ("algo", "greedy_actors")
+    }
     parameters = {
         "task": job.task,
         "algo": job.arm.algo,

@@ -208,9 +208,13 @@ class RLConfig:
     run equals a CPU run up to float rounding (not bit for bit)."""
 
     def __post_init__(self):
-        if not self.critic_hidden or any(
-            not isinstance(h, int) or isinstance(h, bool) or h < 1
-            for h in self.critic_hidden
+        if (
+            not isinstance(self.critic_hidden, tuple)
+            or not self.critic_hidden
+            or any(
+                not isinstance(h, int) or isinstance(h, bool) or h < 1
+                for h in self.critic_hidden
+            )
         ):
             raise ConfigError(
                 f"rl.critic_hidden = {self.critic_hidden!r} must be positive integers"
@@ -327,15 +331,21 @@ class RunConfig:
                 f"initial_population = {self.initial_population} exceeds the budget "
                 f"of {self.evaluations} evaluations"
             )
-        if not self.policy_hidden or any(
-            not isinstance(h, int) or isinstance(h, bool) or h < 1
-            for h in self.policy_hidden
+        if (
+            not isinstance(self.policy_hidden, tuple)
+            or not self.policy_hidden
+            or any(
+                not isinstance(h, int) or isinstance(h, bool) or h < 1
+                for h in self.policy_hidden
+            )
         ):
             raise ConfigError(
                 f"policy_hidden = {self.policy_hidden!r} must be positive integers"
             )
-        if not self.snapshots or any(
-            not _is_number(s) or not 0 < s <= 1 for s in self.snapshots
+        if (
+            not isinstance(self.snapshots, tuple)
+            or not self.snapshots
+            or any(not _is_number(s) or not 0 < s <= 1 for s in self.snapshots)
         ):
             raise ConfigError(
                 f"snapshots = {self.snapshots!r} must be fractions in (0, 1]"
@@ -471,6 +481,89 @@ def make_config(budget: str = "demo", **overrides) -> RunConfig:
             f"unknown config keys {sorted(unknown)}; known: {sorted(known)}"
         )
     return RunConfig(**values)
+
+
+EXECUTION_ONLY = (
+    "workers",
+    "progress",
+    "checkpoint_every",
+    "keep_checkpoint",
+    "episode_timeout_s",
+    "simulator",
+    "rl.device",
+    "rl.torch_threads",
+)
+"""Settings that never change what a run computes (where it runs, how it
+reports, checkpoints): not science, so an ablation arm may not set them."""
+
+RUN_AXES = ("task", "seed", "budget")
+"""Settings an ablation file gives for all its runs (tasks, seeds, budget)."""
+
+
+def setting_paths() -> dict[str, str]:
+    """Every setting of a :class:`RunConfig` by name: the flat field name
+    (``critic_steps``) and its dotted path (``rl.critic_steps``) both map to
+    the dotted path. Derived from the dataclasses, so it never drifts."""
+    paths = {}
+    for f in dataclasses.fields(RunConfig):
+        if f.name in ("rl", "variation"):
+            continue
+        paths[f.name] = f.name
+    for section, cls in (("rl", RLConfig), ("variation", VariationConfig)):
+        for f in dataclasses.fields(cls):
+            paths[f"{section}.{f.name}"] = f"{section}.{f.name}"
+            paths.setdefault(f.name, f"{section}.{f.name}")
+    return paths
+
+
+def _tupled(value):
+    """TOML and JSON give lists where the config holds tuples."""
+    if isinstance(value, list | tuple):
+        return tuple(_tupled(v) for v in value)
+    return value
+
+
+def normalise_settings(settings: dict, where: str = "") -> dict:
+    """``settings`` (flat names, dotted paths, or ``rl`` / ``variation``
+    tables) as ``{dotted path: value}``. An unknown name is refused, naming
+    the nearest known one."""
+    import difflib
+
+    paths = setting_paths()
+    out = {}
+    for key, value in settings.items():
+        if key in ("rl", "variation") and isinstance(value, dict):
+            out |= normalise_settings(
+                {f"{key}.{k}": v for k, v in value.items()}, where
+            )
+            continue
+        if not isinstance(key, str) or key not in paths:
+            near = difflib.get_close_matches(str(key), list(paths), n=1, cutoff=0.6)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ConfigError(
+                f"unknown setting {key!r}{where}{hint} (any field of RunConfig, RLConfig "
+                "or VariationConfig, e.g. 'greedy_actors', 'critic_steps', "
+                "'rl.reward_offset', 'variation.sigma_line')"
+            )
+        out[paths[key]] = _tupled(value)
+    return out
+
+
+def override(config: RunConfig, settings: dict) -> RunConfig:
+    """``config`` with ``settings`` (see :func:`normalise_settings`) set, every
+    value checked as when a config is built."""
+    settings = normalise_settings(settings)
+    data = config.to_dict()
+    for path, value in settings.items():
+        section, _, name = path.rpartition(".")
+        (data[section] if section else data)[name] = value
+    try:
+        return RunConfig.from_dict(data)
+    except (TypeError, ValueError) as err:
+        if isinstance(err, ConfigError):
+            raise
+        shown = ", ".join(f"{k} = {v!r}" for k, v in settings.items())
+        raise ConfigError(f"{shown}: a value has the wrong type ({err})") from None
 
 
 def field_docs(cls) -> dict[str, str]:

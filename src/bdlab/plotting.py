@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import matplotlib
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 from matplotlib.collections import PolyCollection
 from scipy.spatial import Voronoi
@@ -40,9 +41,12 @@ def plot_archive(
     vmin: float | None = None,
     vmax: float | None = None,
     labels: tuple[str, str] = ("descriptor 1", "descriptor 2"),
+    bounds: tuple[tuple[float, float], ...] | None = None,
 ):
     """Elite fitness over descriptor space: Voronoi cells for a 2-D CVT archive,
-    a heatmap for a 2-D grid, a scatter of the first two dimensions otherwise."""
+    a heatmap for a 2-D grid, a scatter of the first two dimensions otherwise.
+    With ``bounds`` (the task's raw (low, high) per axis) the ticks read in the
+    task's units instead of the normalised [0, 1]."""
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 4.3))
     fit = archive.fitness
@@ -87,6 +91,11 @@ def plot_archive(
     ax.set_aspect("equal")
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
+    if bounds is not None:
+        for axis, (low, high) in zip((ax.xaxis, ax.yaxis), bounds, strict=False):
+            raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
+            raw = raw[(raw >= low) & (raw <= high)]
+            axis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
     if title:
         ax.set_title(title)
     plt.colorbar(mappable, ax=ax, label="fitness")

@@ -5,9 +5,15 @@ table of all runs (:func:`collect`) or the runs' folders, and returns a figure
 or a table, so the notebook only orchestrates and a test can check each one.
 
 Statistics follow QD practice: final values as median and interquartile range
-over seeds; pairwise two-sided Mann-Whitney U tests on the final QD-score with
-Holm's step-down correction, and the Vargha-Delaney A12 effect size
-(A12 = P(X > Y) + P(X = Y) / 2; 0.5 is no effect, > 0.71 a large one).
+over seeds; each arm against the ablation's named baseline with a two-sided
+Mann-Whitney U test on the final QD-score, coverage and median fitness,
+Holm's step-down correction over the k - 1 tests of each metric, and the
+Vargha-Delaney A12 effect size (A12 = P(X > Y) + P(X = Y) / 2; 0.5 is no
+effect, > 0.71 a large one). With few seeds even a total separation cannot
+reach p < 0.05, so every test also shows the smallest p its seed counts allow.
+All pairs follow as a secondary table. Arms are compared at equal evaluations
+(the budget); the compute table and the curves against env steps and wall
+time show what each arm cost.
 """
 
 from __future__ import annotations
@@ -28,7 +34,30 @@ from bdlab.manifest import git_state, lock_hash, package_versions, project_root
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
 FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
+TESTED = ("qd_score", "coverage_frac", "median_fitness")
+"""Final metrics tested against the baseline."""
 OPERATORS = ("ga", "pg", "greedy")
+NAMES = {
+    "qd_score": "QD-score",
+    "coverage_frac": "coverage",
+    "filled_cells": "cells",
+    "max_fitness": "max fitness",
+    "median_fitness": "median fitness",
+    "evaluations": "evaluations",
+    "env_steps": "env steps",
+    "wall_time_s": "wall time (s)",
+}
+"""Readable names of metrics.csv columns."""
+FORMATS = {
+    "qd_score": "{:,.0f}",
+    "coverage_frac": "{:.3f}",
+    "filled_cells": "{:.0f}",
+    "max_fitness": "{:,.2f}",
+    "median_fitness": "{:,.2f}",
+}
+"""One number format per column of the final table."""
+UNITS = {"x": "m", "y": "m"}
+"""Units of the tasks' descriptors (the others are fractions of the episode)."""
 
 
 # ------------------------------------------------------------------ folders
@@ -113,22 +142,47 @@ def colours(arms) -> dict[str, tuple]:
     return {arm: cmap(i % 10) for i, arm in enumerate(arms)}
 
 
-def plot_curves(rows, task: str):
-    """QD-score, coverage, max and median fitness vs evaluations: median line and
-    interquartile band over seeds, one colour per arm."""
+def _flat(values: np.ndarray) -> bool:
+    """True when every value is the same up to float noise (a flat metric)."""
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return False
+    spread = values.max() - values.min()
+    return bool(spread <= 1e-6 * max(1.0, abs(values).max()))
+
+
+def plot_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
+    """``metrics`` against ``x`` (a metrics.csv column: evaluations, env_steps,
+    wall_time_s): median line and interquartile band over seeds, one colour
+    per arm. For time-like ``x`` each generation sits at its median over seeds.
+    A metric that every arm holds at one value says so instead of drawing its
+    float noise."""
     arms = arms_of(rows, task)
     colour = colours(arms)
-    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.4))
-    for ax, metric in zip(axes, CURVES, strict=True):
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(4.2 * len(metrics), 3.5), squeeze=False
+    )
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        everything = []
         for arm in arms:
-            evals, values = series(rows, task, arm, metric)
+            _, values = series(rows, task, arm, metric)
+            xs = np.median(series(rows, task, arm, x)[1], axis=0)
             q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
-            ax.plot(evals, med, color=colour[arm], label=f"{arm} (n={len(values)})")
-            ax.fill_between(evals, q1, q3, color=colour[arm], alpha=0.25, linewidth=0)
-        ax.set_xlabel("evaluations")
-        ax.set_title(metric.replace("_", " "))
+            ax.plot(xs, med, color=colour[arm], label=f"{arm} (n={len(values)})")
+            ax.fill_between(xs, q1, q3, color=colour[arm], alpha=0.25, linewidth=0)
+            everything.append(values[:, len(values[0]) // 10 :].ravel())
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        tail = np.concatenate(everything)
+        if _flat(tail):
+            value = float(np.nanmedian(tail))
+            ax.set_ylim(value - 1, value + 1)
+            ax.text(0.5, 0.5, f"all arms at {value:,.4g}\n(after the first tenth)",
+                    transform=ax.transAxes, ha="center", va="center")  # fmt: skip
+        ax.set_xlabel(NAMES.get(x, x))
+        ax.set_ylabel(NAMES.get(metric, metric))
+        ax.set_title(f"{NAMES.get(metric, metric)} vs {NAMES.get(x, x)}")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{task}: median and interquartile range over seeds")
     fig.tight_layout()
     return fig
@@ -136,7 +190,10 @@ def plot_curves(rows, task: str):
 
 def snapshot_at(folder: Path, fraction: float) -> Archive:
     """The archive snapshot of a run taken when ``fraction`` of its budget was
-    spent (the first one at or after it: snapshots fall on generation ends)."""
+    spent (the first one at or after it: snapshots fall on generation ends);
+    at 1.0 the final archive."""
+    if fraction >= 1.0 and (folder / "archive_final.npz").exists():
+        return Archive.load(folder / "archive_final.npz")
     total = json.loads((folder / "config.json").read_text())["evaluations"]
     target = math.ceil(fraction * total)
     taken = sorted(int(p.stem.split("_")[1]) for p in folder.glob("archive_[0-9]*.npz"))
@@ -148,49 +205,103 @@ def snapshot_at(folder: Path, fraction: float) -> Archive:
     return Archive.load(folder / f"archive_{after[0]}.npz")
 
 
-def plot_archives(ablation, runs_dir: Path, task: str, fractions=(0.1, 0.5)):
-    """The archives of each arm's first seed at ``fractions`` of the budget
-    (thesis Fig. 5.2 and 5.4), one shared colour scale."""
+def median_seed(rows, task: str, arm: str) -> int:
+    """The seed whose final QD-score is the median of the arm's (the lower of
+    the two middle ones for an even number of seeds; ties by seed)."""
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    final = {}
+    for r in mine:
+        final[int(r["seed"])] = r["qd_score"]  # rows are in generation order
+    ranked = sorted(final, key=lambda s: (final[s], s))
+    return ranked[(len(ranked) - 1) // 2]
+
+
+def descriptor_axes(task_name: str):
+    """Axis labels (name and unit) and raw bounds of a task's first two
+    descriptors, for plotting normalised archives in the task's units."""
+    from bdlab.tasks import get_task
+
+    task = get_task(task_name)
+    labels, bounds = [], []
+    for i in range(min(2, task.descriptor_dim)):
+        name = task.descriptor_names[i]
+        unit = UNITS.get(name, "fraction of steps")
+        labels.append(f"{name.replace('_', ' ')} ({unit})")
+        bounds.append((task.descriptor_low[i], task.descriptor_high[i]))
+    return tuple(labels), tuple(bounds)
+
+
+def _archive_grid(cells, task: str, titles=None):
+    """Archives ``cells[i][j]`` on one colour scale, in the task's units."""
     from bdlab.plotting import plot_archive
 
-    seed = ablation.seeds[0]
-    grid = []
-    for arm in ablation.arms:
-        job = next(
-            j
-            for j in ablation.jobs()
-            if j.arm == arm and j.task == task and j.seed == seed
-        )
-        folder = job.folder(runs_dir)
-        grid.append([snapshot_at(folder, f) for f in fractions])
-    fits = [a.fitness[a.filled] for row in grid for a in row if a.filled.any()]
+    fits = [a.fitness[a.filled] for row in cells for a in row if a.filled.any()]
     vmin = min(f.min() for f in fits) if fits else 0
     vmax = max(f.max() for f in fits) if fits else 1
+    labels, bounds = descriptor_axes(task)
+    n_rows, n_cols = len(cells), len(cells[0])
     fig, axes = plt.subplots(
-        len(grid),
-        len(fractions),
-        figsize=(4.6 * len(fractions), 4 * len(grid)),
-        squeeze=False,
+        n_rows, n_cols, figsize=(4.6 * n_cols, 4 * n_rows), squeeze=False
     )
-    for i, (arm, row) in enumerate(zip(ablation.arms, grid, strict=True)):
-        for j, (f, archive) in enumerate(zip(fractions, row, strict=True)):
-            fit = archive.fitness[archive.filled]
-            plot_archive(
-                archive,
-                ax=axes[i, j],
-                vmin=vmin,
-                vmax=vmax,
-                title=f"{arm.name}, {f:g} of budget\nQD {fit.sum():.4g}, cells {archive.filled_cells}",
-            )
+    for i, row in enumerate(cells):
+        for j, archive in enumerate(row):
+            plot_archive(archive, ax=axes[i, j], vmin=vmin, vmax=vmax,
+                         title=titles[i][j], labels=labels, bounds=bounds)  # fmt: skip
     fig.tight_layout()
     return fig
+
+
+def _title(archive: Archive, head: str) -> str:
+    fit = archive.fitness[archive.filled]
+    return f"{head}\nQD-score {fit.sum():,.0f}, {archive.filled_cells} cells"
+
+
+def plot_archives(ablation, runs_dir: Path, task: str, rows=None,
+                  fractions=(0.1, 0.5, 1.0)):  # fmt: skip
+    """The archives of each arm's median-QD seed at ``fractions`` of the
+    budget (thesis Fig. 5.2 and 5.4), one shared colour scale."""
+    rows = collect(ablation, runs_dir) if rows is None else rows
+    cells, titles = [], []
+    for arm in ablation.arms:
+        seed = median_seed(rows, task, arm.name)
+        folder = _job(ablation, arm, task, seed).folder(runs_dir)
+        row = [snapshot_at(folder, f) for f in fractions]
+        cells.append(row)
+        titles.append([
+            _title(a, f"{arm.title} (median seed {seed}), "
+                      + ("end" if f >= 1 else f"{f:g} of budget"))
+            for a, f in zip(row, fractions, strict=True)
+        ])  # fmt: skip
+    return _archive_grid(cells, task, titles)
+
+
+def plot_final_archives(ablation, runs_dir: Path, task: str):
+    """Appendix: every seed's final archive, one row per arm."""
+    cells, titles = [], []
+    for arm in ablation.arms:
+        row = [
+            snapshot_at(_job(ablation, arm, task, s).folder(runs_dir), 1.0)
+            for s in ablation.seeds
+        ]
+        cells.append(row)
+        titles.append([_title(a, f"{arm.title}, seed {s}")
+                       for a, s in zip(row, ablation.seeds, strict=True)])  # fmt: skip
+    return _archive_grid(cells, task, titles)
+
+
+def _job(ablation, arm, task, seed):
+    return next(
+        j
+        for j in ablation.jobs()
+        if j.arm.name == arm.name and j.task == task and j.seed == seed
+    )
 
 
 def plot_operators(rows, task: str):
     """New cells and improvements per operator, summed over generations
     (median over seeds): which operator grows the archive (thesis Fig. 4.3)."""
     arms = arms_of(rows, task)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     width = 0.8 / len(OPERATORS)
     for ax, kind in zip(axes, ("new_cells", "improvements"), strict=True):
         for k, op in enumerate(OPERATORS):
@@ -200,6 +311,7 @@ def plot_operators(rows, task: str):
             ]
             ax.bar(np.arange(len(arms)) + k * width, medians, width, label=op)
         ax.set_xticks(np.arange(len(arms)) + width, arms, rotation=20)
+        ax.set_ylabel(f"{kind.replace('_', ' ')} (sum over the run)")
         ax.set_title(kind.replace("_", " ") + " per operator (median over seeds)")
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend()
@@ -209,7 +321,7 @@ def plot_operators(rows, task: str):
 
 def save_figure(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=100)
 
 
 # ------------------------------------------------------------------ statistics
@@ -233,6 +345,18 @@ def holm(p_values) -> np.ndarray:
     return adjusted
 
 
+def smallest_p(n_a: int, n_b: int) -> float:
+    """The smallest two-sided Mann-Whitney p that samples of these sizes can
+    give at all (complete separation), by the same method as the tests."""
+    from scipy.stats import mannwhitneyu
+
+    return float(
+        mannwhitneyu(
+            np.arange(n_a), n_a + np.arange(n_b), alternative="two-sided"
+        ).pvalue
+    )
+
+
 def final_table(rows, task: str) -> list[dict]:
     """Median and interquartile range of the final metrics of each arm."""
     table = []
@@ -245,69 +369,242 @@ def final_table(rows, task: str) -> list[dict]:
     return table
 
 
-def pairwise_tests(rows, task: str, metric: str = "qd_score") -> list[dict]:
-    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms,
-    Holm-corrected, with A12 (of the first arm over the second)."""
+def _mwu(rows, task, a, b, metric) -> dict:
     from scipy.stats import mannwhitneyu
 
-    arms = arms_of(rows, task)
-    tests = []
-    for a, b in itertools.combinations(arms, 2):
-        x, y = finals(rows, task, a, metric), finals(rows, task, b, metric)
+    x, y = finals(rows, task, a, metric), finals(rows, task, b, metric)
+    if np.array_equal(np.sort(x), np.sort(y)) and len(set(x) | set(y)) == 1:
+        u, p = len(x) * len(y) / 2, 1.0  # identical constants: no evidence
+    else:
         u, p = mannwhitneyu(x, y, alternative="two-sided")
-        tests.append({"a": a, "b": b, "n_a": len(x), "n_b": len(y), "U": float(u),
-                      "p": float(p), "a12": a12(x, y)})  # fmt: skip
+    return {"a": a, "b": b, "metric": metric, "n_a": len(x), "n_b": len(y),
+            "U": float(u), "p": float(p), "a12": a12(x, y),
+            "p_min": smallest_p(len(x), len(y))}  # fmt: skip
+
+
+def baseline_tests(rows, task: str, baseline: str, metric: str = "qd_score"):
+    """Each arm against ``baseline`` on the final ``metric``: Mann-Whitney U
+    (two-sided), Holm over the k - 1 tests, A12 of the arm over the baseline,
+    and the smallest p (raw and after Holm) those seed counts allow."""
+    others = [arm for arm in arms_of(rows, task) if arm != baseline]
+    tests = [_mwu(rows, task, arm, baseline, metric) for arm in others]
+    for t, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
+        t["p_holm"] = float(adjusted)
+        t["p_holm_min"] = min(1.0, t["p_min"] * len(tests))
+    return tests
+
+
+def pairwise_tests(rows, task: str, metric: str = "qd_score") -> list[dict]:
+    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms,
+    Holm-corrected over all pairs, with A12 (of the first arm over the second)."""
+    arms = arms_of(rows, task)
+    tests = [_mwu(rows, task, a, b, metric) for a, b in itertools.combinations(arms, 2)]
     for test, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
         test["p_holm"] = float(adjusted)
     return tests
 
 
-def stats_markdown(rows, tasks) -> str:
-    """``stats.md``: the final-metrics table and the pairwise tests per task."""
+def compute_table(ablation, rows, task: str) -> list[dict]:
+    """What each arm cost, median over seeds: evaluations, env steps, wall
+    seconds, generations, critic steps and PG gradient steps."""
+    table = []
+    for arm in ablation.arms:
+        config = _job(ablation, arm, task, ablation.seeds[0]).config()
+        gens = series(rows, task, arm.name, "generation")[1]
+        pg = series(rows, task, arm.name, "pg_candidates")[1].sum(axis=1)
+        learns = config.spec.critic is not None
+        entry = {"arm": arm.name}
+        for key in ("evaluations", "env_steps", "wall_time_s"):
+            entry[key] = float(np.median(finals(rows, task, arm.name, key)))
+        entry["generations"] = float(np.median(gens[:, -1] + 1))
+        entry["critic_steps"] = (
+            float(np.median(gens[:, -1])) * config.rl.critic_steps if learns else 0.0
+        )
+        entry["pg_steps"] = float(np.median(pg)) * config.rl.pg_steps
+        entry["reward_offset"] = config.critic_reward_offset() if learns else None
+        table.append(entry)
+    return table
+
+
+def config_differences(ablation, task: str) -> dict[str, dict]:
+    """For each arm, the settings whose value differs from the baseline arm's
+    (dotted paths, seed 0's config): what the comparison with the baseline
+    varies. An empty dict is the baseline itself or an identical arm."""
+
+    def flat(config):
+        out = {}
+        for key, value in config.to_dict().items():
+            if isinstance(value, dict):
+                out |= {f"{key}.{k}": v for k, v in value.items()}
+            else:
+                out[key] = value
+        out["critic reward offset"] = config.critic_reward_offset()
+        return out
+
+    seed = ablation.seeds[0]
+    base = flat(_job(ablation, ablation.arm(ablation.baseline), task, seed).config())
+    diffs = {}
+    for arm in ablation.arms:
+        mine = flat(_job(ablation, arm, task, seed).config())
+        diffs[arm.name] = {k: (base[k], v) for k, v in mine.items() if base.get(k) != v}
+    return diffs
+
+
+def offset_mismatch(ablation, task: str) -> str | None:
+    """A warning when the arms that train a critic do not all use the same
+    reward offset (then a comparison also varies the reward transform)."""
+    offsets = {}
+    for arm in ablation.arms:
+        config = _job(ablation, arm, task, ablation.seeds[0]).config()
+        if config.spec.critic is not None:
+            offsets[arm.name] = config.critic_reward_offset()
+    if len(set(offsets.values())) <= 1:
+        return None
+    shown = ", ".join(f"{a} {o:g}" for a, o in offsets.items())
+    return (
+        f"the arms that train a critic use different reward offsets ({shown}): "
+        "a difference between them is also a difference of reward transform"
+    )
+
+
+def _fmt_p(p: float) -> str:
+    return f"{p:.4f}" if p >= 1e-4 else f"{p:.1e}"
+
+
+def stats_markdown(rows, tasks, ablation=None) -> str:
+    """``stats.md``: per task the final metrics, the tests of every arm against
+    the baseline (QD-score, coverage, median fitness), what each arm varies
+    against the baseline, the compute each arm took, and all pairs."""
     lines = []
     for task in tasks:
         lines += [f"## {task}", "", "Final metrics, median [Q1, Q3] over seeds:", ""]
-        lines.append("| arm | seeds | " + " | ".join(FINAL) + " |")
+        lines.append("| arm | seeds | " + " | ".join(NAMES[m] for m in FINAL) + " |")
         lines.append("| --- | ---: | " + " | ".join("---:" for _ in FINAL) + " |")
         for e in final_table(rows, task):
-            cells = [f"{e[m][0]:.4g} [{e[m][1]:.4g}, {e[m][2]:.4g}]" for m in FINAL]
+            cells = [
+                " ".join([FORMATS[m].format(e[m][0]), "["
+                          + ", ".join(FORMATS[m].format(v) for v in e[m][1:]) + "]"])
+                for m in FINAL
+            ]  # fmt: skip
             lines.append(f"| {e['arm']} | {e['seeds']} | " + " | ".join(cells) + " |")
-        lines += ["", "Final QD-score, two-sided Mann-Whitney U, Holm-corrected; "
-                  "A12 = P(first > second):", ""]  # fmt: skip
-        lines.append("| first | second | n | U | p | p (Holm) | A12 |")
-        lines.append("| --- | --- | --- | ---: | ---: | ---: | ---: |")
+        lines.append("")
+        if ablation is not None and ablation.baseline:
+            base = ablation.baseline
+            k = len(ablation.arms) - 1
+            lines += [
+                f"### Against the baseline `{base}`",
+                "",
+                f"Two-sided Mann-Whitney U on the final value, Holm over the {k} "
+                f"tests of each metric; A12 = P(arm > {base}). 'smallest p' is the "
+                "p of a complete separation with these seed counts (after Holm): "
+                "a test cannot be significant below it.",
+                "",
+                "| metric | arm | n | U | p | p (Holm) | A12 | smallest p (Holm) |",
+                "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
+            ]
+            for metric in TESTED:
+                for t in baseline_tests(rows, task, base, metric):
+                    mark = " *" if t["p_holm"] < 0.05 else ""
+                    lines.append(
+                        f"| {NAMES[metric]} | {t['a']} | {t['n_a']} vs {t['n_b']} | "
+                        f"{t['U']:.1f} | {_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])}{mark} | "
+                        f"{t['a12']:.2f} | {_fmt_p(t['p_holm_min'])} |"
+                    )
+            lines += ["", "\\* p (Holm) < 0.05.", ""]
+            lines += [f"### What each arm varies against `{base}`", ""]
+            for arm, diff in config_differences(ablation, task).items():
+                if arm == base:
+                    continue
+                shown = "; ".join(f"`{k}` {a!r} -> {b!r}" for k, (a, b) in diff.items())
+                lines.append(f"- **{arm}**: {shown or 'nothing (the same config)'}")
+            warning = offset_mismatch(ablation, task)
+            if warning:
+                lines += ["", f"**Warning:** {warning}."]
+            lines += ["", "### Compute (median over seeds)", "",
+                      "| arm | evaluations | env steps | wall time (s) | generations "
+                      "| critic steps | PG gradient steps | critic reward offset |",
+                      "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+            for e in compute_table(ablation, rows, task):
+                offset = (
+                    "-" if e["reward_offset"] is None else f"{e['reward_offset']:g}"
+                )
+                lines.append(
+                    f"| {e['arm']} | {e['evaluations']:,.0f} | {e['env_steps']:,.0f} | "
+                    f"{e['wall_time_s']:,.0f} | {e['generations']:.0f} | "
+                    f"{e['critic_steps']:,.0f} | {e['pg_steps']:,.0f} | {offset} |"
+                )
+            lines += ["", "The tests compare arms at equal evaluations (the budget). "
+                      "Wall time is per run on one core of this machine, with the "
+                      "other runs of the ablation beside it.", ""]  # fmt: skip
+        lines += ["### All pairs (secondary)", "",
+                  "Final QD-score, two-sided Mann-Whitney U, Holm over all pairs; "
+                  "A12 = P(first > second):", "",
+                  "| first | second | n | U | p | p (Holm) | A12 |",
+                  "| --- | --- | --- | ---: | ---: | ---: | ---: |"]  # fmt: skip
         for t in pairwise_tests(rows, task):
             lines.append(
                 f"| {t['a']} | {t['b']} | {t['n_a']} vs {t['n_b']} | {t['U']:.1f} | "
-                f"{t['p']:.3g} | {t['p_holm']:.3g} | {t['a12']:.2f} |"
+                f"{_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])} | {t['a12']:.2f} |"
             )
         lines.append("")
     return "\n".join(lines)
 
 
 def headline(rows, tasks) -> dict:
-    """Median final QD-score and coverage per task and arm (for reports/index.md)."""
+    """Median final QD-score and coverage per task and arm, arms in the file's
+    order (for reports/index.md)."""
     return {
-        task: {
-            e["arm"]: {
+        task: [
+            {
+                "arm": e["arm"],
                 "qd_score": e["qd_score"][0],
                 "coverage_frac": e["coverage_frac"][0],
             }
             for e in final_table(rows, task)
-        }
+        ]  # fmt: skip
         for task in tasks
     }
 
 
-def report_manifest(ablation, started: float, parameters: dict) -> dict:
+def run_provenance(ablation, runs_dir: Path) -> list[dict]:
+    """Each run's own commit, dirty flag, config hash, status and duration,
+    read from its run folder."""
+    import hashlib
+
+    runs = []
+    for job in ablation.jobs():
+        folder = job.folder(runs_dir)
+        m = json.loads((folder / "manifest.json").read_text())
+        config = (folder / "config.json").read_text()
+        runs.append({
+            "arm": job.arm.name, "task": job.task, "seed": job.seed,
+            "git_sha": m.get("git_sha"), "git_dirty": m.get("git_dirty"),
+            "lock_sha256": m.get("lock_sha256"),
+            "config_sha256": hashlib.sha256(
+                json.dumps(json.loads(config), sort_keys=True).encode()
+            ).hexdigest(),
+            "status": m.get("status"), "duration_s": m.get("duration_s"),
+            "started": m.get("started"), "finished": m.get("finished"),
+            "resumed": len(m.get("resumed", [])),
+        })  # fmt: skip
+    return runs
+
+
+def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict:
+    """The report's manifest: the report step's own provenance, and each run's."""
     import os
 
     root = project_root()
+    commits = sorted({r["git_sha"] or "unknown" for r in runs})
     return {
         "ablation": ablation.name,
         "ablation_file": Path(ablation.path).name,
         "description": ablation.description,
-        "arms": [a.__dict__ for a in ablation.arms],
+        "baseline": ablation.baseline,
+        "arms": [
+            {"name": a.name, "label": a.label, "settings": dict(a.settings)}
+            for a in ablation.arms
+        ],  # fmt: skip
         "tasks": list(ablation.tasks),
         "seeds": list(ablation.seeds),
         "budget": ablation.budget,
@@ -319,7 +616,27 @@ def report_manifest(ablation, started: float, parameters: dict) -> dict:
         "started": datetime.fromtimestamp(started, UTC).isoformat(timespec="seconds"),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "duration_s": round(datetime.now().timestamp() - started, 1),
+        "runs": list(runs),
+        "run_commits": commits,
+        "runs_from_several_commits": len(commits) > 1,
+        "runs_dirty": any(r["git_dirty"] for r in runs),
+        "runs_duration_s": round(sum(r["duration_s"] or 0 for r in runs), 1),
     }
+
+
+def provenance_markdown(runs) -> str:
+    """Where the runs came from, in words (for stats.md)."""
+    commits = sorted({(r["git_sha"] or "unknown")[:7] for r in runs})
+    dirty = sum(bool(r["git_dirty"]) for r in runs)
+    total = sum(r["duration_s"] or 0 for r in runs)
+    text = (
+        f"{len(runs)} runs, {total / 3600:.2f} h of run time in all, made at "
+        + (f"commit {commits[0]}" if len(commits) == 1
+           else f"{len(commits)} commits ({', '.join(commits)}): the runs came from several commits")
+    )  # fmt: skip
+    if dirty:
+        text += f"; {dirty} of them from a checkout with uncommitted changes"
+    return text + "."
 
 
 # ------------------------------------------------------------------ finishing
@@ -332,20 +649,32 @@ def strip_paths(text: str, paths) -> str:
     return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
 
 
+def _without_images(notebook):
+    """The notebook with image outputs dropped (its figures are files already)."""
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            data = output.get("data")
+            if data:
+                for key in [k for k in data if k.startswith("image/")]:
+                    del data[key]
+    return notebook
+
+
 def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
-    """Copy the runs' executed notebooks in, remove machine paths from every
-    notebook, export the report to HTML without code, and list the report in
-    ``reports/index.md``."""
+    """Copy the runs' executed notebooks in (without their images), remove
+    machine paths from every notebook, export the report to HTML without code
+    (its figures are the report's PNG files, linked, so each is stored once),
+    and list the report in ``<reports>/index.md``."""
     import nbformat
     from nbconvert import HTMLExporter
 
-    for source in (
-        run_notebooks
-    ):  # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
+    for source in run_notebooks:
+        # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
         arm, task = source.parent.name, source.parents[2].name
         target = folder / "notebooks" / f"{task}_{arm}_{source.name}"
         target.parent.mkdir(exist_ok=True)
-        text = strip_paths(source.read_text(), [*paths, folder.resolve()])
+        nb = _without_images(nbformat.reads(source.read_text(), as_version=4))
+        text = strip_paths(nbformat.writes(nb), [*paths, folder.resolve()])
         write_bytes(target, text.encode())
     nb_path = folder / "ablation_report.ipynb"
     text = strip_paths(nb_path.read_text(), [*paths, folder.resolve()])
@@ -357,56 +686,107 @@ def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
     update_index(folder.parents[1])
 
 
+def _headline_text(head) -> str:
+    parts = []
+    for task, arms in head.items():
+        if isinstance(arms, dict):  # reports written before arms kept their order
+            arms = [{"arm": k, **v} for k, v in arms.items()]
+        shown = ", ".join(
+            f"{a['arm']} {a['qd_score']:,.0f} ({a['coverage_frac']:.2f})" for a in arms
+        )
+        parts.append(f"{task}: {shown}")
+    return "; ".join(parts)
+
+
 def update_index(reports_dir: Path) -> None:
-    """Rewrite ``reports/index.md``: every report, newest first, with its
-    headline numbers (median final QD-score and coverage per arm)."""
+    """Rewrite ``<reports>/index.md``: every report, newest first, with its
+    headline numbers (median final QD-score and coverage per arm), linking its
+    index.html. Of reports of the same ablation, tasks and budget, only the
+    newest is current; every older one stays listed, marked superseded by it."""
+    reports_dir = Path(reports_dir)
     entries = []
-    for manifest_path in sorted(Path(reports_dir).glob("*/*/manifest.json")):
+    for manifest_path in sorted(reports_dir.glob("*/*/manifest.json")):
         m = json.loads(manifest_path.read_text())
         folder = manifest_path.parent
-        head = (
-            json.loads((folder / "headline.json").read_text())
-            if (folder / "headline.json").exists()
-            else {}
-        )
-        numbers = "; ".join(
-            f"{task}: "
-            + ", ".join(
-                f"{arm} {v['qd_score']:.4g} ({v['coverage_frac']:.2f})"
-                for arm, v in arms.items()
-            )
-            for task, arms in head.items()
-        )
-        entries.append((m.get("finished", ""), f"- [{m['ablation']} / {folder.name}]"
-                        f"({folder.relative_to(reports_dir)}/stats.md): budget {m['budget']}, "
-                        f"seeds {len(m['seeds'])}. QD-score (coverage): {numbers}"))  # fmt: skip
+        head_path = folder / "headline.json"
+        head = json.loads(head_path.read_text()) if head_path.exists() else {}
+        group = (m["ablation"], tuple(m["tasks"]), m["budget"])
+        entries.append((m.get("finished", ""), group, folder, m, head))
+    entries.sort(key=lambda e: e[0], reverse=True)
+    newest = {}
+    for _, group, folder, _, _ in entries:
+        newest.setdefault(group, folder)
     lines = [
         "# Reports",
         "",
-        "Median final QD-score (coverage fraction) per arm; newest first.",
+        "Median final QD-score (coverage fraction) per arm, arms in the ablation "
+        "file's order; newest first. A report is superseded by a newer one of the "
+        "same ablation, tasks and budget; it stays here and in its folder.",
         "",
     ]
-    lines += [e for _, e in sorted(entries, reverse=True)]
-    write_bytes(Path(reports_dir) / "index.md", ("\n".join(lines) + "\n").encode())
+    for _, group, folder, m, head in entries:
+        link = folder.relative_to(reports_dir).as_posix()
+        line = (
+            f"- [{m['ablation']} / {folder.name}]({link}/index.html) "
+            f"([stats]({link}/stats.md)): budget {m['budget']}, seeds "
+            f"{len(m['seeds'])}. QD-score (coverage): {_headline_text(head)}"
+        )
+        current = newest[group]
+        if current != folder:
+            rel = current.relative_to(reports_dir).as_posix()
+            line += f". **Superseded by [{current.name}]({rel}/index.html).**"
+        lines.append(line)
+    write_bytes(reports_dir / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+FIGURES = ("curves", "compute", "compute_time", "archives", "operators",
+           "final_archives")  # fmt: skip
+"""The report's figures per task: ``figures/<task>_<name>.png``."""
+
+
+def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Path]:
+    """Write every figure of the report once, as ``figures/<task>_<name>.png``;
+    returns their paths by ``<task>_<name>``."""
+    figures = folder / "figures"
+    figures.mkdir(exist_ok=True)
+    paths = {}
+    for task in ablation.tasks:
+        makers = {
+            "curves": lambda t=task: plot_curves(rows, t),
+            "compute": lambda t=task: plot_curves(
+                rows, t, "env_steps", ("qd_score", "coverage_frac")
+            ),
+            "compute_time": lambda t=task: plot_curves(
+                rows, t, "wall_time_s", ("qd_score", "coverage_frac")
+            ),
+            "archives": lambda t=task: plot_archives(ablation, runs_dir, t, rows),
+            "operators": lambda t=task: plot_operators(rows, t),
+            "final_archives": lambda t=task: plot_final_archives(ablation, runs_dir, t),
+        }
+        for name in FIGURES:
+            fig = makers[name]()
+            path = figures / f"{task}_{name}.png"
+            save_figure(fig, path)
+            plt.close(fig)
+            paths[f"{task}_{name}"] = path
+    return paths
 
 
 def write_report_files(
     folder: Path, ablation, rows, runs_dir: Path, started, parameters
 ) -> None:
-    """Everything but the notebook's own outputs: tidy table, figures, stats,
-    headline numbers and the manifest."""
-    figures = folder / "figures"
-    figures.mkdir(exist_ok=True)
+    """Everything but the notebook's own outputs and the figures: tidy table,
+    stats, headline numbers and the manifest."""
+    runs = run_provenance(ablation, runs_dir)
     write_table(folder / "metrics.csv", rows)
-    for task in ablation.tasks:
-        for name, fig in (
-            ("curves", plot_curves(rows, task)),
-            ("archives", plot_archives(ablation, runs_dir, task)),
-            ("operators", plot_operators(rows, task)),
-        ):
-            save_figure(fig, figures / f"{task}_{name}.png")
-            plt.close(fig)
-    write_bytes(folder / "stats.md", (f"# {ablation.name}\n\n{ablation.description}\n\n"
-                                      + stats_markdown(rows, ablation.tasks)).encode())  # fmt: skip
+    text = (
+        f"# {ablation.name}\n\n{ablation.description}\n\n"
+        f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
+        f"`{ablation.baseline}`. {provenance_markdown(runs)}\n\n"
+        + stats_markdown(rows, ablation.tasks, ablation)
+    )
+    write_bytes(folder / "stats.md", text.encode())
     write_json(folder / "headline.json", headline(rows, ablation.tasks))
-    write_json(folder / "manifest.json", report_manifest(ablation, started, parameters))
+    write_json(
+        folder / "manifest.json", report_manifest(ablation, started, parameters, runs)
+    )
