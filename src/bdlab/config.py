@@ -196,6 +196,9 @@ class RLConfig:
     """Constant added to every reward stored for the critic, the same for every
     algorithm that trains one; None: the task's ``reward_offset`` (which makes
     rewards >= 0, as the contrastive kernel weighting needs)."""
+    reward_clip: bool = True
+    """Clip the offset rewards at 0 (DCRL-ME's ClipRewardWrapper): the walker's
+    falling step (alive bonus -1) stays below the task's offset."""
     buffer_capacity: int = 1_000_000
     """Replay buffer capacity in transitions."""
     explore_share: float = 0.5
@@ -238,6 +241,7 @@ class RLConfig:
             raise ConfigError(
                 f"rl.reward_offset = {self.reward_offset!r} must be a number or None"
             )
+        _bool("rl.reward_clip", self.reward_clip)
         _device("rl.device", self.device)
 
 

@@ -6,9 +6,11 @@ transition carries ``not_done`` for bootstrapping (0 only when the episode
 final descriptor of the episode it came from (thesis section 3.2.2: "all
 transitions are associated with the final BD"), normalised to [0, 1].
 
-Rewards may be stored with a constant offset (``reward_offset``): the
-contrastive kernel weights rewards, so they must be positive (thesis section
-4.1). Only the critic sees the offset; fitness in the archive is the env's own.
+Rewards are stored as ``max(r + reward_offset, 0)`` (``reward_clip``, as
+DCRL-ME's ``OffsetRewardWrapper`` then ``ClipRewardWrapper``): the contrastive
+kernel weights rewards, so they must be non-negative (thesis section 4.1), and
+every critic of a run sees the same transform. Only the critic sees it;
+fitness in the archive is the env's own.
 """
 
 from __future__ import annotations
@@ -58,11 +60,13 @@ class ReplayBuffer:
         action_dim: int,
         descriptor_dim: int,
         reward_offset: float = 0.0,
+        reward_clip: bool = False,
     ):
         if capacity < 1:
             raise ValueError(f"capacity = {capacity} must be >= 1")
         self.capacity = int(capacity)
         self.reward_offset = float(reward_offset)
+        self.reward_clip = bool(reward_clip)
         # np.zeros maps pages lazily: an unused capacity costs no memory.
         self.obs = np.zeros((capacity, obs_dim), np.float32)
         self.action = np.zeros((capacity, action_dim), np.float32)
@@ -76,6 +80,11 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
+    def transform(self, reward: np.ndarray) -> np.ndarray:
+        """The reward the critic trains on: offset, then clipped at 0."""
+        shifted = reward + self.reward_offset
+        return np.maximum(shifted, 0.0) if self.reward_clip else shifted
+
     def add(self, transitions: Transitions, descriptors: np.ndarray) -> None:
         """Store ``transitions``; ``descriptors (n_episodes, d)`` are the final
         descriptors of the episodes they came from (``transitions.episode``)."""
@@ -85,7 +94,7 @@ class ReplayBuffer:
         values = {
             "obs": transitions.obs,
             "action": transitions.action,
-            "reward": transitions.reward + self.reward_offset,
+            "reward": self.transform(transitions.reward),
             "next_obs": transitions.next_obs,
             "not_done": 1.0 - transitions.terminated.astype(np.float32),
             "descriptor": np.asarray(descriptors)[transitions.episode],
