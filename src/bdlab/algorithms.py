@@ -102,7 +102,9 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
     learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
     offset = config.critic_reward_offset()
-    buffer = ReplayBuffer(rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset)
+    buffer = ReplayBuffer(
+        rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset, rl.reward_clip
+    )
     return learner, buffer
 
 
