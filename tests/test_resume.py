@@ -106,7 +106,9 @@ def test_sigterm_writes_a_checkpoint_and_exits_130(tmp_path):
     assert_same_run(out, reference)
 
 
-def _stopped_run(tmp_path, algo="bd-pga", generations=4):
+def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True):
+    """A run stepped by hand, then (``close``) let go of, as a stopped process
+    would."""
     config = make_config(
         "smoke", task="point-omni", algo=algo, evaluations=240, checkpoint_every=2,
         progress=False,
@@ -114,6 +116,8 @@ def _stopped_run(tmp_path, algo="bd-pga", generations=4):
     driver = Driver(config, tmp_path / "run")
     for _ in range(generations):
         driver.step()
+    if close:
+        driver.close()
     return config, driver, tmp_path / "run"
 
 
@@ -176,7 +180,7 @@ def test_a_checkpoint_of_another_schema_is_refused(tmp_path):
 
 
 def test_the_previous_checkpoint_survives_a_crash_while_writing(tmp_path, monkeypatch):
-    _, driver, folder = _stopped_run(tmp_path)
+    _, driver, folder = _stopped_run(tmp_path, close=False)
     before = json.loads((folder / "checkpoint" / "latest.json").read_text())
 
     def crash(obj, f, *a, **k):
@@ -201,6 +205,7 @@ def test_resume_without_a_checkpoint_or_of_a_finished_run_is_refused(tmp_path, c
     config = make_config("smoke", task="point-omni", checkpoint_every=0, progress=False)
     driver = Driver(config, tmp_path / "fresh")
     driver.step()
+    driver.close()
     with pytest.raises(CheckpointError, match="has no checkpoint"):
         Driver.resume(tmp_path / "fresh")
     run(config, tmp_path / "done")

@@ -40,17 +40,19 @@ from tqdm.auto import tqdm
 
 from bdlab import checkpoint, seeding
 from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
-from bdlab.config import RunConfig
+from bdlab.config import ConfigError, RunConfig
 from bdlab.critic import NonFiniteError
-from bdlab.evaluation import Evaluations, Evaluator
+from bdlab.evaluation import EvaluationError, Evaluations, Evaluator
 from bdlab.io import (
     MetricsWriter,
     RunFolderError,
-    prepare_run_folder,
+    RunLock,
+    claim_new_run_folder,
+    read_json_object,
     write_json,
     write_metrics,
 )
-from bdlab.manifest import manifest, now, peak_memory_mb
+from bdlab.manifest import differences, machine, manifest, now, peak_memory_mb
 from bdlab.metrics import archive_metrics, learning_columns, operator_counts
 from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.variation import gaussian, iso_line_dd, pg_variation
@@ -136,6 +138,11 @@ class RunInterrupted(RuntimeError):
     """A run stopped by SIGINT or SIGTERM, after writing its checkpoint."""
 
 
+def _warn(message: str | None) -> None:
+    if message:
+        print(f"bdlab: warning: {message}", file=sys.stderr)
+
+
 def check_finite(generation: int, results: Evaluations) -> None:
     """Refuse evaluation results holding NaN or infinity, naming what and where."""
     parts = {"fitness": results.fitness, "descriptors": results.descriptors}
@@ -163,6 +170,17 @@ class Driver:
     ``executor``: a ``concurrent.futures.Executor`` for evaluations instead of
     a local pool of ``config.workers`` processes. :meth:`resume` continues a
     run folder from its checkpoint.
+
+    Life cycle of a run folder: it is claimed (:class:`bdlab.io.RunLock`)
+    before any work and held until the run ends: finished, failed or
+    interrupted (:meth:`run` releases it; a driver stepped by hand releases it
+    with :meth:`close`). A checkpoint is written after generation 0 and then
+    every ``checkpoint_every`` generations, so a run that has done any work can
+    be resumed. A run that fails (a file it cannot write, non-finite numbers,
+    evaluation workers that keep dying) records ``"status": "failed"`` and the
+    reason in manifest.json, as far as the disk allows, and, where its state is
+    consistent (the failure is not in the middle of a generation), a checkpoint
+    to resume from once the cause is gone; :attr:`failure_note` says which.
     """
 
     def __init__(
@@ -171,10 +189,24 @@ class Driver:
         out: str | Path | None = None,
         executor: Executor | None = None,
     ):
+        self._lock: RunLock | None = None
+        self.folder: Path | None = None
+        self.failure_note = ""
+        self._failure: str | None = None
+        if out is not None:  # claimed first: before seconds of set-up
+            self._lock = claim_new_run_folder(out)
+            self.folder = self._lock.folder
+            _warn(self._lock.stale_message())
+        try:
+            self._setup(config, executor)
+        except BaseException:
+            self.close()
+            raise
+
+    def _setup(self, config: RunConfig, executor: Executor | None) -> None:
         self.config = config
         self.task = config.task_spec()
         self.shape = policy_shape_for(self.task, config.policy_hidden)
-        self.folder = prepare_run_folder(out) if out is not None else None
         self.archive = make_archive(config, self.shape.n_params)
         self.learner, self.buffer = make_actor_critic(config, self.shape)
         self._learning = learning_columns()
@@ -322,8 +354,9 @@ class Driver:
         if self._metrics is not None:
             self._metrics.append(row)
         self._save_due_snapshots()
-        every = self.config.checkpoint_every
-        due = every and (self.generation + 1) % every == 0 and not self.finished
+        every = self.config.checkpoint_every  # after generation 0, then every G
+        due = every and (self.generation == 0 or (self.generation + 1) % every == 0)
+        due = due and not self.finished
         if due and self.folder is not None:
             self.checkpoint()
         return row
@@ -333,6 +366,11 @@ class Driver:
         """One generation (generation 0 is the random initial population)."""
         if self.finished:
             raise RuntimeError("the budget is spent; the run is finished")
+        if self._failure is not None:
+            raise RuntimeError(
+                f"this run failed ({self._failure}); continue it with Driver.resume"
+            )
+        before = self.generation
         try:
             genomes, operators = self.ask()
             t1 = time.perf_counter()
@@ -347,19 +385,63 @@ class Driver:
                 results,
                 {"time_evaluation_s": t2 - t1, **self._ask_timings},
             )
-        except NonFiniteError as err:
+        except (NonFiniteError, EvaluationError, OSError) as err:
+            # consistent: the generation is complete (a file of its end could
+            # not be written), or nothing has changed yet (no critic trained)
+            consistent = self.generation > before or self.learner is None
+            if isinstance(err, OSError):
+                self._fail(f"cannot write to {self.folder}: {err}", consistent)
+                raise
             message = str(err)
             if not message.startswith("generation"):
                 message = f"generation {self.generation + 1}: {message}"
-            if self.folder is not None:
+            inspect = isinstance(err, NonFiniteError)
+            message += self._fail(message, consistent, inspect)
+            raise type(err)(message) from None
+
+    def _fail(self, message: str, consistent: bool, inspect: bool = False) -> str:
+        """Record a failure in the run folder, as far as the disk allows, and
+        release it; returns (and keeps in :attr:`failure_note`) what to add to
+        the message: the state kept, and what to do next."""
+        if self.folder is None:
+            return ""
+        self._failure = message
+        notes = []
+        if inspect:
+            try:
                 path = checkpoint.save_failure(self.folder, self.state_dict())
-                message += (
-                    f"; the state at the failure is in {path} (for inspection), "
-                    "the last good checkpoint is kept"
-                )
-                self._manifest.update(status="failed", error=message)
-                write_json(self.folder / "manifest.json", self._manifest)
-            raise NonFiniteError(message) from None
+                notes.append(f"the state at the failure is in {path} (for inspection)")
+            except OSError:
+                pass
+        resumable = None
+        if consistent:
+            try:
+                self.checkpoint()
+                resumable = self.generation
+            except OSError:
+                pass
+        if resumable is None:
+            resumable = checkpoint.latest_generation(self.folder)
+        if resumable is None:
+            notes.append(
+                "no checkpoint could be written, so it cannot be resumed: start "
+                f"it again with a new --out (or delete {self.folder})"
+            )
+        else:
+            notes.append(
+                f"it can be resumed from generation {resumable} once the cause is "
+                f"fixed: bdlab run --resume {self.folder}"
+            )
+        self._manifest.update(
+            status="failed", error=message, failed=now(), resumable_from=resumable
+        )
+        try:
+            write_json(self.folder / "manifest.json", self._manifest)
+        except OSError:
+            notes.append("manifest.json could not be updated")
+        self._release()
+        self.failure_note = "; " + "; ".join(notes)
+        return self.failure_note
 
     @property
     def finished(self) -> bool:
@@ -396,31 +478,51 @@ class Driver:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, request_stop)
         try:
-            while not self.finished:
-                if stop:
-                    self._interrupt(stop[0])
-                row = self.step()
-                bar.update(
-                    row["random_candidates"]
-                    + row["ga_candidates"]
-                    + row["pg_candidates"]
-                    + row["greedy_candidates"]
-                )
-                bar.set_postfix(
-                    cov=f"{row['coverage_frac']:.2f}", qd=f"{row['qd_score']:.4g}"
-                )
+            try:
+                while not self.finished:
+                    if stop:
+                        self._interrupt(stop[0])
+                    row = self.step()
+                    bar.update(
+                        row["random_candidates"]
+                        + row["ga_candidates"]
+                        + row["pg_candidates"]
+                        + row["greedy_candidates"]
+                    )
+                    bar.set_postfix(
+                        cov=f"{row['coverage_frac']:.2f}", qd=f"{row['qd_score']:.4g}"
+                    )
+            finally:
+                bar.close()
+                self.evaluator.close()
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+            try:
+                self._finish()
+            except OSError as err:
+                self._fail(f"cannot write to {self.folder}: {err}", consistent=True)
+                raise
+        except KeyboardInterrupt:  # a second SIGINT: at once, the last checkpoint
+            if self.folder is not None and self._failure is None:
+                self._manifest.update(status="interrupted", interrupted=now())
+                try:
+                    write_json(self.folder / "manifest.json", self._manifest)
+                except OSError:
+                    pass
+            raise
         finally:
-            bar.close()
-            self.evaluator.close()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-        self._finish()
+            self._release()
         return self
 
     def _interrupt(self, name: str) -> None:
         where = ""
         if self.folder is not None:
-            self.checkpoint()
+            try:
+                self.checkpoint()
+            except OSError as err:
+                self._fail(f"{name} received; the checkpoint cannot be written: {err}",
+                           consistent=False)  # fmt: skip
+                raise
             self._manifest.update(status="interrupted", interrupted=now())
             write_json(self.folder / "manifest.json", self._manifest)
             where = f"; resume with: bdlab run --resume {self.folder}"
@@ -428,6 +530,19 @@ class Driver:
             f"{name} received: stopped after generation {self.generation} "
             f"({self.evaluations} evaluations), checkpoint written{where}"
         )
+
+    def _release(self) -> None:
+        """Give up the claim on the run folder (the run ended)."""
+        if self._lock is not None:
+            self._lock.release()
+
+    def close(self) -> None:
+        """Stop the evaluation workers and release the run folder (a driver
+        stepped by hand; :meth:`run` does this itself)."""
+        evaluator = getattr(self, "evaluator", None)
+        if evaluator is not None:
+            evaluator.close()
+        self._release()
 
     # ------------------------------------------------------------ state
     def state_dict(self) -> dict:
@@ -487,49 +602,101 @@ class Driver:
         executor: Executor | None = None,
         workers: int | None = None,
         progress: bool | None = None,
+        strict_version: bool = False,
     ) -> Driver:
         """Continue the run in ``folder`` from its newest checkpoint.
 
         ``workers`` and ``progress`` may differ from the original run (they never
         change results); everything else comes from the folder's config.json.
+        The folder is claimed first (a run still going is refused). A commit,
+        dirty tree or lock file other than the run's is a warning, or with
+        ``strict_version`` a refusal; another CPU model or torch CPU capability
+        is a warning (results may differ in the last digits). Each resume is
+        recorded in manifest.json's ``resumed`` with the code and machine.
         """
         folder = Path(folder)
         if not (folder / "config.json").is_file():
             raise RunFolderError(
                 f"{str(folder)!r} holds no run to resume (no config.json there)"
             )
-        run_manifest = json.loads((folder / "manifest.json").read_text())
-        if run_manifest.get("status") == "finished":
+        lock = RunLock(folder).acquire(
+            "that run is still going: stop it (SIGINT or SIGTERM) or let it end "
+            "before resuming"
+        )
+        try:
+            return cls._resume(folder, lock, executor, workers, progress,
+                               strict_version)  # fmt: skip
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def _resume(cls, folder, lock, executor, workers, progress, strict_version):
+        hint = "; it cannot be resumed: start the run again with a new --out"
+        run_manifest = read_json_object(
+            folder / "manifest.json", "the run's manifest", hint
+        )
+        status = run_manifest.get("status")
+        if status == "finished":
             raise RunFolderError(f"the run in {str(folder)!r} is already finished")
-        config = RunConfig.from_dict(json.loads((folder / "config.json").read_text()))
+        raw = read_json_object(folder / "config.json", "the run's config", hint)
+        try:
+            config = RunConfig.from_dict(raw)
+        except (ConfigError, TypeError, ValueError) as err:
+            raise RunFolderError(
+                f"{folder / 'config.json'} is not a bdlab config: {err}{hint}"
+            ) from None
         changes = {"workers": workers, "progress": progress}
         config = dataclasses.replace(
             config, **{k: v for k, v in changes.items() if v is not None}
         )
+        here = manifest(config.to_dict(), config.n_workers())
+        code, machine_ = differences(run_manifest, here, str(folder))
+        if code and strict_version:
+            raise RunFolderError(
+                f"--strict-version: {'; '.join(code)}; resume it with the run's "
+                "code, or without --strict-version"
+            )
         state = checkpoint.load(folder, config.to_dict())
+        for line in [lock.stale_message(), *code, *machine_]:  # no refusal now
+            _warn(line)
         driver = cls(config, None, executor)
-        driver.load_state_dict(state)
-        driver.folder = folder
-        write_metrics(folder / "metrics.csv", driver.rows)
-        driver._metrics = MetricsWriter(folder / "metrics.csv")
-        run_manifest.setdefault("resumed", []).append(
-            {
+        try:
+            driver.load_state_dict(state)
+            driver.folder, driver._lock = folder, lock
+            write_metrics(folder / "metrics.csv", driver.rows)
+            driver._metrics = MetricsWriter(folder / "metrics.csv")
+            record = {
                 "at": now(),
                 "generation": driver.generation,
                 "workers": config.n_workers(),
+                "previous_status": status,
+                **{
+                    key: here.get(key)
+                    for key in ("git_sha", "git_dirty", "lock_sha256")
+                },
+                **machine(config.to_dict()),
             }
-        )
-        run_manifest["status"] = "running"
-        driver._manifest = run_manifest
-        write_json(folder / "manifest.json", run_manifest)
+            for key in ("error", "failed", "resumable_from"):  # of the last failure
+                if key in run_manifest:
+                    record[f"previous_{key}"] = run_manifest.pop(key)
+            if not isinstance(run_manifest.get("resumed"), list):
+                run_manifest["resumed"] = []
+            run_manifest["resumed"].append(record)
+            run_manifest["status"] = "running"
+            driver._manifest = run_manifest
+            write_json(folder / "manifest.json", run_manifest)
+        except BaseException:
+            driver.evaluator.close()
+            raise
         return driver
 
     # ------------------------------------------------------------ files
     def _save_due_snapshots(self) -> None:
         while self._snapshot_due and self.evaluations >= self._snapshot_due[0]:
-            self._snapshot_due.pop(0)
-            if self.folder is not None:
+            if self.folder is not None:  # saved, then done: a failed save is due still
                 self.archive.save(self.folder / f"archive_{self.evaluations}.npz")
+            self._snapshot_due.pop(0)
 
     def _finish(self) -> None:
         if self.folder is None:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bdlab.io import atomic_path, write_json
+from bdlab.io import RunFolderError, atomic_path, read_json_object, write_json
 
 SCHEMA = 1
 """Version of the checkpoint layout; a checkpoint of another is refused."""
@@ -99,8 +99,8 @@ def save(folder: str | Path, state: dict) -> Path:
     latest = folder / "latest.json"
     if latest.exists():
         try:
-            previous = json.loads(latest.read_text())["file"]
-        except (ValueError, KeyError):
+            previous = read_json_object(latest, "the newest checkpoint").get("file")
+        except RunFolderError:
             previous = None
     write_json(
         latest,
@@ -112,9 +112,28 @@ def save(folder: str | Path, state: dict) -> Path:
             "evaluations": state["evaluations"],
         },
     )
-    if previous and previous != name and (folder / previous).exists():
+    if (
+        isinstance(previous, str)
+        and previous != name
+        and Path(previous).name == previous
+        and (folder / previous).exists()
+    ):
         (folder / previous).unlink()
     return folder / name
+
+
+def latest_generation(folder: str | Path) -> int | None:
+    """The generation of run ``folder``'s newest complete checkpoint, as
+    ``latest.json`` names it (None where there is none or it is damaged)."""
+    folder = Path(folder) / "checkpoint"
+    try:
+        meta = read_json_object(folder / "latest.json", "the newest checkpoint")
+    except RunFolderError:
+        return None
+    generation, name = meta.get("generation"), meta.get("file")
+    if not isinstance(generation, int) or not isinstance(name, str):
+        return None
+    return generation if (folder / Path(name).name).is_file() else None
 
 
 def save_failure(folder: str | Path, state: dict) -> Path:
@@ -133,13 +152,19 @@ def load(folder: str | Path, config: dict) -> dict:
     latest = folder / "checkpoint" / "latest.json"
     if not latest.exists():
         raise CheckpointError(
-            f"{str(folder)!r} has no checkpoint ({latest} is missing)"
+            f"{str(folder)!r} has no checkpoint ({latest} is missing): the run "
+            "stopped before its first checkpoint was complete, so it cannot be "
+            "resumed; start it again with a new --out (or delete that folder)"
         )
     try:
-        meta = json.loads(latest.read_text())
-        name, digest = meta["file"], meta["sha256"]
-    except (ValueError, KeyError) as err:
-        raise CheckpointError(f"{latest} is corrupted ({err}); refusing it") from None
+        meta = read_json_object(latest, "the newest checkpoint")
+    except RunFolderError as err:
+        raise CheckpointError(f"{err}; refusing it") from None
+    name, digest = meta.get("file"), meta.get("sha256")
+    if not isinstance(name, str) or Path(name).name != name or not name:
+        raise CheckpointError(f"{latest} is corrupted (no file name); refusing it")
+    if not isinstance(digest, str):
+        raise CheckpointError(f"{latest} is corrupted (no sha256); refusing it")
     if meta.get("schema") != SCHEMA:
         raise CheckpointError(
             f"checkpoint schema {meta.get('schema')!r} is not this bdlab's ({SCHEMA}); "

@@ -5,15 +5,19 @@
     bdlab rerun runs/demo --out runs/again # the same config again, from scratch
 
 Every flag is checked before any compute; a bad one gets one message naming
-the value and what is allowed, and exit code 2. A run stopped by SIGINT or
-SIGTERM writes a checkpoint and exits with 130; a run that fails (non-finite
-numbers, evaluation workers that keep dying, a disk that is full) says why in
-one line and exits with 1.
+the value and what is allowed, and exit code 2, and so does a run folder that
+cannot be used (in use by another process, holding another run's files, or
+with a damaged config.json, manifest.json or checkpoint). A run stopped by
+SIGINT or SIGTERM writes a checkpoint and exits with 130; a run that fails
+(non-finite numbers, evaluation workers that keep dying, a disk that is full)
+records "failed" in its manifest, says why and how to go on in one line, and
+exits with 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -34,10 +38,27 @@ from bdlab.io import RunFolderError
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a bad input gets one line (and --help stays one flag away)."""
+    """argparse, but a bad input gets one line (and --help stays one flag away),
+    and a negative number in scientific notation (``-1e3``) is a value, not a
+    flag (argparse's own test knows only ``-4`` and ``-.5``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+"""What reads as a negative number, not a flag: -4, -4., -.5, -1e3, -2.5E-3."""
+
+
+def _folder(text: str) -> Path:
+    """A folder argument: any path but the empty one (which would mean '.')."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path is not a folder; name one")
+    return Path(text)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -54,10 +75,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--resume",
-        type=Path,
+        type=_folder,
         metavar="FOLDER",
         help="continue the run in FOLDER from its newest checkpoint (only "
-        "--workers and --no-progress may be given with it)",
+        "--workers, --no-progress and --strict-version may be given with it); "
+        "warns when the code (commit, dirty tree, lock file) or the machine "
+        "(CPU model, torch's CPU capability) differ from the run's",
+    )
+    run.add_argument(
+        "--strict-version",
+        action="store_true",
+        help="with --resume: refuse, instead of warning, when the commit, "
+        "dirty tree or lock file differ from the run's",
     )
     run.add_argument(
         "--task", choices=sorted(TASKS), help=docs["task"] + " Default: ant-omni."
@@ -76,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help=docs["seed"] + " Default: 0.")
     run.add_argument(
         "--out",
-        type=Path,
+        type=_folder,
         default=None,
         help="run folder to create (default: runs/<task>_<algo>_<budget>"
         "_s<seed>_<time>); refused if it already holds a run",
@@ -187,8 +216,14 @@ def _parser() -> argparse.ArgumentParser:
         "--out: the same seed and settings give the same metrics and archive. "
         "Warns when the code or the lock file differ from SOURCE's manifest.",
     )
-    rerun.add_argument("source", type=Path, help="a run folder")
-    rerun.add_argument("--out", type=Path, required=True, help="the new run folder")
+    rerun.add_argument("source", type=_folder, help="a run folder")
+    rerun.add_argument("--out", type=_folder, required=True, help="the new run folder")
+    rerun.add_argument(
+        "--strict-version",
+        action="store_true",
+        help="refuse, instead of warning, when the commit, dirty tree or lock "
+        "file differ from SOURCE's",
+    )
     rerun.add_argument("--workers", type=int, help=docs["workers"])
     rerun.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -251,10 +286,17 @@ def _execute(make_driver, parser) -> int:
     except RunInterrupted as err:
         print(f"bdlab: {err}", file=sys.stderr)
         return 130
+    except KeyboardInterrupt:
+        print(
+            f"bdlab: interrupted at once (a second SIGINT); resume from the last "
+            f"checkpoint with: bdlab run --resume {driver.folder}",
+            file=sys.stderr,
+        )
+        return 130
     except (NonFiniteError, EvaluationError) as err:
         return _fail(str(err))
     except OSError as err:
-        return _fail(f"cannot write to {driver.folder}: {err}")
+        return _fail(f"cannot write to {driver.folder}: {err}{driver.failure_note}")
     last = driver.rows[-1]
     print(f"run folder: {driver.folder}")
     print(
@@ -279,14 +321,20 @@ def _run(args, parser) -> int:
             flags = ", ".join("--" + f.replace("_", "-") for f in given)
             parser.error(
                 f"--resume continues a run as it was configured; {flags} cannot "
-                "be given with it (only --workers and --no-progress)"
+                "be given with it (only --workers, --no-progress and "
+                "--strict-version)"
             )
         return _execute(
             lambda: Driver.resume(
-                args.resume, workers=args.workers, progress=not args.no_progress
+                args.resume,
+                workers=args.workers,
+                progress=not args.no_progress,
+                strict_version=args.strict_version,
             ),
             parser,
         )
+    if args.strict_version:
+        parser.error("--strict-version applies to --resume only")
     args.task = args.task or "ant-omni"
     args.algo = args.algo or "me"
     args.budget = args.budget or "demo"
@@ -347,33 +395,43 @@ def _run(args, parser) -> int:
 
 def _rerun(args, parser) -> int:
     import dataclasses
-    import json
 
     from bdlab.algorithms import Driver
-    from bdlab.manifest import manifest
+    from bdlab.io import read_json_object
+    from bdlab.manifest import differences, manifest
 
     source = args.source
     if not (source / "config.json").is_file():
         parser.error(f"{str(source)!r} holds no run to rerun (no config.json there)")
     try:
-        config = RunConfig.from_dict(json.loads((source / "config.json").read_text()))
+        raw = read_json_object(source / "config.json", "the run's config")
+        config = RunConfig.from_dict(raw)
         changes = {"workers": args.workers, "progress": not args.no_progress}
         config = dataclasses.replace(
             config, **{k: v for k, v in changes.items() if v is not None}
         )
+    except RunFolderError as err:
+        parser.error(str(err))
     except (ConfigError, TypeError, ValueError) as err:
         parser.error(f"{source / 'config.json'} is not a bdlab config: {err}")
     recorded = {}
-    if (source / "manifest.json").is_file():
-        recorded = json.loads((source / "manifest.json").read_text())
+    if (source / "manifest.json").exists():
+        try:
+            recorded = read_json_object(source / "manifest.json", "the run's manifest")
+        except RunFolderError as err:
+            parser.error(f"{err}; cannot compare the code and machine versions")
+    else:
+        print(
+            f"bdlab: warning: {source} has no manifest.json: the code and "
+            "machine it ran on are unknown; results may differ",
+            file=sys.stderr,
+        )
     here = manifest(config.to_dict(), config.n_workers())
-    for key in ("git_sha", "git_dirty", "lock_sha256"):
-        if key in recorded and recorded[key] != here.get(key):
-            print(
-                f"bdlab: warning: {key} was {recorded[key]!r} for {source}, "
-                f"is {here.get(key)!r} now; results may differ",
-                file=sys.stderr,
-            )
+    code, machine = differences(recorded, here, str(source))
+    if code and args.strict_version:
+        parser.error(f"--strict-version: {'; '.join(code)}")
+    for line in code + machine:
+        print(f"bdlab: warning: {line}", file=sys.stderr)
     return _execute(lambda: Driver(config, args.out), parser)
 
 

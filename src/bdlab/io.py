@@ -2,18 +2,25 @@
 
 Nothing bdlab writes is ever half-written: whole files go through a temporary
 file, ``fsync`` and ``os.replace``; ``metrics.csv`` grows by whole lines, each one
-written with a single ``write`` and flushed to disk.
+written with a single ``write`` and flushed to disk. Every file gets the mode a
+plain ``open`` would give it (0666 less the umask: 0644 under the usual 022).
+
+A run folder is claimed by :class:`RunLock` (``<folder>/.lock``) before any work
+and held for the run's life; every JSON file a run reads back goes through
+:func:`read_json_object`, so a damaged one is one clear error, never a traceback.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import fcntl
 import io as _io
 import json
 import os
+import secrets
+import socket
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +28,20 @@ import numpy as np
 
 
 class RunFolderError(ValueError):
-    """An output folder that cannot be used (it holds another run, or is a file)."""
+    """A run folder that cannot be used (it holds another run, is in use, is a
+    file, or a file it needs is missing or damaged)."""
+
+
+def _create_temporary(folder: Path, name: str) -> Path:
+    """A new empty file ``.<name>.<random>.tmp`` in ``folder``, created like a
+    plain ``open`` would (mode 0666 less the umask; ``mkstemp`` gives 0600)."""
+    while True:
+        tmp = folder / f".{name}.{secrets.token_hex(4)}.tmp"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
 
 
 @contextlib.contextmanager
@@ -29,8 +49,7 @@ def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success, move it into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    tmp = _create_temporary(path.parent, path.name)
     try:
         yield Path(tmp)
         with open(tmp, "rb") as f:
@@ -114,18 +133,185 @@ def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def prepare_run_folder(path: str | os.PathLike) -> Path:
-    """Create ``path`` for a new run, refusing a folder that already holds one."""
+def read_json_object(path: str | os.PathLike, what: str, hint: str = "") -> dict:
+    """The JSON object in ``path``, or :class:`RunFolderError` saying in one
+    line what is wrong with it: missing, unreadable, empty, not text, not JSON,
+    or JSON but not an object. ``what`` names the file's role in the message;
+    ``hint`` (e.g. "; start again with a new --out") is appended to it."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise RunFolderError(f"{path} ({what}) is missing{hint}") from None
+    except OSError as err:
+        raise RunFolderError(
+            f"{path} ({what}) cannot be read: {err.strerror or err}{hint}"
+        ) from None
+    if not data.strip():
+        raise RunFolderError(f"{path} ({what}) is damaged: it is empty{hint}")
+    try:
+        obj = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise RunFolderError(
+            f"{path} ({what}) is damaged: it is not text (not UTF-8){hint}"
+        ) from None
+    except ValueError as err:
+        raise RunFolderError(
+            f"{path} ({what}) is damaged: it is not valid JSON ({err}){hint}"
+        ) from None
+    if not isinstance(obj, dict):
+        raise RunFolderError(
+            f"{path} ({what}) is damaged: it holds a JSON {type(obj).__name__}, "
+            f"not an object{hint}"
+        )
+    return obj
+
+
+LOCK_NAME = ".lock"
+"""The file of a run folder that :class:`RunLock` holds."""
+
+
+class RunLock:
+    """An exclusive claim on a run folder, held for the run's life.
+
+    ``<folder>/.lock`` is opened and ``flock``-ed (exclusive, non-blocking) and
+    then names its holder: ``{"pid", "host", "since"}``. The kernel drops an
+    ``flock`` when its process ends, however it ends, so a lock file left by a
+    killed run is *stale*: the next claim takes it over and :attr:`stale` names
+    the process that left it. :meth:`release` removes the file. The descriptor
+    is not inherited by spawned processes (evaluation workers never hold it).
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_NAME
+        self.stale: dict | None = None
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self, advice: str) -> RunLock:
+        """Claim the folder, or raise :class:`RunFolderError` naming the folder
+        and the process that holds it, followed by ``advice``."""
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _holder(_read_fd(fd))
+                os.close(fd)
+                raise RunFolderError(
+                    f"run folder {str(self.folder)!r} is in use by {holder} "
+                    f"({self.path}); {advice}"
+                ) from None
+            except BaseException:
+                os.close(fd)
+                raise
+            try:  # the file locked must still be the one at the path (a holder
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:  # that released it may have removed it)
+                same = False
+            if same:
+                break
+            os.close(fd)
+        text = _read_fd(fd)
+        if text.strip():
+            self.stale = _parse_holder(text)
+        record = {"pid": os.getpid(), "host": socket.gethostname(), "since": _now()}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(record) + "\n").encode(), 0)
+        self._fd = fd
+        return self
+
+    def stale_message(self) -> str | None:
+        """The warning for a stale lock taken over (None if there was none)."""
+        if self.stale is None:
+            return None
+        return (
+            f"{self.path} was left by {_holder(self.stale)}, which no longer runs "
+            "(it ended without releasing it); taking the folder over"
+        )
+
+    def release(self) -> None:
+        """Remove the lock file and drop the lock (again: nothing)."""
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        try:
+            if os.path.samestat(os.fstat(fd), os.stat(self.path)):
+                os.unlink(self.path)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+    def __del__(self):
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001 - at interpreter exit, os may be gone
+            pass
+
+
+def _now() -> str:
+    from datetime import UTC, datetime
+
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _read_fd(fd: int) -> str:
+    try:
+        return os.pread(fd, 4096, 0).decode("utf-8", "replace")
+    except OSError:
+        return ""
+
+
+def _parse_holder(text: str) -> dict:
+    try:
+        holder = json.loads(text)
+    except ValueError:
+        holder = None
+    return holder if isinstance(holder, dict) else {"text": text.strip()[:80]}
+
+
+def _holder(holder: str | dict) -> str:
+    """'process 123 on host (since ...)' from a lock file's text or record."""
+    if isinstance(holder, str):
+        if not holder.strip():
+            return "another process (still starting)"
+        holder = _parse_holder(holder)
+    if "pid" not in holder:
+        return f"an unknown process ({holder.get('text', '')!r})"
+    since = f" since {holder['since']}" if holder.get("since") else ""
+    return f"process {holder['pid']} on {holder.get('host', '?')}{since}"
+
+
+def claim_new_run_folder(path: str | os.PathLike) -> RunLock:
+    """Create and claim ``path`` for a new run (see :class:`RunLock`), refusing
+    a file, a folder in use, and a folder that holds anything (a run, or the
+    files of one: a new run never appends to another's ``metrics.csv``)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"output path {str(path)!r} is a file, not a folder")
-    if (path / "config.json").exists():
+    path.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(path).acquire("wait for that run to end, or choose another --out")
+    held = sorted(p.name for p in path.iterdir() if p.name != LOCK_NAME)
+    if "config.json" in held:
+        lock.release()
         raise RunFolderError(
             f"output folder {str(path)!r} already holds a run (config.json); "
             "choose a new --out or delete that folder"
         )
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    if held:
+        lock.release()
+        names = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
+        raise RunFolderError(
+            f"output folder {str(path)!r} is not empty (it holds {names}) but "
+            "holds no run (no config.json); a new run needs a new or empty "
+            "folder: choose a new --out or delete that folder"
+        )
+    return lock
 
 
 @contextlib.contextmanager

@@ -1,4 +1,17 @@
-"""What a run folder records about where and how it ran."""
+"""What a run folder records about where and how it ran.
+
+Reproducible means: bit-identical on the same machine type (CPU model and
+torch's CPU capability) with the same code and lock; elsewhere statistically
+equivalent, not identical (torch's float arithmetic differs between CPU
+instruction sets). So the manifest records the code version (commit, dirty
+tree, lock file) and the machine (CPU model, torch's CPU capability, thread
+settings), and :func:`differences` says what changed since a run was made.
+
+This module never imports torch (evaluation workers deliberately never do): it
+reads torch's CPU capability and thread count only where torch is already
+imported, as it always is in the process that drives a run
+(``bdlab.checkpoint`` needs it); elsewhere they are recorded as None.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +20,7 @@ import importlib.metadata
 import os
 import platform
 import subprocess
+import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -93,6 +107,75 @@ def peak_memory_mb(largest_worker: float | None) -> dict:
     return {"main": peak_rss_mb(), "largest_worker": largest_worker}
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo``; else ``platform.processor()``)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip() or None
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def machine(config: dict | None = None) -> dict:
+    """``{"cpu_model", "torch_cpu_capability", "threads"}`` of this process.
+
+    torch's values only if torch is already imported (see the module
+    docstring): this never imports it."""
+    torch = sys.modules.get("torch")
+    capability = torch_threads = None
+    if torch is not None:
+        try:
+            capability = torch.backends.cpu.get_cpu_capability()
+        except (AttributeError, RuntimeError):
+            capability = None
+        torch_threads = torch.get_num_threads()
+    rl = (config or {}).get("rl")
+    return {
+        "cpu_model": cpu_model(),
+        "torch_cpu_capability": capability,
+        "threads": {
+            "torch": torch_threads,
+            "rl.torch_threads": rl.get("torch_threads")
+            if isinstance(rl, dict)
+            else None,
+            **{name: os.environ.get(name) for name in THREAD_VARIABLES},
+        },
+    }
+
+
+CODE_KEYS = ("git_sha", "git_dirty", "lock_sha256")
+"""What makes the code a run ran on: a difference may change any result."""
+
+MACHINE_KEYS = ("cpu_model", "torch_cpu_capability")
+"""What makes the machine a run ran on: a difference may change the last digits."""
+
+
+def differences(recorded: dict, here: dict, where: str) -> tuple[list[str], list[str]]:
+    """``(code, machine)``: one warning line for each of :data:`CODE_KEYS` and
+    of :data:`MACHINE_KEYS` that ``recorded`` (a run's manifest) has and that
+    differs in ``here``; ``where`` names the run folder."""
+    code = [
+        f"{key} was {recorded[key]!r} for {where}, is {here.get(key)!r} now; "
+        "results may differ"
+        for key in CODE_KEYS
+        if key in recorded and recorded[key] != here.get(key)
+    ]
+    machine_ = [
+        f"{key} was {recorded[key]!r} for {where}, is {here.get(key)!r} now; "
+        "results may differ in the last digits: torch's float arithmetic "
+        "differs between CPU instruction sets"
+        for key in MACHINE_KEYS
+        if key in recorded and recorded[key] != here.get(key)
+    ]
+    return code, machine_
+
+
 def manifest(config: dict, workers: int) -> dict:
     """The manifest of a run that starts now."""
     root = project_root()
@@ -105,6 +188,7 @@ def manifest(config: dict, workers: int) -> dict:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "machine_cores": os.cpu_count(),
+        **machine(config),
         "workers": workers,
         "started": now(),
         "finished": None,
