@@ -234,6 +234,18 @@ def test_a_folder_with_run_files_but_no_config_is_refused(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["metrics.csv"]
 
 
+def test_a_run_killed_while_writing_its_first_file_leaves_a_usable_folder(
+    tmp_path, capsys
+):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".config.json.0a1b2c3d.tmp").write_text('{"task": "po')
+    write_stale_lock(out, dead_pid())
+    code, err = cli(["run", *SMOKE, "--out", str(out)], capsys)
+    assert code == 0, err
+    assert not (out / ".config.json.0a1b2c3d.tmp").exists()
+
+
 # ------------------------------------------------------------ (6) -1e3
 
 
@@ -380,6 +392,7 @@ def test_a_kill_during_the_first_checkpoint_says_what_to_do(tmp_path, capsys):
     assert "start it again with a new --out" in err
     code, err = cli(["run", *SMOKE, "--out", str(out)], capsys)
     assert code == 2 and "already holds a run" in err
+    assert not list((out / "checkpoint").glob(".*.tmp"))  # the half file: gone
 
 
 def test_the_first_checkpoint_comes_after_generation_0(tmp_path):

@@ -49,6 +49,7 @@ from bdlab.io import (
     RunLock,
     claim_new_run_folder,
     read_json_object,
+    remove_debris,
     write_json,
     write_metrics,
 )
@@ -624,6 +625,8 @@ class Driver:
             "before resuming"
         )
         try:
+            for place in (folder, folder / "checkpoint"):
+                remove_debris(place)  # of writes a kill cut short
             return cls._resume(folder, lock, executor, workers, progress,
                                strict_version)  # fmt: skip
         except BaseException:

@@ -287,15 +287,34 @@ def _holder(holder: str | dict) -> str:
     return f"process {holder['pid']} on {holder.get('host', '?')}{since}"
 
 
+def is_debris(path: Path) -> bool:
+    """A temporary file of :func:`atomic_path` (``.<name>.<8 hex>.tmp``)."""
+    name = path.name
+    return name.startswith(".") and name.endswith(".tmp") and name.count(".") >= 3
+
+
+def remove_debris(folder: str | os.PathLike) -> None:
+    """Remove the temporary files that writers killed mid-write left in
+    ``folder`` (call it holding the folder's :class:`RunLock`: no one else
+    writes there then)."""
+    folder = Path(folder)
+    if folder.is_dir():
+        for path in folder.iterdir():
+            if is_debris(path) and path.is_file():
+                path.unlink(missing_ok=True)
+
+
 def claim_new_run_folder(path: str | os.PathLike) -> RunLock:
     """Create and claim ``path`` for a new run (see :class:`RunLock`), refusing
     a file, a folder in use, and a folder that holds anything (a run, or the
-    files of one: a new run never appends to another's ``metrics.csv``)."""
+    files of one: a new run never appends to another's ``metrics.csv``; only
+    a stale lock and half-written temporary files are taken over)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"output path {str(path)!r} is a file, not a folder")
     path.mkdir(parents=True, exist_ok=True)
     lock = RunLock(path).acquire("wait for that run to end, or choose another --out")
+    remove_debris(path)  # of a run killed while it wrote its first files
     held = sorted(p.name for p in path.iterdir() if p.name != LOCK_NAME)
     if "config.json" in held:
         lock.release()
