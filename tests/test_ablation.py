@@ -1,7 +1,11 @@
 """Ablation files, the papermill runner and the versioned report."""
 
 import json
+import signal
+import subprocess
+import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -387,3 +391,54 @@ def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
     assert "**Superseded by [new](abl/new/index.html).**" in lines[1]
     assert "Superseded" not in lines[2]  # another budget: its own current report
     assert "z 1 (0.50), a 2 (0.60)" in lines[0]  # the file's order, one format
+
+
+# ------------------------------------------------------------------ interrupts
+
+LONG = GOOD.replace('baseline = "me"', 'baseline = "me"\nevaluations = 600')
+
+
+def _metrics_without_time(folder):
+    from bdlab.io import read_metrics
+
+    m = read_metrics(folder / "metrics.csv")
+    return {k: v for k, v in m.items() if "time" not in k}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGINT])  # SIGTERM takes the same path
+def test_a_signal_stops_an_ablation_and_a_rerun_finishes_it_exactly(signum, tmp_path):
+    """SIGINT/SIGTERM to bdlab ablate: queued runs never start, the running one
+    checkpoints and stops, no report, exit 130 with how to continue; the same
+    command then resumes it to the result of an undisturbed ablation."""
+    path = write(tmp_path, LONG.replace('algo = "me"', 'algo = "pga-me"'))
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    args = [sys.executable, "-m", "bdlab.cli", "ablate", str(path), "--runs-dir",
+            str(runs), "--reports-dir", str(reports), "--jobs", "1"]  # fmt: skip
+    proc = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    first = runs / "tiny" / "point-omni" / "smoke" / "me" / "s0" / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (
+        not first.exists() or len(first.read_text().splitlines()) < 4
+    ):
+        time.sleep(0.2)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    assert "run the same command again" in err
+    assert not reports.exists()  # no report of a partial ablation
+    assert not (runs / "tiny" / "point-omni" / "smoke" / "bd").exists()  # never started
+    assert (first.parent / "checkpoint" / "latest.json").exists()
+    # the same command continues: the stopped run resumes, the others start
+    assert subprocess.run(args, capture_output=True).returncode == 0
+    undisturbed = tmp_path / "undisturbed"
+    run_ablation(load_ablation(path), undisturbed, tmp_path / "r2", report=False,
+                 log=lambda *a: None)  # fmt: skip
+    for job in load_ablation(path).jobs():
+        a = _metrics_without_time(job.folder(runs))
+        b = _metrics_without_time(job.folder(undisturbed))
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)

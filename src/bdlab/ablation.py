@@ -28,11 +28,14 @@ same config is skipped, an interrupted one resumes from its checkpoint. Then
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import re
+import signal
 import sys
+import threading
 import time
 import tomllib
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -410,7 +413,7 @@ def notebook(name: str):
 
 
 def execute_notebook(
-    name: str, output: Path, parameters: dict, attempts: int = 3
+    name: str, output: Path, parameters: dict, attempts: int = 3, stop=None
 ) -> None:
     """Execute ``notebooks/<name>.py`` with papermill into ``output`` (its own
     kernel process), retrying when the kernel fails to start."""
@@ -431,6 +434,9 @@ def execute_notebook(
                     progress_bar=False,
                     # the kernel's start-up warnings are noise in a batch run
                     extra_arguments=["--IPKernelApp.log_level=ERROR"],
+                    **(
+                        {} if stop is None else {"kernel_manager_class": _tracked(stop)}
+                    ),
                 )  # no cwd=: papermill's chdir is process-wide, and jobs run in threads
                 return
             except (RuntimeError, TimeoutError) as err:
@@ -445,7 +451,65 @@ def execute_notebook(
         source.unlink(missing_ok=True)
 
 
-def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
+class AblationInterrupted(RuntimeError):
+    """An ablation stopped by SIGINT or SIGTERM: no report was written."""
+
+
+class _StopRequests:
+    """SIGINT / SIGTERM handling of a local ablation: the first signal stops
+    queued runs from starting and sends SIGTERM to the running runs' kernels,
+    which checkpoint after their current generation and stop (a second SIGINT
+    interrupts at once)."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self.kernels: set = set()
+        self.lock = threading.Lock()
+        self.previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.signal and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signal.Signals(signum).name
+        print(f"\nbdlab: {self.signal}: stopping the ablation (running runs "
+              "checkpoint first)", file=sys.stderr, flush=True)  # fmt: skip
+        with self.lock:
+            for pid in self.kernels:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGTERM)
+
+    def started(self, pid: int) -> None:
+        with self.lock:
+            self.kernels.add(pid)
+            if self.signal:  # started just as the signal came
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGTERM)
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def _tracked(stop):
+    """A kernel manager class that tells ``stop`` its kernel's PID."""
+    from jupyter_client.manager import AsyncKernelManager
+
+    class Tracked(AsyncKernelManager):
+        async def _async_launch_kernel(self, kernel_cmd, **kw):
+            await super()._async_launch_kernel(kernel_cmd, **kw)
+            pid = getattr(self.provisioner, "pid", None)
+            if pid is not None:
+                stop.started(pid)
+
+    return Tracked
+
+
+def _run_job(job: Job, runs_dir: Path, workers: int, state: str, stop=None) -> None:
+    if stop is not None and stop.signal:
+        raise AblationInterrupted("not started")
     folder = job.folder(runs_dir)
     if state == "restart":  # started, stopped before its first checkpoint
         import shutil
@@ -470,7 +534,7 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str) -> None:
         "progress": False,
     }
     executed = folder.with_suffix(".run_experiment.ipynb")  # beside the run folder
-    execute_notebook("run_experiment", executed, parameters)
+    execute_notebook("run_experiment", executed, parameters, stop=stop)
 
 
 def run_ablation(
@@ -507,32 +571,46 @@ def run_ablation(
     )
     start = time.time()
     failures = []
+    stop = _StopRequests() if executor is None else None
     pool = executor or ThreadPoolExecutor(max_workers=jobs)
     try:
         futures = {
-            pool.submit(_run_job, job, runs_dir, workers, states[job]): job
+            pool.submit(_run_job, job, runs_dir, workers, states[job], stop): job
             for job in todo
         }
         for done, future in enumerate(as_completed(futures), 1):
             job = futures[future]
             label = f"{job.arm.name} {job.task} seed {job.seed}"
+            if future.cancelled():
+                continue
             try:
                 future.result()
                 log(
                     f"  [{done}/{len(todo)}] {label}: done ({time.time() - start:.0f} s so far)"
                 )
             except Exception as err:  # noqa: BLE001 - report every failed run, then stop
+                if stop is not None and stop.signal:
+                    log(f"  [{done}/{len(todo)}] {label}: stopped ({stop.signal})")
+                    continue
                 failures.append((label, err))
                 log(
                     f"  [{done}/{len(todo)}] {label}: FAILED: {str(err).splitlines()[-1]}"
                 )
+            if stop is not None and stop.signal:
+                for other in futures:
+                    other.cancel()  # queued runs never start
     finally:
         if executor is None:
             pool.shutdown()
-    if failures:
-        raise RuntimeError(
-            f"{len(failures)} run(s) of {ablation.name} failed; first: {failures[0][0]}: "
-            f"{failures[0][1]}"
+        if stop is not None:
+            stop.restore()
+    if stop is not None and stop.signal:
+        unfinished = [j for j in all_jobs if job_state(j, runs_dir) != "finished"]
+        raise AblationInterrupted(
+            f"{stop.signal} received: {len(all_jobs) - len(unfinished)} of "
+            f"{len(all_jobs)} runs finished, the running ones stopped after "
+            "writing a checkpoint, no report written; run the same command "
+            "again to continue"
         )
     if not report:
         return None

@@ -436,7 +436,12 @@ def _rerun(args, parser) -> int:
 
 
 def _ablate(args, parser) -> int:
-    from bdlab.ablation import AblationError, load_ablation, run_ablation
+    from bdlab.ablation import (
+        AblationError,
+        AblationInterrupted,
+        load_ablation,
+        run_ablation,
+    )
 
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs} must be >= 1")
@@ -471,6 +476,9 @@ def _ablate(args, parser) -> int:
             workers=args.workers,
             executor=executor,
         )
+    except AblationInterrupted as err:
+        print(f"bdlab: {err}", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
         print(
             "bdlab: interrupted; run the same command again to continue",
