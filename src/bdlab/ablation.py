@@ -386,18 +386,25 @@ def job_state(job: Job, runs_dir: Path) -> str:
     if not (folder / "config.json").exists():
         return "new"
     from bdlab.checkpoint import comparable
+    from bdlab.io import RunFolderError, read_json_object
 
-    saved = json.loads((folder / "config.json").read_text())
+    hint = "; move that folder away, or choose another --runs-dir"
+    try:
+        saved = read_json_object(folder / "config.json", "the run's config", hint)
+        manifest = folder / "manifest.json"
+        status = None
+        if manifest.exists():
+            status = read_json_object(manifest, "the run's manifest", hint).get(
+                "status"
+            )
+    except RunFolderError as err:
+        raise AblationError(str(err)) from None
     wanted = json.loads(json.dumps(job.config().to_dict()))
     if comparable(saved) != comparable(wanted):
         raise AblationError(
             f"{folder} holds a run of another config; it is never overwritten "
             "(choose another --runs-dir, or move that folder)"
         )
-    manifest = folder / "manifest.json"
-    status = (
-        json.loads(manifest.read_text()).get("status") if manifest.exists() else None
-    )
     if status == "finished":
         return "finished"
     if (folder / "checkpoint" / "latest.json").exists():
@@ -514,6 +521,10 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str, stop=None) -> N
     if state == "restart":  # started, stopped before its first checkpoint
         import shutil
 
+        from bdlab.io import RunLock
+
+        # never delete a folder that a live run holds (raises, naming it)
+        RunLock(folder).acquire("it is still running; wait for it").release()
         print(f"bdlab: {folder} stopped before its first checkpoint; starting it again",
               file=sys.stderr)  # fmt: skip
         shutil.rmtree(folder)

@@ -224,6 +224,11 @@ class RLConfig:
             )
         for name in ("critic_lr", "greedy_lr", "pg_lr", "length_scale"):
             _positive(f"rl.{name}", getattr(self, name))
+        if not 1e-4 <= self.length_scale <= 1e4:  # float32 kernel: 0 or 1 outside
+            raise ConfigError(
+                f"rl.length_scale = {self.length_scale!r} must lie in [1e-4, 1e4] "
+                "(descriptors lie in [-1, 1]; the thesis's range is 0.02 to 1)"
+            )
         for name in ("gamma", "tau", "pg_share", "explore_share"):
             _fraction(f"rl.{name}", getattr(self, name))
         for name in ("policy_noise", "noise_clip"):
@@ -240,6 +245,11 @@ class RLConfig:
         ):
             raise ConfigError(
                 f"rl.reward_offset = {self.reward_offset!r} must be a number or None"
+            )
+        if self.reward_offset is not None and abs(self.reward_offset) > 1e6:
+            raise ConfigError(
+                f"rl.reward_offset = {self.reward_offset!r} must lie in [-1e6, 1e6] "
+                "(the tasks' offsets are 0 to 3.24 per step)"
             )
         _bool("rl.reward_clip", self.reward_clip)
         _device("rl.device", self.device)
@@ -300,8 +310,9 @@ class RunConfig:
     workers: int = 0
     """Evaluation worker processes; 0 means one per core. Never changes results."""
     checkpoint_every: int = 10
-    """Write a checkpoint every this many generations (0: only when stopped by
-    SIGINT/SIGTERM). Never changes results."""
+    """Write a checkpoint after generation 0 and then every this many
+    generations (0: only when stopped by SIGINT/SIGTERM, or at a failure where
+    the state is consistent). Never changes results."""
     keep_checkpoint: bool = False
     """Keep the last checkpoint when the run finishes (it holds the replay buffer)."""
     episode_timeout_s: float = 600.0
@@ -622,11 +633,29 @@ def _choice(name, value, allowed) -> None:
         )
 
 
+LIMITS = {
+    "evaluations": 10**9, "batch_size": 10**6, "initial_population": 10**7,
+    "n_cells": 10**7, "cvt_samples": 10**8, "greedy_actors": 10**4,
+    "workers": 4096, "checkpoint_every": 10**9, "rl.critic_batch": 10**6,
+    "rl.pg_batch": 10**6, "rl.policy_delay": 10**6, "rl.torch_threads": 1024,
+    "rl.critic_steps": 10**6, "rl.pg_steps": 10**6, "rl.buffer_capacity": 10**9,
+    "seed": 2**32 - 1, "centroid_seed": 2**32 - 1,
+}  # fmt: skip
+"""Upper bounds of integer settings: past them a run would never finish (or
+never fit in memory), so a larger value is a typo, refused before any compute.
+The thesis's own run (1e6 evaluations, 300 critic steps) is far inside."""
+
+
 def _int(name, value, minimum) -> None:
     if not isinstance(value, int) or isinstance(value, bool):
         raise ConfigError(f"{name} = {value!r} must be an integer >= {minimum}")
     if value < minimum:
         raise ConfigError(f"{name} = {value} must be >= {minimum}")
+    if name in LIMITS and value > LIMITS[name]:
+        raise ConfigError(
+            f"{name} = {value} is more than bdlab allows ({LIMITS[name]:,}); "
+            "such a run would never finish"
+        )
 
 
 def _positive(name, value) -> None:

@@ -29,7 +29,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from bdlab.archive import Archive
-from bdlab.io import atomic_path, read_metrics, write_bytes, write_json
+from bdlab.io import (
+    atomic_path,
+    read_json_object,
+    read_metrics,
+    write_bytes,
+    write_json,
+)
 from bdlab.manifest import git_state, lock_hash, package_versions, project_root
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
@@ -194,7 +200,7 @@ def snapshot_at(folder: Path, fraction: float) -> Archive:
     at 1.0 the final archive."""
     if fraction >= 1.0 and (folder / "archive_final.npz").exists():
         return Archive.load(folder / "archive_final.npz")
-    total = json.loads((folder / "config.json").read_text())["evaluations"]
+    total = read_json_object(folder / "config.json", "the run's config")["evaluations"]
     target = math.ceil(fraction * total)
     taken = sorted(int(p.stem.split("_")[1]) for p in folder.glob("archive_[0-9]*.npz"))
     after = [e for e in taken if e >= target]
@@ -574,8 +580,10 @@ def run_provenance(ablation, runs_dir: Path) -> list[dict]:
     runs = []
     for job in ablation.jobs():
         folder = job.folder(runs_dir)
-        m = json.loads((folder / "manifest.json").read_text())
-        config = (folder / "config.json").read_text()
+        m = read_json_object(folder / "manifest.json", "the run's manifest")
+        config = json.dumps(
+            read_json_object(folder / "config.json", "the run's config")
+        )
         runs.append({
             "arm": job.arm.name, "task": job.task, "seed": job.seed,
             "git_sha": m.get("git_sha"), "git_dirty": m.get("git_dirty"),

@@ -1,0 +1,127 @@
+"""Property-based tests (hypothesis) of input validation: any generated
+setting is either accepted and runs, or refused with one line naming it,
+never a traceback."""
+
+import itertools
+import json
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from bdlab.ablation import AblationError, load_ablation
+from bdlab.algorithms import Driver
+from bdlab.cli import main
+from bdlab.config import EXECUTION_ONLY, RUN_AXES, setting_paths
+
+NAMES = sorted(
+    name
+    for name, path in setting_paths().items()
+    if path not in EXECUTION_ONLY and name not in RUN_AXES
+)
+VALUES = st.one_of(
+    st.integers(-3, 40),
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.booleans(),
+    st.text(max_size=6),
+    st.lists(st.integers(-2, 40), max_size=3),
+    st.sampled_from(["cvt", "grid", "gaussian", "extra", "bd-pga", "pga-me"]),
+)
+KEYS = st.one_of(st.sampled_from(NAMES), st.from_regex(r"[a-z_]{1,12}", fullmatch=True))
+counter = itertools.count()
+
+
+def toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return str(value)
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(arm=st.dictionaries(KEYS, VALUES, max_size=3))
+def test_any_arm_is_loaded_and_runs_or_refused_in_one_line(arm, tmp_path):
+    lines = [f"{key} = {toml_value(value)}" for key, value in arm.items()]
+    text = "\n".join(
+        [
+            'name = "p"',
+            'tasks = ["point-omni"]',
+            "seeds = [0]",
+            'budget = "smoke"',
+            'baseline = "a"',
+            "",
+            "[arms.a]",
+            'algo = "bd-pga"',
+            *lines,
+        ]  # fmt: skip
+    )
+    path = tmp_path / f"p{next(counter)}.toml"
+    path.write_text(text)
+    try:
+        ablation = load_ablation(path)
+    except AblationError as err:
+        assert "\n" not in str(err) and str(path) in str(err)
+        return
+    except Exception as err:  # a traceback: the property fails
+        pytest.fail(f"{type(err).__name__} for {arm}: {err}")
+    (job,) = ablation.jobs()
+    config = job.config(workers=1)
+    driver = Driver(config)
+    for _ in range(3):  # the initial population and two generations
+        if driver.finished:
+            break
+        driver.step()
+    assert driver.evaluations > 0
+
+
+FLAGS = {
+    "--critic-steps": st.one_of(st.integers(-5, 30), st.just(10**12)),
+    "--greedy-actors": st.integers(-2, 25),
+    "--length-scale": st.floats(allow_nan=True, allow_infinity=True),
+    "--reward-offset": st.floats(allow_nan=True, allow_infinity=True),
+    "--evaluations": st.one_of(st.integers(-5, 80), st.just(10**10)),
+    "--cells": st.integers(-1, 40),
+    "--batch-size": st.integers(-1, 30),
+    "--greedy-slots": st.sampled_from(["shared", "extra", "many"]),
+    "--descriptor-bounds": st.lists(
+        st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=5
+    ),
+}
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(flags=st.dictionaries(st.sampled_from(sorted(FLAGS)), st.nothing(), max_size=0)
+       | st.fixed_dictionaries({}, optional=FLAGS))  # fmt: skip
+def test_any_run_flags_run_or_exit_2_with_one_line(flags, tmp_path, capsys):
+    argv = ["run", "--task", "point-omni", "--algo", "bd-pga", "--budget", "smoke",
+            "--no-progress", "--workers", "1", "--out",
+            str(tmp_path / f"r{next(counter)}")]  # fmt: skip
+    for flag, value in flags.items():
+        argv += [flag, *(map(str, value) if isinstance(value, list) else [str(value)])]
+    try:
+        code = main(argv)
+    except SystemExit as exit_:
+        code = exit_.code
+    except Exception as err:  # a traceback: the property fails
+        pytest.fail(f"{type(err).__name__} for {argv}: {err}")
+    err = capsys.readouterr().err
+    if code == 0:
+        return
+    lines = [line for line in err.splitlines() if line.strip()]
+    if code == 1:  # accepted, ran, and failed cleanly (e.g. a diverging critic)
+        assert len(lines) == 1 and lines[0].startswith("bdlab: error:"), err
+        return
+    assert code == 2, (argv, err)
+    assert len(lines) == 1 and lines[0].startswith("bdlab run: error:"), err
