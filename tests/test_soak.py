@@ -1,0 +1,124 @@
+"""Soak: an ablation survives random SIGKILLs of its evaluation workers, its
+runs (kernels) and the ablate process itself, restarted until it is done, and
+its final report equals that of an undisturbed ablation of the same file."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bdlab.ablation import load_ablation, run_ablation
+from bdlab.report import collect
+
+FILE = """\
+name = "soak"
+tasks = ["point-omni", "walker"]
+seeds = [0, 1]
+budget = "smoke"
+baseline = "me"
+evaluations = 120
+
+[arms.me]
+algo = "me"
+
+[arms.pga-me]
+algo = "pga-me"
+"""
+
+
+def children(pid: int) -> list[int]:
+    """Every live descendant of ``pid`` (read from /proc)."""
+    parents = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, frontier = [], [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, parent in parents.items() if parent == p]
+        found += kids
+        frontier += kids
+    return found
+
+
+def without_time(rows) -> str:
+    """The rows without timings, as text (so NaN equals NaN)."""
+    return json.dumps([{k: v for k, v in r.items() if "time" not in k} for r in rows])
+
+
+@pytest.mark.slow
+def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_path):
+    path = tmp_path / "soak.toml"
+    path.write_text(FILE)
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    args = [sys.executable, "-m", "bdlab.cli", "ablate", str(path), "--runs-dir",
+            str(runs), "--reports-dir", str(reports), "--jobs", "2"]  # fmt: skip
+    rng = random.Random(0)
+    kills = {"ablate": 0, "run": 0, "worker": 0}
+    deadline = time.time() + 900
+    proc, done = None, False
+    while not done and time.time() < deadline:
+        if proc is None:
+            proc = subprocess.Popen(args, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL)  # fmt: skip
+        time.sleep(rng.uniform(1.0, 5.0))
+        if proc.poll() is not None:
+            done, proc = proc.returncode == 0, None
+            continue
+        if sum(kills.values()) >= 12:  # enough: let it finish undisturbed
+            done = proc.wait(timeout=600) == 0
+            proc = None
+            continue
+        kernels = [c for c in children(proc.pid) if b"ipykernel" in _cmdline(c)]
+        workers = [w for k in kernels for w in children(k)]
+        victim = rng.choice(["ablate", "run", "worker"])
+        pool = {"ablate": [proc.pid], "run": kernels, "worker": workers}[victim]
+        if not pool:
+            continue
+        try:
+            os.kill(rng.choice(pool), signal.SIGKILL)
+            kills[victim] += 1
+        except ProcessLookupError:
+            continue
+        if victim == "ablate":
+            proc.wait()
+            for k in kernels:  # orphaned kernels end by themselves; do not wait
+                try:
+                    os.kill(k, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            proc = None
+    assert done, f"the ablation did not finish after {kills}"
+    assert sum(kills.values()) >= 5, kills
+    print(f"kills survived: {kills}")
+    undisturbed = tmp_path / "undisturbed"
+    ablation = load_ablation(path)
+    run_ablation(
+        ablation, undisturbed, tmp_path / "r2", report=False, log=lambda *a: None
+    )
+    (report,) = (reports / "soak").iterdir()
+    headline = json.loads((report / "headline.json").read_text())
+    assert without_time(collect(ablation, runs)) == without_time(
+        collect(ablation, undisturbed)
+    )
+    rows = collect(ablation, undisturbed)
+    from bdlab.report import headline as make_headline
+
+    assert headline == json.loads(json.dumps(make_headline(rows, ablation.tasks)))
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
