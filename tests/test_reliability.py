@@ -521,3 +521,20 @@ def test_another_machine_is_a_warning(command, template, tmp_path, capsys):
     assert "cpu_model was 'Some Other CPU'" in err
     assert "torch_cpu_capability was 'SSE2'" in err
     assert err.count(MACHINE_WARNING) == 2
+
+
+def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
+    """cpu_s: the run's CPU time, summed over the sessions of a resumed run."""
+    folder = tmp_path / "run"
+    driver = Driver(smoke(algo="pga-me", evaluations=100), folder)
+    for _ in range(2):
+        driver.step()
+    with pytest.raises(RunInterrupted):
+        driver._interrupt("SIGTERM")
+    driver.close()
+    first = json.loads((folder / "manifest.json").read_text())["cpu_s"]
+    assert first > 0
+    resumed = Driver.resume(folder).run()
+    total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
+    assert total > first
+    assert resumed.rows[-1]["evaluations"] == 100

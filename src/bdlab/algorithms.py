@@ -53,7 +53,14 @@ from bdlab.io import (
     write_json,
     write_metrics,
 )
-from bdlab.manifest import differences, machine, manifest, now, peak_memory_mb
+from bdlab.manifest import (
+    differences,
+    machine,
+    manifest,
+    now,
+    peak_memory_mb,
+    process_cpu_s,
+)
 from bdlab.metrics import archive_metrics, learning_columns, operator_counts
 from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.variation import gaussian, iso_line_dd, pg_variation
@@ -228,6 +235,7 @@ class Driver:
             {math.ceil(f * config.evaluations) for f in config.snapshots}
         )
         self._start = time.perf_counter()
+        self._cpu_start = process_cpu_s()
         self._metrics = None
         if self.folder is not None:
             self._manifest = manifest(config.to_dict(), config.n_workers())
@@ -505,7 +513,9 @@ class Driver:
                 raise
         except KeyboardInterrupt:  # a second SIGINT: at once, the last checkpoint
             if self.folder is not None and self._failure is None:
-                self._manifest.update(status="interrupted", interrupted=now())
+                self._manifest.update(
+                    status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
+                )
                 try:
                     write_json(self.folder / "manifest.json", self._manifest)
                 except OSError:
@@ -524,7 +534,9 @@ class Driver:
                 self._fail(f"{name} received; the checkpoint cannot be written: {err}",
                            consistent=False)  # fmt: skip
                 raise
-            self._manifest.update(status="interrupted", interrupted=now())
+            self._manifest.update(
+                status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
+            )
             write_json(self.folder / "manifest.json", self._manifest)
             where = f"; resume with: bdlab run --resume {self.folder}"
         raise RunInterrupted(
@@ -687,6 +699,8 @@ class Driver:
                 run_manifest["resumed"] = []
             run_manifest["resumed"].append(record)
             run_manifest["status"] = "running"
+            # CPU seconds of the sessions before (those that stopped cleanly)
+            run_manifest["cpu_s_before_resume"] = run_manifest.get("cpu_s", 0.0)
             driver._manifest = run_manifest
             write_json(folder / "manifest.json", run_manifest)
         except BaseException:
@@ -700,6 +714,12 @@ class Driver:
             if self.folder is not None:  # saved, then done: a failed save is due still
                 self.archive.save(self.folder / f"archive_{self.evaluations}.npz")
             self._snapshot_due.pop(0)
+
+    def _cpu_spent(self) -> float:
+        """CPU seconds of this run (main process and ended workers): those of
+        earlier sessions that stopped cleanly, plus this one's so far."""
+        before = float(self._manifest.get("cpu_s_before_resume", 0.0) or 0.0)
+        return round(before + process_cpu_s() - self._cpu_start, 1)
 
     def _finish(self) -> None:
         if self.folder is None:
@@ -723,6 +743,7 @@ class Driver:
             finished=now(),
             duration_s=round(time.perf_counter() - self._start, 3),
             peak_memory_mb=peak_memory_mb(self.evaluator.worker_peak_mb),
+            cpu_s=self._cpu_spent(),
         )
         write_json(self.folder / "manifest.json", self._manifest)
 

@@ -101,6 +101,16 @@ def peak_rss_mb(pid: int | str = "self") -> float | None:
     return None
 
 
+def process_cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its children that
+    have ended (the evaluation workers, once their pool is closed)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def peak_memory_mb(largest_worker: float | None) -> dict:
     """``{"main", "largest_worker"}``: peak resident MB of this process and of
     the largest evaluation worker (None without workers)."""

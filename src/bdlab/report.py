@@ -410,11 +410,17 @@ def pairwise_tests(rows, task: str, metric: str = "qd_score") -> list[dict]:
     return tests
 
 
-def compute_table(ablation, rows, task: str) -> list[dict]:
+def compute_table(ablation, rows, task: str, runs_dir=None) -> list[dict]:
     """What each arm cost, median over seeds: evaluations, env steps, wall
-    seconds, generations, critic steps and PG gradient steps."""
+    seconds, CPU seconds (from the run manifests, where recorded), generations,
+    critic steps and PG gradient steps."""
     table = []
     for arm in ablation.arms:
+        cpu = []
+        for seed in ablation.seeds if runs_dir is not None else ():
+            folder = _job(ablation, arm, task, seed).folder(runs_dir)
+            manifest = read_json_object(folder / "manifest.json", "the run's manifest")
+            cpu.append(manifest.get("cpu_s"))
         config = _job(ablation, arm, task, ablation.seeds[0]).config()
         gens = series(rows, task, arm.name, "generation")[1]
         pg = series(rows, task, arm.name, "pg_candidates")[1].sum(axis=1)
@@ -428,6 +434,8 @@ def compute_table(ablation, rows, task: str) -> list[dict]:
         )
         entry["pg_steps"] = float(np.median(pg)) * config.rl.pg_steps
         entry["reward_offset"] = config.critic_reward_offset() if learns else None
+        complete = cpu and all(c is not None for c in cpu)
+        entry["cpu_s"] = float(np.median(cpu)) if complete else None
         table.append(entry)
     return table
 
@@ -477,7 +485,7 @@ def _fmt_p(p: float) -> str:
     return f"{p:.4f}" if p >= 1e-4 else f"{p:.1e}"
 
 
-def stats_markdown(rows, tasks, ablation=None) -> str:
+def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
     """``stats.md``: per task the final metrics, the tests of every arm against
     the baseline (QD-score, coverage, median fitness), what each arm varies
     against the baseline, the compute each arm took, and all pairs."""
@@ -527,21 +535,24 @@ def stats_markdown(rows, tasks, ablation=None) -> str:
             if warning:
                 lines += ["", f"**Warning:** {warning}."]
             lines += ["", "### Compute (median over seeds)", "",
-                      "| arm | evaluations | env steps | wall time (s) | generations "
-                      "| critic steps | PG gradient steps | critic reward offset |",
-                      "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
-            for e in compute_table(ablation, rows, task):
+                      "| arm | evaluations | env steps | wall time (s) | CPU time (s) "
+                      "| generations | critic steps | PG gradient steps "
+                      "| critic reward offset |",
+                      "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+            for e in compute_table(ablation, rows, task, runs_dir):
+                cpu = "-" if e["cpu_s"] is None else f"{e['cpu_s']:,.0f}"
                 offset = (
                     "-" if e["reward_offset"] is None else f"{e['reward_offset']:g}"
                 )
                 lines.append(
                     f"| {e['arm']} | {e['evaluations']:,.0f} | {e['env_steps']:,.0f} | "
-                    f"{e['wall_time_s']:,.0f} | {e['generations']:.0f} | "
+                    f"{e['wall_time_s']:,.0f} | {cpu} | {e['generations']:.0f} | "
                     f"{e['critic_steps']:,.0f} | {e['pg_steps']:,.0f} | {offset} |"
                 )
             lines += ["", "The tests compare arms at equal evaluations (the budget). "
-                      "Wall time is per run on one core of this machine, with the "
-                      "other runs of the ablation beside it.", ""]  # fmt: skip
+                      "Wall time is per run, with the other runs of the ablation "
+                      "beside it; CPU time is the run's main process and its ended "
+                      "evaluation workers ('-' where a run predates the record).", ""]  # fmt: skip
         lines += ["### All pairs (secondary)", "",
                   "Final QD-score, two-sided Mann-Whitney U, Holm over all pairs; "
                   "A12 = P(first > second):", "",
@@ -791,7 +802,7 @@ def write_report_files(
         f"# {ablation.name}\n\n{ablation.description}\n\n"
         f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
         f"`{ablation.baseline}`. {provenance_markdown(runs)}\n\n"
-        + stats_markdown(rows, ablation.tasks, ablation)
+        + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
     )
     write_bytes(folder / "stats.md", text.encode())
     write_json(folder / "headline.json", headline(rows, ablation.tasks))
