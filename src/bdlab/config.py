@@ -211,17 +211,7 @@ class RLConfig:
     run equals a CPU run up to float rounding (not bit for bit)."""
 
     def __post_init__(self):
-        if (
-            not isinstance(self.critic_hidden, tuple)
-            or not self.critic_hidden
-            or any(
-                not isinstance(h, int) or isinstance(h, bool) or h < 1
-                for h in self.critic_hidden
-            )
-        ):
-            raise ConfigError(
-                f"rl.critic_hidden = {self.critic_hidden!r} must be positive integers"
-            )
+        _widths("rl.critic_hidden", self.critic_hidden)
         for name in ("critic_lr", "greedy_lr", "pg_lr", "length_scale"):
             _positive(f"rl.{name}", getattr(self, name))
         if not 1e-4 <= self.length_scale <= 1e4:  # float32 kernel: 0 or 1 outside
@@ -346,17 +336,7 @@ class RunConfig:
                 f"initial_population = {self.initial_population} exceeds the budget "
                 f"of {self.evaluations} evaluations"
             )
-        if (
-            not isinstance(self.policy_hidden, tuple)
-            or not self.policy_hidden
-            or any(
-                not isinstance(h, int) or isinstance(h, bool) or h < 1
-                for h in self.policy_hidden
-            )
-        ):
-            raise ConfigError(
-                f"policy_hidden = {self.policy_hidden!r} must be positive integers"
-            )
+        _widths("policy_hidden", self.policy_hidden)
         if (
             not isinstance(self.snapshots, tuple)
             or not self.snapshots
@@ -624,6 +604,16 @@ def _device(name, value) -> None:
             raise ConfigError(
                 f"{name} = {value!r} but torch sees {torch.cuda.device_count()} GPU(s)"
             )
+
+
+def _widths(name, value) -> None:
+    """Hidden layer widths: a non-empty tuple of positive integers."""
+    if (
+        not isinstance(value, tuple)
+        or not value
+        or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in value)
+    ):
+        raise ConfigError(f"{name} = {value!r} must be positive integers")
 
 
 def _choice(name, value, allowed) -> None:
