@@ -46,16 +46,9 @@ except json.JSONDecodeError as err:
 if not isinstance(settings, dict):
     raise ConfigError(f"parameter options = {options!r} must be a JSON object")
 folder = Path(out)
-config = make_config(
-    budget,
-    task=task,
-    algo=algo,
-    greedy_actors=greedy_actors,
-    seed=seed,
-    workers=workers,
-    progress=progress,
-)
-config = override(config, settings)
+# the same two steps as bdlab.ablation.Job.config: the budget, then every setting
+config = make_config(budget, task=task, seed=seed, workers=workers, progress=progress)
+config = override(config, {"algo": algo, "greedy_actors": greedy_actors, **settings})
 if (folder / "checkpoint" / "latest.json").exists():
     driver = Driver.resume(folder, workers=workers, progress=progress)
     print(f"resuming {folder} after generation {driver.generation}")

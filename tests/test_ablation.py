@@ -442,3 +442,95 @@ def test_a_signal_stops_an_ablation_and_a_rerun_finishes_it_exactly(signum, tmp_
         assert a.keys() == b.keys()
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+# ------------------------------------------------------------------ review fixes
+
+
+def test_a_failed_run_stops_the_ablation_before_its_report(tmp_path, monkeypatch):
+    import bdlab.ablation as ablation_module
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(ablation_module, "_run_job", fail)
+    with pytest.raises(RuntimeError, match="4 run\\(s\\) of tiny failed, no report"):
+        run_ablation(load_ablation(write(tmp_path, GOOD)), tmp_path / "runs",
+                     tmp_path / "reports", log=lambda *a: None)  # fmt: skip
+    assert not (tmp_path / "reports").exists()
+
+
+def test_a_report_refuses_an_unfinished_run(tmp_path):
+    from bdlab.algorithms import Driver
+
+    ablation = load_ablation(write(tmp_path, GOOD))
+    job = ablation.jobs()[0]
+    driver = Driver(job.config(workers=1), job.folder(tmp_path / "runs"))
+    driver.step()
+    driver.close()
+    with pytest.raises(ValueError, match="'running', not finished"):
+        report.collect(ablation, tmp_path / "runs")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("greedy_actors = 2", "critic_steps = 3\nrl.critic_steps = 4"), "sets 'rl.critic_steps' twice"),
+        (("greedy_actors = 2", "pg_settings = \"gecco21\"\npg_steps = 3"), "give either the preset"),
+        (("description", "label = \"x\"\ndescription"), "line 2: label names one arm"),
+        (("greedy_actors = 2", "snapshots = [0.5, 1.0]"), "'snapshots' in arm 'bd' never changes results"),
+        (("tasks = [\"point-omni\"]", "tasks = [[\"point-omni\"]]"), "task ['point-omni'] is not known"),
+        (("seeds = [0, 1]", "seeds = [4294967296]"), "must be a non-empty list of integers in [0, 2**32)"),
+        (("greedy_actors = 2", "descriptor_bounds = [[0, 1], [0, \"x\"]]"), "line 13: arm 'bd' on point-omni: descriptor_bounds"),
+        (("[arms.bd]", "[arms.bd]  # a comment"), None),
+    ],
+)  # fmt: skip
+def test_conflicting_or_odd_settings_are_refused_or_read_right(edit, message, tmp_path):
+    path = write(tmp_path, GOOD.replace(*edit))
+    if message is None:
+        assert load_ablation(path).arms[1].greedy_actors == 2
+        return
+    with pytest.raises(AblationError) as err:
+        load_ablation(path)
+    assert message in str(err.value)
+
+
+def test_an_override_that_breaks_an_arm_is_an_ablation_error(tmp_path):
+    from bdlab.ablation import job_state
+
+    text = GOOD.replace(
+        "greedy_actors = 2", "greedy_actors = 2\ninitial_population = 100"
+    )
+    ablation = load_ablation(write(tmp_path, text.replace('"smoke"', '"demo"', 1)))
+    smoke = ablation.with_overrides(budget="smoke")
+    with pytest.raises(AblationError, match="arm 'bd' on point-omni at budget 'smoke'"):
+        job_state(smoke.jobs()[-1], tmp_path / "runs")
+
+
+def test_a_run_folder_of_the_old_reward_policy_is_not_taken_for_a_new_run(tmp_path):
+    """A config.json written before one reward policy (no rl.reward_clip) is read
+    as it ran: a PGA-ME critic on raw rewards, not today's offset + clip."""
+    from bdlab.ablation import job_state
+    from bdlab.config import RunConfig
+
+    text = GOOD.replace('tasks = ["point-omni"]', 'tasks = ["walker"]')
+    text = text.replace('algo = "me"', 'algo = "pga-me"')
+    job = load_ablation(write(tmp_path, text)).jobs()[0]
+    old = job.config().to_dict()
+    del old["rl"]["reward_clip"]
+    assert RunConfig.from_dict(old).critic_reward_offset() == 0.0  # as it ran
+    folder = job.folder(tmp_path / "runs")
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(old))
+    with pytest.raises(AblationError, match="holds a run of another config"):
+        job_state(job, tmp_path / "runs")
+
+
+def test_holm_treats_a_missing_test_as_no_evidence_and_ties_are_exact():
+    adjusted = holm([0.01, float("nan")])
+    assert adjusted[1] == 1.0 and adjusted[0] == pytest.approx(0.02)
+    # tied values: an exact permutation test never beats the complete separation
+    u, p = report.mann_whitney([1.0] * 5, [2.0] * 5)
+    assert p == pytest.approx(report.smallest_p(5, 5)) and u == 0.0
+    _, p = report.mann_whitney([1, 1, 2, 2, 3], [3, 4, 4, 5, 5])
+    assert p >= report.smallest_p(5, 5)

@@ -185,7 +185,7 @@ def _line(text: str, key: str, section: str | None = None) -> int | None:
     for number, raw in enumerate(text.splitlines(), 1):
         line = raw.strip()
         if line.startswith("["):
-            header = line.strip("[] ")
+            header = line.split("#")[0].strip().strip("[] ")
             inside = section is not None and header.replace('"', "") == section
             if section is not None and inside and key == "":
                 return number
@@ -222,6 +222,13 @@ def _settings(spec: dict, where, whose: str) -> tuple[dict, str | None]:
             f"{where('pg_settings')}: pg_settings {preset!r} in {whose} is not "
             f"known; choose one of {list(PG_SETTINGS)}"
         )
+    if preset is not None and any(
+        k in spec or k in spec.get("rl", {}) for k in ("pg_steps", "pg_lr")
+    ):
+        raise AblationError(
+            f"{where('pg_settings')}: pg_settings in {whose} sets pg_steps and "
+            "pg_lr; give either the preset or those settings, not both"
+        )
     settings, flat = {}, []
     for key, value in spec.items():  # TOML reads rl.x = 1 as a table rl
         if key in ("rl", "variation") and isinstance(value, dict):
@@ -235,9 +242,16 @@ def _settings(spec: dict, where, whose: str) -> tuple[dict, str | None]:
                 "file's 'tasks', 'seeds' and 'budget' (and --task, --seeds, --budget)"
             )
         try:
-            settings |= normalise_settings({key: value}, f" in {whose}")
+            new = normalise_settings({key: value}, f" in {whose}")
         except ConfigError as err:
             raise AblationError(f"{where(written)}: {err}") from None
+        for path in new:
+            if path in settings:
+                raise AblationError(
+                    f"{where(written)}: {whose} sets {path!r} twice (as "
+                    f"{path.rpartition('.')[2]!r} and {path!r}); keep one"
+                )
+        settings |= new
     for path in settings:
         if path in EXECUTION_ONLY:
             raise AblationError(
@@ -301,7 +315,7 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
             raise AblationError(f"{path}: missing key {key!r}{hint}")
     _check_name(data["name"], _where(path, text, "name"), "name")
     for task in data["tasks"]:
-        if task not in TASKS:
+        if not isinstance(task, str) or task not in TASKS:
             raise AblationError(
                 f"{_where(path, text, 'tasks')}: task {task!r} is not known; "
                 f"choose from {sorted(TASKS)}"
@@ -310,11 +324,12 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         raise AblationError(f"{_where(path, text, 'tasks')}: tasks is empty")
     seeds = data["seeds"]
     if not seeds or any(
-        not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds
+        not isinstance(s, int) or isinstance(s, bool) or not 0 <= s < 2**32
+        for s in seeds
     ):
         raise AblationError(
             f"{_where(path, text, 'seeds')}: seeds = {seeds!r} must be a non-empty "
-            "list of integers >= 0"
+            "list of integers in [0, 2**32)"
         )
     if len(set(seeds)) != len(seeds):
         raise AblationError(f"{_where(path, text, 'seeds')}: seeds {seeds!r} repeat")
@@ -322,6 +337,10 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         raise AblationError(
             f"{_where(path, text, 'budget')}: budget {data['budget']!r} is not known; "
             f"choose one of {list(BUDGETS)}"
+        )
+    if "label" in common:
+        raise AblationError(
+            f"{_where(path, text, 'label')}: label names one arm; set it in an arm"
         )
     top, _ = _settings(common, lambda k: _where(path, text, k), "the file's top level")
     arms, seen = [], {}
@@ -379,10 +398,23 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
 # ------------------------------------------------------------------ running
 
 
+def job_config(job: Job):
+    """``job.config()``, with a bad combination (an arm that does not fit a
+    budget or task given on the command line) as an :class:`AblationError`."""
+    try:
+        return job.config()
+    except ConfigError as err:
+        raise AblationError(
+            f"arm {job.arm.name!r} on {job.task} at budget {job.ablation.budget!r}: "
+            f"{err}"
+        ) from None
+
+
 def job_state(job: Job, runs_dir: Path) -> str:
     """'finished', 'resumable' (a checkpoint), 'new', or raises when the folder
     holds a run of another config (it is never overwritten)."""
     folder = job.folder(runs_dir)
+    wanted = json.loads(json.dumps(job_config(job).to_dict()))
     if not (folder / "config.json").exists():
         return "new"
     from bdlab.checkpoint import comparable
@@ -399,7 +431,6 @@ def job_state(job: Job, runs_dir: Path) -> str:
             )
     except RunFolderError as err:
         raise AblationError(str(err)) from None
-    wanted = json.loads(json.dumps(job.config().to_dict()))
     if comparable(saved) != comparable(wanted):
         raise AblationError(
             f"{folder} holds a run of another config; it is never overwritten "
@@ -615,6 +646,11 @@ def run_ablation(
             pool.shutdown()
         if stop is not None:
             stop.restore()
+    if failures:
+        raise RuntimeError(
+            f"{len(failures)} run(s) of {ablation.name} failed, no report written; "
+            f"first: {failures[0][0]}: {failures[0][1]}"
+        )
     if stop is not None and stop.signal:
         unfinished = [j for j in all_jobs if job_state(j, runs_dir) != "finished"]
         raise AblationInterrupted(

@@ -420,6 +420,9 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> RunConfig:
+        """The config of a ``config.json``. One written before the single
+        reward policy (no ``rl.reward_clip``) is read as it ran: no clip, and
+        the task's offset for contrastive critics only."""
         data = dict(data)
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
@@ -428,6 +431,17 @@ class RunConfig:
             data["variation"] = VariationConfig(**data["variation"])
         if "rl" in data and isinstance(data["rl"], dict):
             rl = dict(data["rl"])
+            if "reward_clip" not in rl:  # written before one reward policy
+                rl["reward_clip"] = False
+                if rl.get("reward_offset") is None:
+                    from bdlab.tasks import TASKS
+
+                    task = TASKS.get(data.get("task"))
+                    contrastive = ALGORITHM_SPECS.get(data.get("algo"))
+                    contrastive = contrastive and contrastive.critic == "contrastive"
+                    rl["reward_offset"] = (
+                        task.reward_offset if task and contrastive else 0.0
+                    )
             if isinstance(rl.get("critic_hidden"), list):
                 rl["critic_hidden"] = tuple(rl["critic_hidden"])
             data["rl"] = RLConfig(**rl)
@@ -485,11 +499,13 @@ EXECUTION_ONLY = (
     "keep_checkpoint",
     "episode_timeout_s",
     "simulator",
+    "snapshots",
     "rl.device",
     "rl.torch_threads",
 )
 """Settings that never change what a run computes (where it runs, how it
-reports, checkpoints): not science, so an ablation arm may not set them."""
+reports, checkpoints): not science, so an ablation arm may not set them
+(``snapshots`` too: a report needs them at 1/10, 1/2 and the end)."""
 
 RUN_AXES = ("task", "seed", "budget")
 """Settings an ablation file gives for all its runs (tasks, seeds, budget)."""
@@ -554,11 +570,26 @@ def override(config: RunConfig, settings: dict) -> RunConfig:
         (data[section] if section else data)[name] = value
     try:
         return RunConfig.from_dict(data)
+    except ConfigError:
+        raise
     except (TypeError, ValueError) as err:
-        if isinstance(err, ConfigError):
-            raise
-        shown = ", ".join(f"{k} = {v!r}" for k, v in settings.items())
-        raise ConfigError(f"{shown}: a value has the wrong type ({err})") from None
+        culprit = _first_failing(config, settings) or next(iter(settings))
+        raise ConfigError(
+            f"{culprit} = {settings[culprit]!r} has the wrong type ({err})"
+        ) from None
+
+
+def _first_failing(config: RunConfig, settings: dict) -> str | None:
+    """The first of ``settings`` whose value cannot be set alone."""
+    for path, value in settings.items():
+        data = config.to_dict()
+        section, _, name = path.rpartition(".")
+        (data[section] if section else data)[name] = value
+        try:
+            RunConfig.from_dict(data)
+        except (TypeError, ValueError):
+            return path
+    return None
 
 
 def field_docs(cls) -> dict[str, str]:

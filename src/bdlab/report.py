@@ -100,6 +100,14 @@ def collect(ablation, runs_dir: Path) -> list[dict]:
             raise FileNotFoundError(
                 f"run {job.arm.name} {job.task} s{job.seed}: {path} missing"
             )
+        status = read_json_object(
+            path.parent / "manifest.json", "the run's manifest"
+        ).get("status")
+        if status != "finished":
+            raise ValueError(
+                f"run {job.arm.name} {job.task} s{job.seed} in {path.parent} is "
+                f"{status!r}, not finished: a report compares finished runs only"
+            )
         m = read_metrics(path)
         for i in range(len(m["generation"])):
             rows.append(
@@ -342,6 +350,7 @@ def a12(x, y) -> float:
 def holm(p_values) -> np.ndarray:
     """Holm's step-down adjusted p-values (family-wise error), in input order."""
     p = np.asarray(p_values, dtype=float)
+    p = np.where(np.isnan(p), 1.0, p)  # no test (e.g. NaN finals): no evidence
     order = np.argsort(p)
     adjusted = np.empty_like(p)
     running = 0.0
@@ -351,16 +360,32 @@ def holm(p_values) -> np.ndarray:
     return adjusted
 
 
+EXACT_LIMIT = 200_000
+"""Permutations up to which a tied Mann-Whitney test is computed exactly."""
+
+
+def mann_whitney(x, y):
+    """Two-sided Mann-Whitney U and its p: exact without ties, an exact
+    permutation test with ties (up to EXACT_LIMIT arrangements), else the
+    normal approximation. Exact p-values can never go below
+    :func:`smallest_p`."""
+    from scipy.stats import PermutationMethod, mannwhitneyu
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(np.unique(np.concatenate([x, y]))) == len(x) + len(y):
+        method = "exact"
+    elif math.comb(len(x) + len(y), len(x)) <= EXACT_LIMIT:
+        method = PermutationMethod(n_resamples=np.inf)
+    else:
+        method = "asymptotic"
+    result = mannwhitneyu(x, y, alternative="two-sided", method=method)
+    return float(result.statistic), float(result.pvalue)
+
+
 def smallest_p(n_a: int, n_b: int) -> float:
     """The smallest two-sided Mann-Whitney p that samples of these sizes can
-    give at all (complete separation), by the same method as the tests."""
-    from scipy.stats import mannwhitneyu
-
-    return float(
-        mannwhitneyu(
-            np.arange(n_a), n_a + np.arange(n_b), alternative="two-sided"
-        ).pvalue
-    )
+    give at all: a complete separation, 2 / C(n_a + n_b, n_a)."""
+    return min(1.0, 2 / math.comb(n_a + n_b, n_a))
 
 
 def final_table(rows, task: str) -> list[dict]:
@@ -369,20 +394,22 @@ def final_table(rows, task: str) -> list[dict]:
     for arm in arms_of(rows, task):
         entry = {"arm": arm, "seeds": len(finals(rows, task, arm, "qd_score"))}
         for metric in FINAL:
-            q1, med, q3 = np.percentile(finals(rows, task, arm, metric), [25, 50, 75])
+            q1, med, q3 = np.nanpercentile(
+                finals(rows, task, arm, metric), [25, 50, 75]
+            )
             entry[metric] = (float(med), float(q1), float(q3))
         table.append(entry)
     return table
 
 
 def _mwu(rows, task, a, b, metric) -> dict:
-    from scipy.stats import mannwhitneyu
-
     x, y = finals(rows, task, a, metric), finals(rows, task, b, metric)
-    if np.array_equal(np.sort(x), np.sort(y)) and len(set(x) | set(y)) == 1:
+    if np.isnan(x).any() or np.isnan(y).any():
+        u, p = float("nan"), float("nan")  # an empty archive has no median
+    elif len(set(x) | set(y)) == 1:
         u, p = len(x) * len(y) / 2, 1.0  # identical constants: no evidence
     else:
-        u, p = mannwhitneyu(x, y, alternative="two-sided")
+        u, p = mann_whitney(x, y)
     return {"a": a, "b": b, "metric": metric, "n_a": len(x), "n_b": len(y),
             "U": float(u), "p": float(p), "a12": a12(x, y),
             "p_min": smallest_p(len(x), len(y))}  # fmt: skip
@@ -524,7 +551,10 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                         f"{t['U']:.1f} | {_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])}{mark} | "
                         f"{t['a12']:.2f} | {_fmt_p(t['p_holm_min'])} |"
                     )
-            lines += ["", "\\* p (Holm) < 0.05.", ""]
+            lines += ["", "\\* p (Holm) < 0.05. Holm corrects within each metric; the "
+                      "three metrics are three families, not corrected against "
+                      "each other. Exact p-values (a permutation test where "
+                      "values tie).", ""]  # fmt: skip
             lines += [f"### What each arm varies against `{base}`", ""]
             for arm, diff in config_differences(ablation, task).items():
                 if arm == base:
@@ -720,8 +750,9 @@ def _headline_text(head) -> str:
 def update_index(reports_dir: Path) -> None:
     """Rewrite ``<reports>/index.md``: every report, newest first, with its
     headline numbers (median final QD-score and coverage per arm), linking its
-    index.html. Of reports of the same ablation, tasks and budget, only the
-    newest is current; every older one stays listed, marked superseded by it."""
+    index.html. Of reports of the same ablation, tasks, budget, seeds and arms,
+    only the newest is current; every older one stays listed, marked
+    superseded by it."""
     reports_dir = Path(reports_dir)
     entries = []
     for manifest_path in sorted(reports_dir.glob("*/*/manifest.json")):
@@ -729,7 +760,8 @@ def update_index(reports_dir: Path) -> None:
         folder = manifest_path.parent
         head_path = folder / "headline.json"
         head = json.loads(head_path.read_text()) if head_path.exists() else {}
-        group = (m["ablation"], tuple(m["tasks"]), m["budget"])
+        arms = tuple(a.get("name", "") for a in m.get("arms", []))
+        group = (m["ablation"], tuple(m["tasks"]), m["budget"], tuple(m["seeds"]), arms)
         entries.append((m.get("finished", ""), group, folder, m, head))
     entries.sort(key=lambda e: e[0], reverse=True)
     newest = {}
@@ -740,7 +772,8 @@ def update_index(reports_dir: Path) -> None:
         "",
         "Median final QD-score (coverage fraction) per arm, arms in the ablation "
         "file's order; newest first. A report is superseded by a newer one of the "
-        "same ablation, tasks and budget; it stays here and in its folder.",
+        "same ablation, tasks, budget, seeds and arms; it stays here and in its "
+        "folder.",
         "",
     ]
     for _, group, folder, m, head in entries:
