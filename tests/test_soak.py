@@ -18,7 +18,7 @@ from bdlab.report import collect
 
 FILE = """\
 name = "soak"
-tasks = ["point-omni", "walker"]
+tasks = ["walker", "point-omni"]
 seeds = [0, 1]
 budget = "smoke"
 baseline = "me"
@@ -62,7 +62,8 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
     path.write_text(FILE)
     runs, reports = tmp_path / "runs", tmp_path / "reports"
     args = [sys.executable, "-m", "bdlab.cli", "ablate", str(path), "--runs-dir",
-            str(runs), "--reports-dir", str(reports), "--jobs", "2"]  # fmt: skip
+            str(runs), "--reports-dir", str(reports), "--jobs", "2",
+            "--workers", "2"]  # fmt: skip
     rng = random.Random(0)
     kills = {"ablate": 0, "run": 0, "worker": 0}
     deadline = time.time() + 900
@@ -81,10 +82,11 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
             continue
         kernels = [c for c in children(proc.pid) if b"ipykernel" in _cmdline(c)]
         workers = [w for k in kernels for w in children(k)]
-        victim = rng.choice(["ablate", "run", "worker"])
-        pool = {"ablate": [proc.pid], "run": kernels, "worker": workers}[victim]
-        if not pool:
-            continue
+        pools = {"ablate": [proc.pid], "run": kernels, "worker": workers}
+        kinds = [k for k, pool in pools.items() if pool]
+        fewest = min(kills[k] for k in kinds)  # spread the kills over the kinds
+        victim = rng.choice([k for k in kinds if kills[k] == fewest])
+        pool = pools[victim]
         try:
             os.kill(rng.choice(pool), signal.SIGKILL)
             kills[victim] += 1
@@ -99,7 +101,7 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
                     pass
             proc = None
     assert done, f"the ablation did not finish after {kills}"
-    assert sum(kills.values()) >= 5, kills
+    assert sum(kills.values()) >= 5 and min(kills.values()) >= 1, kills
     print(f"kills survived: {kills}")
     undisturbed = tmp_path / "undisturbed"
     ablation = load_ablation(path)
