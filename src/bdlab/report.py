@@ -479,7 +479,8 @@ def config_differences(ablation, task: str) -> dict[str, dict]:
                 out |= {f"{key}.{k}": v for k, v in value.items()}
             else:
                 out[key] = value
-        out["critic reward offset"] = config.critic_reward_offset()
+        if config.spec.critic is not None:  # no critic: no reward transform
+            out["critic reward offset"] = config.critic_reward_offset()
         return out
 
     seed = ablation.seeds[0]
