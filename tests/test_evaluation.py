@@ -97,3 +97,47 @@ def test_guided_chunks_cover_every_episode_once_in_order(n, workers):
     assert sizes[-1] == 1  # the last ones are single episodes
     if n >= 8 * workers:  # fewer messages than episodes
         assert len(chunks) <= n // 2
+
+
+def test_workers_end_when_their_run_is_killed(tmp_path):
+    """A SIGKILLed run leaves no evaluation workers behind (they would wait
+    for work for ever, 80 MB each)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import os, time\n"
+        "from bdlab.evaluation import make_pool\n"
+        "if __name__ == '__main__':\n"
+        "    pool = make_pool(2)\n"
+        "    pids = {pool.submit(os.getpid).result() for _ in range(8)}\n"
+        "    print(' '.join(map(str, sorted(pids))), flush=True)\n"
+        "    time.sleep(600)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True
+    )
+    workers = [int(p) for p in proc.stdout.readline().split()]
+    assert workers
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    alive = workers
+    while alive and time.time() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in workers if _alive(p)]
+    assert not alive, f"workers {alive} outlived their run"
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    return state != "Z"

@@ -67,7 +67,7 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
     rng = random.Random(0)
     kills = {"ablate": 0, "run": 0, "worker": 0}
     deadline = time.time() + 900
-    proc, done = None, False
+    proc, done, failed_alone = None, False, 0
     while not done and time.time() < deadline:
         if proc is None:
             proc = subprocess.Popen(args, stdout=subprocess.DEVNULL,
@@ -75,6 +75,8 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
         time.sleep(rng.uniform(1.0, 5.0))
         if proc.poll() is not None:
             done, proc = proc.returncode == 0, None
+            failed_alone = 0 if done else failed_alone + 1
+            assert failed_alone < 3, "bdlab ablate fails by itself, without kills"
             continue
         if sum(kills.values()) >= 12:  # enough: let it finish undisturbed
             done = proc.wait(timeout=600) == 0
@@ -90,6 +92,7 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
         try:
             os.kill(rng.choice(pool), signal.SIGKILL)
             kills[victim] += 1
+            failed_alone = 0
         except ProcessLookupError:
             continue
         if victim == "ablate":

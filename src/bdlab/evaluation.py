@@ -14,6 +14,8 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -157,6 +159,15 @@ def _worker_init() -> None:
     # and a second of start-up each); one BLAS thread, as set before spawning.
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
+    # A worker whose run was SIGKILLed would wait for work for ever: it ends
+    # when its parent is gone.
+    threading.Thread(target=_end_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _end_with_parent(parent: int, every_s: float = 1.0) -> None:
+    while os.getppid() == parent:
+        time.sleep(every_s)
+    os._exit(0)
 
 
 def make_pool(workers: int) -> Executor:

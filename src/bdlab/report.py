@@ -488,7 +488,9 @@ def config_differences(ablation, task: str) -> dict[str, dict]:
     diffs = {}
     for arm in ablation.arms:
         mine = flat(_job(ablation, arm, task, seed).config())
-        diffs[arm.name] = {k: (base[k], v) for k, v in mine.items() if base.get(k) != v}
+        diffs[arm.name] = {
+            k: (base.get(k), v) for k, v in mine.items() if base.get(k) != v
+        }
     return diffs
 
 
