@@ -534,3 +534,57 @@ def test_holm_treats_a_missing_test_as_no_evidence_and_ties_are_exact():
     assert p == pytest.approx(report.smallest_p(5, 5)) and u == 0.0
     _, p = report.mann_whitney([1, 1, 2, 2, 3], [3, 4, 4, 5, 5])
     assert p >= report.smallest_p(5, 5)
+
+
+# ------------------------------------------------------------------ reuse
+
+SHARED = """\
+name = "{name}"
+description = "shares the arm 'me' with the other file"
+tasks = ["point-omni"]
+seeds = [0]
+budget = "smoke"
+baseline = "{me}"
+
+[arms.{me}]
+algo = "me"
+
+[arms.{other}]
+algo = "me"
+operator = "{operator}"
+"""
+
+
+def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
+    """An arm of the same config, task, seed and budget as a finished run of
+    another ablation under the same runs dir is copied (its manifest says from
+    where); an arm that differs in any setting runs."""
+    runs = tmp_path / "runs"
+    first = tmp_path / "first.toml"
+    first.write_text(SHARED.format(name="first", me="me", other="me-gauss", operator="gaussian"))
+    run_ablation(load_ablation(first), runs, report=False, log=lambda m: None)
+    second = tmp_path / "second.toml"
+    second.write_text(SHARED.format(name="second", me="map-elites", other="me-line", operator="iso_line_dd"))
+    logs = []
+    # 'me-line' (iso_line_dd, the default) has the config of first's 'me' too
+    run_ablation(load_ablation(second), runs, report=False, log=logs.append)
+    assert "2 runs (2 finished already, 2 of them copied" in logs[0]
+    donor = runs / "first" / "point-omni" / "smoke" / "me" / "s0"
+    for arm in ("map-elites", "me-line"):
+        copy = runs / "second" / "point-omni" / "smoke" / arm / "s0"
+        manifest = json.loads((copy / "manifest.json").read_text())
+        assert manifest["copied_from"] == str(donor.resolve())
+        assert (copy / "metrics.csv").read_bytes() == (donor / "metrics.csv").read_bytes()
+        assert not (copy / ".lock").exists()
+        assert not copy.with_name("s0.copying").exists()
+    # a third file whose arm differs (gaussian GA with another sigma) runs it
+    third = tmp_path / "third.toml"
+    third.write_text(
+        SHARED.format(name="third", me="me", other="me-wide", operator="gaussian")
+        + "sigma_gauss = 0.05\n"
+    )
+    logs = []
+    run_ablation(load_ablation(third), runs, report=False, log=logs.append)
+    assert "2 runs (1 finished already, 1 of them copied" in logs[0]
+    wide = runs / "third" / "point-omni" / "smoke" / "me-wide" / "s0"
+    assert "copied_from" not in json.loads((wide / "manifest.json").read_text())

@@ -443,6 +443,55 @@ def job_state(job: Job, runs_dir: Path) -> str:
     return "restart"
 
 
+def find_donor(job: Job, runs_dir: Path) -> Path | None:
+    """A finished run of another ablation under ``runs_dir`` with the same
+    result-affecting config as ``job`` (same task, seed, budget and settings):
+    its results are the ones ``job`` would compute, so :func:`run_ablation`
+    copies it instead of running ``job`` again. None when there is none."""
+    from bdlab.checkpoint import comparable
+    from bdlab.io import RunFolderError, read_json_object
+
+    own = job.folder(runs_dir).resolve()
+    wanted = comparable(json.loads(json.dumps(job_config(job).to_dict())))
+    pattern = f"*/{job.task}/{job.ablation.budget}/*/s{job.seed}/manifest.json"
+    for manifest in sorted(Path(runs_dir).glob(pattern)):
+        folder = manifest.parent
+        if folder.resolve() == own:
+            continue
+        try:
+            if read_json_object(manifest, "a run's manifest").get("status") != "finished":
+                continue
+            saved = read_json_object(folder / "config.json", "a run's config")
+        except (RunFolderError, OSError):
+            continue  # unreadable: not a donor (its own ablation reports it)
+        if comparable(saved) == wanted:
+            return folder
+    return None
+
+
+def copy_run(donor: Path, folder: Path) -> None:
+    """Copy the finished run ``donor`` (and its executed notebook) to
+    ``folder``, which must not exist, atomically: a copy stopped halfway
+    leaves only ``<folder>.copying``, removed by the next attempt. The copy's
+    manifest names its origin (``copied_from``)."""
+    import shutil
+
+    from bdlab.io import read_json_object, write_json
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    partial = folder.with_name(folder.name + ".copying")
+    if partial.exists():
+        shutil.rmtree(partial)
+    shutil.copytree(donor, partial, ignore=shutil.ignore_patterns(".lock"))
+    manifest = read_json_object(partial / "manifest.json", "the copied manifest")
+    manifest["copied_from"] = str(donor.resolve())
+    write_json(partial / "manifest.json", manifest)
+    executed = donor.with_suffix(".run_experiment.ipynb")
+    if executed.exists():
+        shutil.copy2(executed, folder.with_suffix(".run_experiment.ipynb"))
+    os.rename(partial, folder)
+
+
 def notebook(name: str):
     """A jupytext notebook of ``notebooks/`` as an nbformat object."""
     import jupytext
@@ -603,12 +652,20 @@ def run_ablation(
     states = {
         job: job_state(job, runs_dir) for job in all_jobs
     }  # refuses foreign runs first
+    copied = 0
+    for job in all_jobs:  # a run another ablation finished is copied, not rerun
+        if states[job] == "new" and (donor := find_donor(job, runs_dir)):
+            copy_run(donor, job.folder(runs_dir))
+            states[job] = "finished"
+            copied += 1
     todo = [job for job in all_jobs if states[job] != "finished"]
+    reused = f", {copied} of them copied from other ablations' identical runs"
+    reused = reused if copied else ""
     cores = os.cpu_count() or 1
     workers = workers or max(1, cores // max(1, jobs))
     log(
         f"ablation {ablation.name}: {len(all_jobs)} runs "
-        f"({len(all_jobs) - len(todo)} finished already), {jobs} at a time, "
+        f"({len(all_jobs) - len(todo)} finished already{reused}), {jobs} at a time, "
         f"{workers} evaluation worker(s) each"
     )
     start = time.time()

@@ -172,8 +172,8 @@ def _parser() -> argparse.ArgumentParser:
         "ablate",
         help="run an ablation file's runs (papermill) and write its report",
         description="Run every (arm, task, seed) of an ablation file with "
-        "notebooks/run_experiment (skipping finished runs, resuming interrupted "
-        "ones), then notebooks/ablation_report into a new "
+        "notebooks/run_experiment (skipping finished runs, copying identical "
+        "finished runs of other ablations, resuming interrupted ones), then notebooks/ablation_report into a new "
         "reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/ folder.",
     )
     ablate.add_argument(
