@@ -231,7 +231,7 @@ def _toml(value) -> str:
 
 OTHER = {"descriptor_bounds": ((-2.0, 2.0), (-2.0, 2.0)), "reward_offset": 1.5,
          "greedy_actors": 2, "archive": "grid", "operator": "gaussian",
-         "greedy_slots": "extra", "policy_hidden": (8, 8), "critic_hidden": (16, 16),
+         "greedy_slots": "extra", "schedule": "pipelined", "policy_hidden": (8, 8), "critic_hidden": (16, 16),
          "snapshots": (0.5, 1.0), "n_cells": 36, "algo": "pga-me"}  # fmt: skip
 
 
@@ -561,10 +561,16 @@ def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
     where); an arm that differs in any setting runs."""
     runs = tmp_path / "runs"
     first = tmp_path / "first.toml"
-    first.write_text(SHARED.format(name="first", me="me", other="me-gauss", operator="gaussian"))
+    first.write_text(
+        SHARED.format(name="first", me="me", other="me-gauss", operator="gaussian")
+    )
     run_ablation(load_ablation(first), runs, report=False, log=lambda m: None)
     second = tmp_path / "second.toml"
-    second.write_text(SHARED.format(name="second", me="map-elites", other="me-line", operator="iso_line_dd"))
+    second.write_text(
+        SHARED.format(
+            name="second", me="map-elites", other="me-line", operator="iso_line_dd"
+        )
+    )
     logs = []
     # 'me-line' (iso_line_dd, the default) has the config of first's 'me' too
     run_ablation(load_ablation(second), runs, report=False, log=logs.append)
@@ -574,7 +580,9 @@ def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
         copy = runs / "second" / "point-omni" / "smoke" / arm / "s0"
         manifest = json.loads((copy / "manifest.json").read_text())
         assert manifest["copied_from"] == str(donor.resolve())
-        assert (copy / "metrics.csv").read_bytes() == (donor / "metrics.csv").read_bytes()
+        assert (copy / "metrics.csv").read_bytes() == (
+            donor / "metrics.csv"
+        ).read_bytes()
         assert not (copy / ".lock").exists()
         assert not copy.with_name("s0.copying").exists()
     # a third file whose arm differs (gaussian GA with another sigma) runs it

@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -315,3 +316,84 @@ def test_walker_runs_are_identical_with_one_or_two_workers(algo):
     )
     np.testing.assert_equal(list(a), list(b))
     np.testing.assert_array_equal(runs[0].archive.genomes, runs[1].archive.genomes)
+
+
+# ------------------------------------------------------------------ schedules
+
+
+@pytest.mark.parametrize("schedule", ["sync", "pipelined"])
+def test_point_omni_runs_are_identical_on_one_or_two_cores(schedule):
+    """Two cores split the PG offspring over two threads (and, pipelined, train
+    the next critic on a third): not one number changes."""
+    drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+    runs = [
+        run(_algorithm_config("bd-pga", workers=w, schedule=schedule)) for w in (1, 2)
+    ]
+    a, b = (
+        [{k: v for k, v in r.items() if k not in drop} for r in d.rows] for d in runs
+    )
+    np.testing.assert_equal(list(a), list(b))
+    np.testing.assert_array_equal(runs[0].archive.genomes, runs[1].archive.genomes)
+    np.testing.assert_array_equal(
+        runs[0].learner.greedy.genomes(), runs[1].learner.greedy.genomes()
+    )
+
+
+def _learner_state(driver):
+    state = driver.learner.state_dict()
+    return [t.numpy() for key in ("critic", "greedy") for t in state[key]]
+
+
+def test_the_pipelined_critic_is_one_generation_stale():
+    """Pipelined generation 1 is sync's (both train on generation 0's
+    transitions first); after it the critic for generation 2 has trained on the
+    same buffer, without generation 1's transitions, with generation 2's
+    random stream, and it makes generation 2's offspring."""
+    from bdlab import seeding
+
+    config = _algorithm_config("bd-pga", workers=1)
+    config = dataclasses.replace(  # generation 3 is not the last
+        config, evaluations=config.initial_population + 4 * config.batch_size
+    )
+    sync = Driver(config)
+    pipelined = Driver(dataclasses.replace(config, schedule="pipelined"))
+    sync.step()
+    pipelined.step()
+    expected, _ = sync.ask()  # trains for generation 1 on generation 0's transitions
+    genomes, operators = pipelined.ask()  # the same, and starts generation 2's
+    np.testing.assert_array_equal(genomes, expected)
+    assert pipelined._ahead is not None
+    seeds = seeding.episode_seeds(config.seed, 1, len(genomes))
+    pipelined.tell(genomes, operators, pipelined.evaluator(genomes, seeds))
+    sync._train(2)  # on the buffer without generation 1's transitions
+    for a, b in zip(_learner_state(sync), _learner_state(pipelined), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # generation 2 comes from that critic, while generation 3's trains on
+    critic = pipelined.learner.critic
+    before = [p.clone() for p in critic.params]
+    pipelined.ask()
+    assert pipelined._ahead is not None
+    pipelined._catch_up()
+    assert any((p != q).any() for p, q in zip(before, critic.params, strict=True))
+    sync.close()
+    pipelined.close()
+
+
+def test_pipelined_runs_repeat_and_differ_from_sync():
+    drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
+
+    def final(schedule):
+        d = run(_algorithm_config("pga-me", schedule=schedule))
+        return [{k: v for k, v in r.items() if k not in drop} for r in d.rows]
+
+    a, b = final("pipelined"), final("pipelined")
+    np.testing.assert_equal(a, b)
+    assert a[-1]["qd_score"] != final("sync")[-1]["qd_score"]
+
+
+def test_an_unknown_schedule_is_refused():
+    with pytest.raises(
+        ConfigError,
+        match=r"schedule = 'async' is not known; choose one of \['sync', 'pipelined'\]",
+    ):
+        make_config("smoke", schedule="async")

@@ -106,12 +106,12 @@ def test_sigterm_writes_a_checkpoint_and_exits_130(tmp_path):
     assert_same_run(out, reference)
 
 
-def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True):
+def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True, schedule="sync"):
     """A run stepped by hand, then (``close``) let go of, as a stopped process
     would."""
     config = make_config(
         "smoke", task="point-omni", algo=algo, evaluations=240, checkpoint_every=2,
-        progress=False,
+        progress=False, schedule=schedule,
     )  # fmt: skip
     driver = Driver(config, tmp_path / "run")
     for _ in range(generations):
@@ -121,8 +121,11 @@ def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True):
     return config, driver, tmp_path / "run"
 
 
-def test_resume_in_process_equals_the_uninterrupted_run(tmp_path):
-    config, _, folder = _stopped_run(tmp_path, generations=5)
+@pytest.mark.parametrize("schedule", ["sync", "pipelined"])
+def test_resume_in_process_equals_the_uninterrupted_run(tmp_path, schedule):
+    """Pipelined: the checkpoint holds the critic already trained for the next
+    generation, so a resumed run does not train it again."""
+    config, _, folder = _stopped_run(tmp_path, generations=5, schedule=schedule)
     resumed = Driver.resume(folder)
     assert resumed.generation == 3  # the checkpoint after generation 3
     assert len(resumed.rows) == 4

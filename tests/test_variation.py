@@ -85,6 +85,25 @@ def test_vectorised_pg_equals_the_per_offspring_loop(descriptor_dim):
     np.testing.assert_allclose(together, one_by_one, atol=1e-6)
 
 
+@pytest.mark.parametrize("threads", [2, 3, 7])
+@pytest.mark.parametrize("descriptor_dim", [0, 2])
+def test_pg_variation_split_over_threads_changes_no_number(descriptor_dim, threads):
+    """The parents' shares on ``threads`` threads (7 > 6 parents: one each)
+    give the very offspring of the single stack, bit for bit."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bdlab.variation import pg_variation
+
+    shape, parents, critic, states, goals = _pg_setup(descriptor_dim)
+    alone = pg_variation(parents, shape, critic, states, 0.005, goals)
+    with ThreadPoolExecutor(threads) as pool:
+        split = pg_variation(
+            parents, shape, critic, states, 0.005, goals, pool, threads
+        )
+    assert np.abs(alone - parents).max() > 1e-3
+    np.testing.assert_array_equal(split, alone)
+
+
 @pytest.mark.parametrize("descriptor_dim", [0, 2])
 def test_pg_variation_raises_the_critics_value_of_each_policy(descriptor_dim):
     import torch

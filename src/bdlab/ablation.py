@@ -459,7 +459,10 @@ def find_donor(job: Job, runs_dir: Path) -> Path | None:
         if folder.resolve() == own:
             continue
         try:
-            if read_json_object(manifest, "a run's manifest").get("status") != "finished":
+            if (
+                read_json_object(manifest, "a run's manifest").get("status")
+                != "finished"
+            ):
                 continue
             saved = read_json_object(folder / "config.json", "a run's config")
         except (RunFolderError, OSError):

@@ -32,7 +32,7 @@ import signal
 import sys
 import threading
 import time
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -218,6 +218,13 @@ class Driver:
         self.archive = make_archive(config, self.shape.n_params)
         self.learner, self.buffer = make_actor_critic(config, self.shape)
         self._learning = learning_columns()
+        # learning threads: the PG offspring's shares and (pipelined) the
+        # critic's training for the next generation, started when first needed
+        self._pg_threads: ThreadPoolExecutor | None = None
+        self._critic_thread: ThreadPoolExecutor | None = None
+        self._ahead: Future | None = None  # pipelined: that training, in flight
+        self._trained_for = 0  # pipelined: the generation the critic is trained for
+        self._learning_ahead = learning_columns()  # and its training's diagnostics
         self._ask_timings = {}
         self.evaluator = Evaluator(
             self.task,
@@ -261,15 +268,13 @@ class Driver:
         n = min(config.generation_size(), left)
         n_greedy, n_ga, n_pg = offspring_split(config, n)
         self._learning = learning_columns()
+        critic = greedy = None
         if self.learner is not None:
-            rng = seeding.generator(config.seed, "torch", 3, g)
-            self._learning = self.learner.train(
-                self.buffer, config.rl.critic_steps, rng
-            )
+            critic, greedy = self._learn(g, last=n == left)
         t1 = time.perf_counter()
         parts, operators = [], []
         if n_greedy:
-            parts.append(self.learner.greedy.genomes()[:n_greedy])
+            parts.append(greedy[:n_greedy])
             operators += ["greedy"] * n_greedy
         select = seeding.generator(config.seed, "selection", g)
         mutate = seeding.generator(config.seed, "variation", g)
@@ -277,13 +282,67 @@ class Driver:
             parts.append(self._ga(n_ga, select, mutate))
             operators += ["ga"] * n_ga
         if n_pg:
-            parts.append(self._pg(n_pg, select, g))
+            parts.append(self._pg(n_pg, select, g, critic))
             operators += ["pg"] * n_pg
         self._ask_timings = {
             "time_critic_s": t1 - t0,
             "time_variation_s": time.perf_counter() - t1,
         }
         return np.concatenate(parts), np.array(operators)
+
+    def _train(self, g: int) -> dict:
+        """Train the critic and greedy actors for generation ``g`` (Algorithm 4
+        or 6) on the replay buffer as it is; its diagnostics."""
+        rng = seeding.generator(self.config.seed, "torch", 3, g)
+        return self.learner.train(self.buffer, self.config.rl.critic_steps, rng)
+
+    def _learn(self, g: int, last: bool):
+        """The critic and greedy genomes that generation ``g``'s offspring
+        come from (``schedule``, see :class:`bdlab.config.RunConfig`).
+
+        'sync': trained now, on every transition so far. 'pipelined': trained
+        while generation g - 1 was varied and evaluated, on the buffer before
+        its transitions (generation 1 trains now: nothing could overlap), and
+        the training for g + 1 starts now on a thread, on the buffer as it
+        stands, while g is varied (with a frozen copy of this critic) and
+        evaluated; :meth:`tell` waits for it before adding g's transitions.
+        """
+        learner = self.learner
+        if self.config.schedule == "sync":
+            self._learning = self._train(g)
+            return learner.critic, learner.greedy.genomes()
+        if self._trained_for != g:
+            self._learning_ahead = self._train(g)
+            self._trained_for = g
+        self._learning = self._learning_ahead
+        critic, greedy = learner.critic.frozen(), learner.greedy.genomes()
+        if not last:  # the last generation's successor is never used
+            if self._critic_thread is None:
+                self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
+            self._ahead = self._critic_thread.submit(self._train, g + 1)
+        return critic, greedy
+
+    def _catch_up(self) -> float:
+        """Wait for the pipelined training in flight (if any); seconds waited.
+        Its errors (a non-finite loss) are raised here."""
+        if self._ahead is None:
+            return 0.0
+        t0 = time.perf_counter()
+        try:
+            self._learning_ahead = self._ahead.result()
+            self._trained_for = self.generation + 2  # tell's generation + 1
+        finally:
+            self._ahead = None
+        return time.perf_counter() - t0
+
+    def _settle(self) -> None:
+        """After a failure: let a pipelined training in flight end (its error,
+        if any, is not the one to report) before anything reads the state."""
+        if self._ahead is not None:
+            try:
+                self._ahead.exception()
+            finally:
+                self._ahead = None
 
     def _ga(self, n: int, select, mutate) -> np.ndarray:
         """``n`` GA offspring of uniformly selected parents."""
@@ -310,9 +369,12 @@ class Driver:
             goals[:k] = nearest_empty_cells(self.archive, goals[:k])
         return goals
 
-    def _pg(self, n: int, select, g: int) -> np.ndarray:
-        """``n`` PG offspring (Algorithm 3, or 5 with a BD-aware critic)."""
-        rl = self.config.rl
+    def _pg(self, n: int, select, g: int, critic) -> np.ndarray:
+        """``n`` PG offspring (Algorithm 3, or 5 with a BD-aware critic) of
+        ``critic``, in ``workers`` shares on as many threads."""
+        rl, threads = self.config.rl, self.config.n_workers()
+        if threads > 1 and self._pg_threads is None:
+            self._pg_threads = ThreadPoolExecutor(threads, "bdlab-pg")
         parents = self.archive.sample(n, select)
         rng = seeding.generator(self.config.seed, "torch", 4, g)
         states = self.buffer.sample_states(rl.pg_steps * rl.pg_batch, rng)
@@ -321,10 +383,12 @@ class Driver:
         return pg_variation(
             self.archive.genomes[parents],
             self.shape,
-            self.learner.critic,
+            critic,
             states,
             rl.pg_lr,
             self.pg_goals(parents),
+            self._pg_threads,
+            threads,
         )
 
     def tell(
@@ -341,6 +405,8 @@ class Driver:
             "time_variation_s": 0.0,
             **(timings or {}),
         }
+        # pipelined: the next critic trained on the buffer before these transitions
+        timings["time_critic_s"] += self._catch_up()
         check_finite(self.generation + 1, results)
         status = self.archive.add(genomes, results.descriptors, results.fitness)
         if self.buffer is not None and results.transitions is not None:
@@ -395,6 +461,7 @@ class Driver:
                 {"time_evaluation_s": t2 - t1, **self._ask_timings},
             )
         except (NonFiniteError, EvaluationError, OSError) as err:
+            self._settle()
             # consistent: the generation is complete (a file of its end could
             # not be written), or nothing has changed yet (no critic trained)
             consistent = self.generation > before or self.learner is None
@@ -503,7 +570,7 @@ class Driver:
                     )
             finally:
                 bar.close()
-                self.evaluator.close()
+                self._close_workers()
                 for sig, handler in previous.items():
                     signal.signal(sig, handler)
             try:
@@ -549,12 +616,22 @@ class Driver:
         if self._lock is not None:
             self._lock.release()
 
-    def close(self) -> None:
-        """Stop the evaluation workers and release the run folder (a driver
-        stepped by hand; :meth:`run` does this itself)."""
+    def _close_workers(self) -> None:
+        """Stop the evaluation workers and the learning threads."""
         evaluator = getattr(self, "evaluator", None)
         if evaluator is not None:
             evaluator.close()
+        self._settle()
+        for name in ("_pg_threads", "_critic_thread"):
+            pool = getattr(self, name, None)
+            if pool is not None:
+                pool.shutdown()
+                setattr(self, name, None)
+
+    def close(self) -> None:
+        """Stop the evaluation workers and learning threads and release the
+        run folder (a driver stepped by hand; :meth:`run` does this itself)."""
+        self._close_workers()
         self._release()
 
     # ------------------------------------------------------------ state
@@ -578,6 +655,10 @@ class Driver:
             },
             "buffer": {} if self.buffer is None else self.buffer.state_dict(),
             "learner": {} if self.learner is None else self.learner.state_dict(),
+            "pipeline": {
+                "trained_for": self._trained_for,
+                "learning": dict(self._learning_ahead),
+            },
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -600,6 +681,9 @@ class Driver:
             self.buffer.load_state_dict(state["buffer"])
         if self.learner is not None:
             self.learner.load_state_dict(state["learner"])
+        pipeline = state.get("pipeline", {})  # absent before the pipelined schedule
+        self._trained_for = int(pipeline.get("trained_for", 0))
+        self._learning_ahead = dict(pipeline.get("learning", learning_columns()))
 
     def checkpoint(self) -> Path:
         """Write the run's checkpoint now (atomically; the previous one is kept
@@ -704,7 +788,7 @@ class Driver:
             driver._manifest = run_manifest
             write_json(folder / "manifest.json", run_manifest)
         except BaseException:
-            driver.evaluator.close()
+            driver._close_workers()
             raise
         return driver
 

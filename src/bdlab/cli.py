@@ -28,6 +28,7 @@ from bdlab.config import (
     BUDGETS,
     GREEDY_SLOTS,
     PG_SETTINGS,
+    SCHEDULES,
     ConfigError,
     RLConfig,
     RunConfig,
@@ -137,6 +138,9 @@ def _parser() -> argparse.ArgumentParser:
         "--greedy-slots",
         choices=GREEDY_SLOTS,
         help=docs["greedy_slots"] + " Default: shared.",
+    )
+    run.add_argument(
+        "--schedule", choices=SCHEDULES, help=docs["schedule"] + " Default: sync."
     )
     rl_docs = field_docs(RLConfig)
     run.add_argument(
@@ -263,7 +267,7 @@ def _client(args, parser):
 CONFIG_FLAGS = (
     "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
     "initial_population", "n_cells", "archive", "descriptor_bounds",
-    "greedy_actors", "greedy_slots", "pg_settings", "critic_steps",
+    "greedy_actors", "greedy_slots", "schedule", "pg_settings", "critic_steps",
     "length_scale", "reward_offset", "checkpoint_every", "simulator", "device",
 )  # fmt: skip
 
@@ -371,6 +375,7 @@ def _run(args, parser) -> int:
             simulator=args.simulator,
             greedy_actors=args.greedy_actors,
             greedy_slots=args.greedy_slots,
+            schedule=args.schedule,
             rl=rl,
             checkpoint_every=args.checkpoint_every,
             workers=args.workers,

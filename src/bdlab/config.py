@@ -58,6 +58,8 @@ ARCHIVES = ("cvt", "grid")
 GREEDY_SLOTS = ("shared", "extra")
 """How M greedy actors enter a generation's batch (:attr:`RunConfig.greedy_slots`)."""
 GA_OPERATORS = ("iso_line_dd", "gaussian")
+SCHEDULES = ("sync", "pipelined")
+"""When the critic trains (:attr:`RunConfig.schedule`)."""
 
 
 class ConfigError(ValueError):
@@ -293,12 +295,23 @@ class RunConfig:
     the batch (batch_size = M + GA + PG, so more actors mean fewer GA and PG
     offspring), 'extra' keeps the GA and PG counts of M = 1 and grows the
     batch by M - 1. Either way every evaluation counts against the budget."""
+    schedule: str = "sync"
+    """When the critic and greedy actors train (algorithms with a critic).
+    'sync' (Algorithm 1 as the thesis writes it): before each generation's
+    variation, on every transition so far. 'pipelined' (the original
+    PGA-MAP-Elites implementation's overlap): the critic for generation g + 1
+    trains while generation g is varied and evaluated, on the buffer before
+    g's transitions, so each generation's offspring come from a critic one
+    generation stale; the same seed gives the same run on any number of
+    workers."""
     rl: RLConfig = field(default_factory=RLConfig)
     """Critic, greedy actors and PG variation."""
     snapshots: tuple[float, ...] = (0.1, 0.5, 1.0)
     """Fractions of the budget at which the archive is saved as .npz."""
     workers: int = 0
-    """Evaluation worker processes; 0 means one per core. Never changes results."""
+    """Cores of the run: evaluation worker processes, and threads for the PG
+    offspring of a generation (each thread varies its own share of them); 0
+    means one per core. Never changes results."""
     checkpoint_every: int = 10
     """Write a checkpoint after generation 0 and then every this many
     generations (0: only when stopped by SIGINT/SIGTERM, or at a failure where
@@ -351,6 +364,7 @@ class RunConfig:
             raise ConfigError("rl must be an RLConfig")
         _int("greedy_actors", self.greedy_actors, minimum=1)
         _choice("greedy_slots", self.greedy_slots, GREEDY_SLOTS)
+        _choice("schedule", self.schedule, SCHEDULES)
         spec = ALGORITHM_SPECS[self.algo]
         if self.greedy_actors > 1 and not spec.descriptor_aware:
             raise ConfigError(

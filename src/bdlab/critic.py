@@ -76,6 +76,16 @@ class Critic:
         out = nets.forward(params, x.reshape(-1, x.shape[-1]), tanh_output=False)
         return out.reshape(2, *x.shape[:-1])
 
+    def frozen(self) -> Critic:
+        """A copy of this critic's parameters as they are now, without target
+        networks: what PG variation reads while the pipelined schedule trains
+        the critic itself on."""
+        copy = object.__new__(Critic)
+        copy.__dict__.update(self.__dict__)
+        copy.params = [p.detach().clone() for p in self.params]
+        copy.target = None
+        return copy
+
     def q1(self, obs, action, descriptor=None) -> torch.Tensor:
         """Q1 of (s, a[, b]) with the critic's own parameters frozen: the
         gradient flows to the action only (PG variation, greedy actors)."""

@@ -19,6 +19,8 @@ together; ``pg_variation_loop`` is the plain per-offspring loop it equals.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
+
 import numpy as np
 import torch
 
@@ -67,6 +69,8 @@ def pg_variation(
     states: torch.Tensor,
     lr: float,
     descriptors: np.ndarray | None = None,
+    pool: Executor | None = None,
+    threads: int = 1,
 ) -> np.ndarray:
     """PG offspring ``(P, n_params)`` of ``parents (P, n_params)`` (Algorithms 3, 5).
 
@@ -76,7 +80,27 @@ def pg_variation(
     descriptor in Algorithm 5); None for a plain critic. Each offspring gets a
     fresh Adam: one Adam over the stack is exactly that, since Adam is
     element-wise and each offspring's loss only touches its own parameters.
+
+    ``pool``: a thread pool to split the parents over (``threads`` contiguous
+    shares, one call each). Each offspring's computation is its own, so the
+    split changes no number (``tests/test_variation.py``); torch releases the
+    GIL inside its operations, so the shares run on separate cores.
     """
+    if pool is not None and threads > 1 and len(parents) > 1:
+        shares = np.array_split(np.arange(len(parents)), min(threads, len(parents)))
+        futures = [
+            pool.submit(
+                pg_variation,
+                parents[share],
+                shape,
+                critic,
+                states,
+                lr,
+                None if descriptors is None else np.asarray(descriptors)[share],
+            )  # fmt: skip
+            for share in shares
+        ]
+        return np.concatenate([f.result() for f in futures])
     params = nets.from_genomes(parents, shape, states.device)
     optimiser = torch.optim.Adam(params, lr=lr)
     goal = None
