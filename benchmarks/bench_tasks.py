@@ -102,17 +102,42 @@ def point_rates(repeats: int) -> tuple[float, float]:
     return 100 * task.episode_length / gen, gen
 
 
-def parallel_throughput(name: str, n: int, workers: int, scale: float) -> float:
+def population(name: str, n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` genomes and their reset seeds. 'falling': random policies (0.5 x
+    the initial weights), which fall within about 20-50 steps, as generation 0
+    does. 'walking': a trained population's mix. For ant-omni, 5 x the
+    initial weights (almost all walk the full 1 000 steps). For walker, random
+    policies rarely walk (about 1 in 1 000 of 5 x the initial weights), so it
+    is the offspring (Gaussian, sigma 0.01) of those that walked 1 000 steps
+    among 6 000 screened: about 45 % walk the full 1 000 steps, the rest fall
+    after 12-300, as in an archive of walkers."""
     task = get_task(name)
     shape = policy_shape_for(task)
-    genomes = shape.init(n, np.random.default_rng(1)) * scale
-    seeds = episode_seeds(0, 0, n)
+    rng = np.random.default_rng(1)
+    if kind == "falling" or name != "walker":
+        scale = 0.5 if kind == "falling" else 5.0
+        return shape.init(n, rng) * scale, episode_seeds(0, 0, n)
+    candidates = shape.init(6_000, np.random.default_rng(7)) * 5.0
+    with Evaluator(task, shape, workers=os.cpu_count() or 1) as evaluator:
+        steps = evaluator(candidates, episode_seeds(0, 0, 6_000), collect=False).steps
+    elites = candidates[steps == task.episode_length]
+    parents = elites[rng.integers(0, len(elites), n)]
+    noise = rng.normal(0.0, 0.01, parents.shape).astype(np.float32)
+    return parents + noise, episode_seeds(1, 1, n)
+
+
+def parallel_throughput(name, genomes, seeds, workers: int) -> tuple[float, np.ndarray]:
+    """Env steps per second of one batch on ``workers`` warm workers, and the
+    episode lengths."""
+    task = get_task(name)
+    shape = policy_shape_for(task)
     with Evaluator(task, shape, workers=workers) as evaluator:
-        evaluator(genomes[:workers], seeds[:workers])  # start the workers first
+        for _ in range(2):  # every worker has made its env before the clock starts
+            evaluator(genomes[: 4 * workers], seeds[: 4 * workers])
         t = time.perf_counter()
         results = evaluator(genomes, seeds)
         elapsed = time.perf_counter() - t
-    return results.env_steps / elapsed
+    return results.env_steps / elapsed, results.steps
 
 
 def main() -> None:
@@ -163,29 +188,30 @@ def main() -> None:
     workers = args.workers
     print(
         f"\nevaluation of {batch} episodes, 1 vs {workers} worker processes, env "
-        "steps/s; 'walking': policies of 5 x the initial weights (most walk the "
-        "full 1000 steps, like a trained population), 'falling': 0.5 x (random "
-        "policies that fall within about 20-50 steps, like generation 0)"
+        "steps/s; 'walking': a trained population's mix of episode lengths, "
+        "'falling': random policies that fall within about 20-50 steps, like "
+        "generation 0 (see population())"
     )
     print(
-        f"{'task':<10} {'episodes':<9} {'1 worker':>10} {f'{workers} workers':>10} "
-        f"{'speed-up':>9} {'efficiency':>11} (range over repeats)"
+        f"{'task':<10} {'episodes':<9} {'median len':>10} {'full len':>9} "
+        f"{'1 worker':>10} {f'{workers} workers':>10} {'speed-up':>9} "
+        f"{'efficiency':>11} (range over repeats)"
     )
     for name in ("walker", "ant-omni"):
-        for label, scale in (("walking", 5.0), ("falling", 0.5)):
-            pairs = [
-                (
-                    parallel_throughput(name, batch, 1, scale),
-                    parallel_throughput(name, batch, workers, scale),
-                )
-                for _ in range(repeats)
-            ]
+        for kind in ("walking", "falling"):
+            genomes, seeds = population(name, batch, kind)
+            pairs = []
+            for _ in range(repeats):
+                one, steps = parallel_throughput(name, genomes, seeds, 1)
+                many, _ = parallel_throughput(name, genomes, seeds, workers)
+                pairs.append((one, many))
             one, many = (statistics.median(p[i] for p in pairs) for i in range(2))
             each = sorted(b / a / workers for a, b in pairs)  # efficiency per repeat
+            full = (steps == get_task(name).episode_length).mean()
             print(
-                f"{name:<10} {label:<9} {one:>10,.0f} {many:>10,.0f} "
-                f"{many / one:>9.2f} {many / one / workers:>11.2f} "
-                f"({each[0]:.2f}-{each[-1]:.2f})"
+                f"{name:<10} {kind:<9} {np.median(steps):>10.0f} {full:>9.0%} "
+                f"{one:>10,.0f} {many:>10,.0f} {many / one:>9.2f} "
+                f"{many / one / workers:>11.2f} ({each[0]:.2f}-{each[-1]:.2f})"
             )
 
 

@@ -1,21 +1,25 @@
-"""The cost model of a run, its inputs measured here, checked against a real run.
+"""The cost model of a run, its inputs measured here, checked against real runs.
 
 A run of E evaluations in batches of B takes G = E / B generations. Each
-generation evaluates its batch on N worker processes and, for the algorithms
-with a critic, trains the critic and makes the PG offspring in the main
-process (one torch thread). So
+generation evaluates its batch on N worker processes (E_g = S_g / (r * eta)
+core-seconds, with S_g its env steps, r the env steps per second of one core
+running a policy and eta the parallel efficiency of N workers) and, for the
+algorithms with a critic, trains the critic (t_c seconds on one core) and
+makes the PG offspring (t_v seconds, split over N threads). Per generation:
 
-    hours = ( G * t_learn  +  S / (r * N * eta) ) / 3600
+    sync:       t_c + t_v + E_g / N
+    pipelined:  max(t_c, (t_c + N * t_v + E_g) / N)
 
-with S the env steps of the whole run (at most E * 1000: an episode is at
-most 1000 steps), r the env steps per second of one core running a policy,
-eta the parallel efficiency of N workers, and t_learn the critic + PG
-seconds per generation (0 for MAP-Elites). This script measures r, eta and
-t_learn on ant-omni, prints the expected hours for 1e4, 1e5 and 1e6
-evaluations, then runs a short real pga-me run and compares its wall time
-with what the model predicts from those inputs and the run's own S.
+'sync' does the three one after another; 'pipelined' trains the critic on
+its own thread while the generation is varied and evaluated, so a
+generation costs its core-seconds spread over N cores, unless the critic
+alone takes longer. (0 learning for MAP-Elites.) This script measures r, eta,
+t_c and t_v on ant-omni, prints the expected hours for 1e4, 1e5 and 1e6
+evaluations, then runs short real pga-me runs with each schedule and
+compares their wall times with what the model predicts from those inputs and
+the runs' own env steps.
 
-    .venv/bin/python benchmarks/cost_model.py            # about 4 minutes
+    .venv/bin/python benchmarks/cost_model.py            # about 6 minutes
 """
 
 from __future__ import annotations
@@ -50,22 +54,40 @@ def steps_per_second(workers: int, episodes: int) -> float:
         return results.env_steps / (time.perf_counter() - t)
 
 
-def learning_seconds(algo: str, workers: int) -> float:
-    """Median critic + variation seconds of 2 generations of batch 100."""
+def learning_seconds(algo: str, workers: int) -> tuple[float, float]:
+    """Median critic and variation seconds (t_c, t_v) of 2 sync generations
+    of batch 100 on ``workers`` cores."""
     config = make_config(
-        "demo", task=TASK, algo=algo, evaluations=300, initial_population=100,
+        "demo", task=TASK, algo=algo, evaluations=400, initial_population=100,
         workers=workers, progress=False,
     )  # fmt: skip
     driver = Driver(config)
     try:
-        rows = [driver.step() for _ in range(3)][1:]
+        rows = [driver.step() for _ in range(4)][1:]
     finally:
-        driver.evaluator.close()
-    return statistics.median(r["time_critic_s"] + r["time_variation_s"] for r in rows)
+        driver.close()
+    return tuple(
+        statistics.median(r[key] for r in rows)
+        for key in ("time_critic_s", "time_variation_s")
+    )
 
 
-def hours(evaluations, t_learn, steps, rate, workers, eta, batch=100) -> float:
-    return ((evaluations / batch) * t_learn + steps / (rate * workers * eta)) / 3600
+def generation_seconds(schedule, t_c, t_v, steps, rate, workers, eta) -> float:
+    """The model's wall seconds of one generation of ``steps`` env steps."""
+    evaluation = steps / (rate * eta)  # core-seconds
+    if schedule == "sync":
+        return t_c + t_v + evaluation / workers
+    return max(t_c, (t_c + workers * t_v + evaluation) / workers)
+
+
+def hours(schedule, evaluations, learn, steps, rate, workers, eta, batch=100):
+    """Expected hours of a run; ``learn`` = (t_c, t_v) measured on ``workers``
+    cores, ``steps`` its env steps in all."""
+    t_c, t_v = learn
+    g = evaluations / batch
+    return (
+        g * generation_seconds(schedule, t_c, t_v, steps / g, rate, workers, eta) / 3600
+    )
 
 
 def main() -> None:
@@ -77,42 +99,59 @@ def main() -> None:
 
     r = steps_per_second(1, 8)
     eta = steps_per_second(n, 8 * n) / (r * n) if n > 1 else 1.0
-    t_learn = {"me": 0.0}
+    learn = {"me": (0.0, 0.0)}
     for algo in ("pga-me", "bd-pga"):
-        t_learn[algo] = learning_seconds(algo, n)
+        learn[algo] = learning_seconds(algo, n)
     print(
         f"{TASK}, {os.cpu_count()} cores: r = {r:,.0f} env steps/s per core, "
-        f"eta = {eta:.2f} with {n} workers, t_learn = "
-        + ", ".join(f"{a} {t:.1f} s" for a, t in t_learn.items())
-        + " per generation\n"
+        f"eta = {eta:.2f} with {n} workers; per generation on {n} cores: "
+        + ", ".join(
+            f"{a} t_c {c:.1f} s, t_v {v:.1f} s" for a, (c, v) in learn.items() if c
+        )
+        + "\n"
     )
+    # t_v scales as 1 / cores; t_c does not (one thread)
     print("expected hours, every episode 1 000 steps (S = 1000 E), eta as measured")
     cores = (2, 16, 32)
     print(
-        f"{'algo':<8} {'evaluations':>11} " + " ".join(f"{c:>7} cores" for c in cores)
+        f"{'algo':<8} {'schedule':<10} {'evaluations':>11} "
+        + " ".join(f"{c:>7} cores" for c in cores)
     )
-    for algo, t in t_learn.items():
-        for e in (10**4, 10**5, 10**6):
-            row = [hours(e, t, 1000 * e, r, c, eta) for c in cores]
-            print(f"{algo:<8} {e:>11,} " + " ".join(f"{h:>13,.1f}" for h in row))
+    for algo, (t_c, t_v) in learn.items():
+        for schedule in ("sync", "pipelined") if t_c else ("sync",):
+            for e in (10**4, 10**5, 10**6):
+                row = [
+                    hours(schedule, e, (t_c, t_v * n / c), 1000 * e, r, c, eta)
+                    for c in cores
+                ]
+                print(
+                    f"{algo:<8} {schedule:<10} {e:>11,} "
+                    + " ".join(f"{h:>13,.1f}" for h in row)
+                )
 
-    config = make_config(
-        "demo", task=TASK, algo="pga-me", seed=1, evaluations=args.check_evaluations,
-        initial_population=200, workers=n, progress=False,
-    )  # fmt: skip
-    t = time.perf_counter()
-    driver = Driver(config).run()
-    measured = time.perf_counter() - t
-    generations = driver.generation  # generation 0 has no learning
-    predicted = (
-        hours(generations * 100, t_learn["pga-me"], driver.env_steps, r, n, eta) * 3600
-    )
-    print(
-        f"\ncheck: a real pga-me run of {driver.evaluations} evaluations "
-        f"({driver.env_steps:,} env steps, {generations} learning generations): "
-        f"measured {measured:.0f} s, model {predicted:.0f} s "
-        f"(ratio {measured / predicted:.2f}; set-up such as the CVT is not modelled)"
-    )
+    for schedule in ("sync", "pipelined"):
+        config = make_config(
+            "demo", task=TASK, algo="pga-me", seed=1, schedule=schedule,
+            evaluations=args.check_evaluations, initial_population=200,
+            workers=n, progress=False,
+        )  # fmt: skip
+        driver = Driver(config)
+        t = time.perf_counter()
+        driver.step()  # generation 0: random genomes, no learning
+        zero = time.perf_counter() - t
+        zero_steps = driver.env_steps
+        driver.run()
+        measured = time.perf_counter() - t - zero
+        g = driver.generation
+        steps = driver.env_steps - zero_steps
+        predicted = g * generation_seconds(
+            schedule, *learn["pga-me"], steps / g, r, n, eta
+        )
+        print(
+            f"\ncheck, {schedule}: a real pga-me run, {g} learning generations of "
+            f"batch 100 ({steps:,} env steps) after generation 0: measured "
+            f"{measured:.0f} s, model {predicted:.0f} s (ratio {measured / predicted:.2f})"
+        )
 
 
 if __name__ == "__main__":
