@@ -96,7 +96,11 @@ def test_installed_versions_match_the_lock():
         except importlib.metadata.PackageNotFoundError:
             wrong.append(f"{name} not installed")
             continue
-        if installed != version:
+        # a pin without a local label (torch==2.13.0) is met by any build of
+        # that version (PEP 440): the CPU build 2.13.0+cpu here
+        if installed != version and not (
+            version.local is None and Version(installed.public) == version
+        ):
             wrong.append(f"{name} {installed} != {version}")
     assert not wrong, (
         f"the environment differs from environment.lock: {wrong}; run 'make test'"
