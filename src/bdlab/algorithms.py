@@ -223,8 +223,6 @@ class Driver:
         self._pg_threads: ThreadPoolExecutor | None = None
         self._critic_thread: ThreadPoolExecutor | None = None
         self._ahead: Future | None = None  # pipelined: that training, in flight
-        self._due: int | None = None  # pipelined: the generation it is to start for
-        self._train_s = 0.0  # wall seconds of the last critic training
         self._trained_for = 0  # pipelined: the generation the critic is trained for
         self._learning_ahead = learning_columns()  # and its training's diagnostics
         self._ask_timings = {}
@@ -286,7 +284,6 @@ class Driver:
         if n_pg:
             parts.append(self._pg(n_pg, select, g, critic))
             operators += ["pg"] * n_pg
-        self._start_ahead()  # pipelined, beside the evaluation (see _learn)
         self._ask_timings = {
             "time_critic_s": t1 - t0,
             "time_variation_s": time.perf_counter() - t1,
@@ -297,11 +294,7 @@ class Driver:
         """Train the critic and greedy actors for generation ``g`` (Algorithm 4
         or 6) on the replay buffer as it is; its diagnostics."""
         rng = seeding.generator(self.config.seed, "torch", 3, g)
-        t0 = time.perf_counter()
-        try:
-            return self.learner.train(self.buffer, self.config.rl.critic_steps, rng)
-        finally:
-            self._train_s = time.perf_counter() - t0
+        return self.learner.train(self.buffer, self.config.rl.critic_steps, rng)
 
     def _learn(self, g: int, last: bool):
         """The critic and greedy genomes that generation ``g``'s offspring
@@ -310,13 +303,9 @@ class Driver:
         'sync': trained now, on every transition so far. 'pipelined': trained
         while generation g - 1 was varied and evaluated, on the buffer before
         its transitions (generation 1 trains now: nothing could overlap), and
-        the training for g + 1 runs on a thread, on the buffer as it stands,
-        while g is varied (with a frozen copy of this critic) and evaluated;
-        :meth:`tell` waits for it before adding g's transitions. It starts
-        before the variation, or after it when the last evaluation outlasted
-        the last training (ant-omni: it then shares the cores with the
-        evaluation's workers, not with the PG threads). Where it starts
-        changes no number: nothing it reads changes until :meth:`tell`.
+        the training for g + 1 starts now on a thread, on the buffer as it
+        stands, while g is varied (with a frozen copy of this critic) and
+        evaluated; :meth:`tell` waits for it before adding g's transitions.
         """
         learner = self.learner
         if self.config.schedule == "sync":
@@ -328,20 +317,10 @@ class Driver:
         self._learning = self._learning_ahead
         critic, greedy = learner.critic.frozen(), learner.greedy.genomes()
         if not last:  # the last generation's successor is never used
-            self._due = g + 1
-            evaluation = self.rows[-1]["time_evaluation_s"] if self.rows else 0.0
-            if evaluation <= self._train_s:
-                self._start_ahead()  # beside the variation
+            if self._critic_thread is None:
+                self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
+            self._ahead = self._critic_thread.submit(self._train, g + 1)
         return critic, greedy
-
-    def _start_ahead(self) -> None:
-        """Start the pipelined training that :meth:`_learn` made due."""
-        if self._due is None:
-            return
-        if self._critic_thread is None:
-            self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
-        self._ahead = self._critic_thread.submit(self._train, self._due)
-        self._due = None
 
     def _catch_up(self) -> float:
         """Wait for the pipelined training in flight (if any); seconds waited.
@@ -359,7 +338,6 @@ class Driver:
     def _settle(self) -> None:
         """After a failure: let a pipelined training in flight end (its error,
         if any, is not the one to report) before anything reads the state."""
-        self._due = None
         if self._ahead is not None:
             try:
                 self._ahead.exception()
