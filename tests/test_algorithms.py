@@ -373,6 +373,8 @@ def test_the_pipelined_critic_is_one_generation_stale():
     before = [p.clone() for p in critic.params]
     pipelined.ask()
     assert pipelined._ahead is not None
+    with pytest.raises(RuntimeError, match=r"ask\(\) again before tell\(\)"):
+        pipelined.ask()  # two trainings at once would race
     pipelined._catch_up()
     assert any((p != q).any() for p, q in zip(before, critic.params, strict=True))
     sync.close()

@@ -311,6 +311,11 @@ class Driver:
         if self.config.schedule == "sync":
             self._learning = self._train(g)
             return learner.critic, learner.greedy.genomes()
+        if self._ahead is not None:
+            raise RuntimeError(
+                "ask() again before tell(): with schedule = 'pipelined' the next "
+                "critic is training on; tell() the offspring of the last ask() first"
+            )
         if self._trained_for != g:
             self._learning_ahead = self._train(g)
             self._trained_for = g
