@@ -57,3 +57,74 @@ def test_genomes_round_trip_and_targets_must_match():
     np.testing.assert_array_equal(actors.genomes(), genomes)
     with pytest.raises(ValueError, match="target descriptors"):
         GreedyActors(genomes, shape, 1e-3, 0.005, np.zeros((3, 2)))
+
+
+# ------------------------------------------------------ descriptor-conditioned
+
+
+def _conditioned(task_name, seed=0):
+    from bdlab.greedy import ConditionedActor
+    from bdlab.policy import policy_shape_for
+    from bdlab.tasks import get_task
+
+    task = get_task(task_name)
+    shape = policy_shape_for(task)
+    d = task.descriptor_dim
+    wide = ConditionedActor.widened(shape, d)
+    genome = wide.init(1, np.random.default_rng(seed))[0]
+    return task, shape, ConditionedActor(genome, shape, d, 3e-4, 0.005)
+
+
+@pytest.mark.parametrize("task_name", ["point-omni", "walker", "ant", "ant-omni"])
+def test_an_injected_policy_acts_as_the_conditioned_actor_at_its_descriptor(task_name):
+    """DCRL-ME's actor injection: the archive policy folded from pi(. | d)
+    gives pi(s | d)'s actions on random states, for every task, to float32
+    rounding, and different descriptors give different policies."""
+    task, shape, actor = _conditioned(task_name)
+    rng = np.random.default_rng(1)
+    descriptors = rng.uniform(size=(5, task.descriptor_dim))
+    genomes = actor.inject(descriptors)
+    assert genomes.shape == (5, shape.n_params)
+    states = rng.normal(size=(5, 64, task.obs_dim)).astype(np.float32)
+    injected = shape.act_batch(genomes, states)
+    with torch.no_grad():
+        conditioned = np.stack(
+            [
+                actor.act(torch.from_numpy(s), goal=torch.tensor(d)).numpy()
+                for s, d in zip(states, descriptors, strict=True)
+            ]
+        )
+    np.testing.assert_allclose(injected, conditioned, atol=2e-6)
+    assert (
+        np.abs(injected[0] - shape.act_batch(genomes[1:2], states[:1])[0]).max() > 1e-4
+    )
+
+
+def test_the_conditioned_actor_climbs_the_critic_at_each_goal():
+    """Its update raises mean Q1(s, pi(s | d), d) over the minibatch's goals,
+    and its target network follows by Polyak averaging."""
+    from bdlab.critic import Critic
+
+    task, shape, actor = _conditioned("ant-omni")
+    g = torch.Generator().manual_seed(0)
+    critic = Critic(task.obs_dim, task.action_dim, task.descriptor_dim, (64, 64), g)
+    obs = torch.randn(256, task.obs_dim, generator=g)
+    goal = torch.rand(256, task.descriptor_dim, generator=g)
+
+    def value():
+        with torch.no_grad():
+            return critic.q1(obs, actor.act(obs, goal=goal), goal).mean().item()
+
+    before, target_before = value(), [t.clone() for t in actor.target]
+    for _ in range(20):
+        actor.update(critic, obs, goal)
+    assert value() > before
+    moved = [
+        (t - b).abs().max().item()
+        for t, b in zip(actor.target, target_before, strict=True)
+    ]
+    assert max(moved) > 0
+    with pytest.raises(ValueError, match="needs the goal descriptor"):
+        actor.act(obs)
+    with pytest.raises(TypeError, match="use inject"):
+        actor.genomes()

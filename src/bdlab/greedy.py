@@ -88,3 +88,98 @@ class GreedyActors:
     def genomes(self) -> np.ndarray:
         """The actors as genomes ``(M, n_params)``, to evaluate and archive."""
         return nets.to_genomes(self.params)
+
+
+class ConditionedActor(GreedyActors):
+    """One descriptor-conditioned actor pi(s | d) (DCG-ME, DCRL-ME): the
+    limit of many greedy actors, one policy for any target descriptor instead
+    of M policies with fixed targets.
+
+    Its network is an archive policy's (``shape``) with the descriptor, on the
+    critic's [-1, 1] scale, concatenated to the observation: input
+    ``obs_dim + descriptor_dim``. It trains on -mean Q1(s, pi(s | d), d) over
+    a minibatch's goals d, with the delayed updates and target network of the
+    greedy actors (it is a stack of one). :meth:`inject` turns it into plain
+    archive policies for given targets (DCRL-ME's actor injection).
+    """
+
+    def __init__(
+        self, genome: np.ndarray, shape, descriptor_dim: int, lr: float, tau: float,
+        device="cpu",
+    ):  # fmt: skip
+        self.archive_shape = shape
+        self.descriptor_dim = descriptor_dim
+        wide = self.widened(shape, descriptor_dim)
+        super().__init__(np.asarray(genome)[None], wide, lr, tau, None, device)
+
+    @staticmethod
+    def widened(shape, descriptor_dim: int):
+        """The policy shape of a conditioned actor of archive policies ``shape``."""
+        from bdlab.policy import PolicyShape
+
+        return PolicyShape(
+            shape.obs_dim + descriptor_dim, shape.action_dim, shape.hidden
+        )
+
+    def _input(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        from bdlab.critic import critic_descriptor
+
+        if goal is None:
+            raise ValueError("a conditioned actor needs the goal descriptor")
+        goal = critic_descriptor(goal.to(obs.dtype))
+        lead = torch.broadcast_shapes(obs.shape[:-1], goal.shape[:-1])
+        return torch.cat([obs.expand(*lead, -1), goal.expand(*lead, -1)], dim=-1)
+
+    def act(self, obs, which=None, target: bool = False, goal=None) -> torch.Tensor:
+        """Actions ``(N, a)`` of pi(obs | goal) (``goal (N, d)`` or ``(d,)`` in [0, 1])."""
+        params = self.target if target else self.params
+        return nets.forward(params, self._input(obs, goal), tanh_output=True)[0]
+
+    def losses(self, critic, obs: torch.Tensor, goal=None) -> torch.Tensor:
+        """Its loss ``(1,)``: -mean_s Q1(s, pi(s | d_s), d_s) over the goals."""
+        actions = self.act(obs, goal=goal)
+        return -critic.q1(obs, actions, goal).mean()[None]
+
+    def update(self, critic, obs: torch.Tensor, goal=None) -> float:
+        """One Adam step on :meth:`losses`, then Polyak on its target; the loss."""
+        losses = self.losses(critic, obs, goal)
+        self.optimiser.zero_grad(set_to_none=True)
+        losses.sum().backward()
+        self.optimiser.step()
+        nets.soft_update(self.target, self.params, self.tau)
+        return losses.mean().item()
+
+    def inject(self, descriptors: np.ndarray) -> np.ndarray:
+        """Archive genomes ``(K, n_params)``: pi(. | d_k) as plain policies of
+        ``shape`` (DCRL-ME's actor injection). The descriptor part of the first
+        layer folds into its bias: W_eq = W[:, :obs_dim] and
+        b_eq = b + W[:, obs_dim:] d_hat, with d_hat on the critic's [-1, 1]
+        scale; every later layer is copied."""
+        d_hat = (
+            2.0
+            * np.asarray(descriptors, dtype=np.float32).reshape(-1, self.descriptor_dim)
+            - 1.0
+        )
+        layers = [
+            (w.detach().cpu().numpy()[0], b.detach().cpu().numpy()[0])
+            for w, b in zip(self.params[0::2], self.params[1::2], strict=True)
+        ]
+        obs_dim = self.archive_shape.obs_dim
+        w0, b0 = layers[0]
+        k = len(d_hat)
+        parts = [
+            np.broadcast_to(w0[:, :obs_dim].reshape(-1), (k, w0[:, :obs_dim].size)),
+            b0[None, :] + d_hat @ w0[:, obs_dim:].T,
+        ]
+        for w, b in layers[1:]:
+            parts += [
+                np.broadcast_to(w.reshape(-1), (k, w.size)),
+                np.broadcast_to(b, (k, b.size)),
+            ]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def genomes(self) -> np.ndarray:
+        raise TypeError(
+            "a conditioned actor is no archive policy (its input holds the "
+            "descriptor); use inject(descriptors) for the policies it makes"
+        )
