@@ -596,3 +596,29 @@ def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
     assert "2 runs (1 finished already, 1 of them copied" in logs[0]
     wide = runs / "third" / "point-omni" / "smoke" / "me-wide" / "s0"
     assert "copied_from" not in json.loads((wide / "manifest.json").read_text())
+
+
+def test_bdlabs_kernel_managers_send_no_interrupt_at_shutdown(monkeypatch):
+    """jupyter_client interrupts a kernel before shutting it down; a kernel
+    that gets the SIGINT while it handles the shutdown request logs an ERROR
+    line ("KeyboardInterrupt caught in kernel") in a run that succeeded, as
+    often happens at the end of a papermill run. bdlab's kernel managers pass
+    an interrupt on only while the kernel is not shutting down."""
+    import asyncio
+
+    from jupyter_client.manager import AsyncKernelManager
+
+    from bdlab.ablation import _quiet, _tracked
+
+    calls = []
+
+    async def interrupt(self):
+        calls.append(self.shutting_down)
+
+    monkeypatch.setattr(AsyncKernelManager, "_async_interrupt_kernel", interrupt)
+    for manager_class in (_quiet(), _tracked(stop=None)):
+        manager = manager_class()
+        for shutting_down in (True, False):
+            manager.shutting_down = shutting_down
+            asyncio.run(manager._async_interrupt_kernel())
+    assert calls == [False, False]

@@ -524,9 +524,7 @@ def execute_notebook(
                     progress_bar=False,
                     # the kernel's start-up warnings are noise in a batch run
                     extra_arguments=["--IPKernelApp.log_level=ERROR"],
-                    **(
-                        {} if stop is None else {"kernel_manager_class": _tracked(stop)}
-                    ),
+                    kernel_manager_class=_quiet() if stop is None else _tracked(stop),
                 )  # no cwd=: papermill's chdir is process-wide, and jobs run in threads
                 return
             except (RuntimeError, TimeoutError) as err:
@@ -583,11 +581,25 @@ class _StopRequests:
             signal.signal(sig, handler)
 
 
-def _tracked(stop):
-    """A kernel manager class that tells ``stop`` its kernel's PID."""
+def _quiet():
+    """papermill's kernel manager, without the interrupt that jupyter_client
+    sends before every shutdown: the notebook has finished, so it interrupts
+    nothing, and the kernel answers it with an ERROR line
+    ("KeyboardInterrupt caught in kernel") in every successful ablation."""
     from jupyter_client.manager import AsyncKernelManager
 
-    class Tracked(AsyncKernelManager):
+    class Quiet(AsyncKernelManager):
+        async def _async_interrupt_kernel(self) -> None:
+            if not self.shutting_down:
+                await super()._async_interrupt_kernel()
+
+    return Quiet
+
+
+def _tracked(stop):
+    """A kernel manager class that tells ``stop`` its kernel's PID."""
+
+    class Tracked(_quiet()):
         async def _async_launch_kernel(self, kernel_cmd, **kw):
             await super()._async_launch_kernel(kernel_cmd, **kw)
             pid = getattr(self.provisioner, "pid", None)
