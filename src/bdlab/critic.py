@@ -16,6 +16,8 @@ pieces are small functions so that a test or a notebook can check each one:
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 
@@ -80,11 +82,10 @@ class Critic:
         """A copy of this critic's parameters as they are now, without target
         networks: what PG variation reads while the pipelined schedule trains
         the critic itself on."""
-        copy = object.__new__(Critic)
-        copy.__dict__.update(self.__dict__)
-        copy.params = [p.detach().clone() for p in self.params]
-        copy.target = None
-        return copy
+        frozen = copy.copy(self)
+        frozen.params = [p.detach().clone() for p in self.params]
+        frozen.target = None
+        return frozen
 
     def q1(self, obs, action, descriptor=None) -> torch.Tensor:
         """Q1 of (s, a[, b]) with the critic's own parameters frozen: the

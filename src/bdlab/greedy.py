@@ -70,15 +70,17 @@ class GreedyActors:
         every = nets.forward(params, obs, tanh_output=True)  # (M, N, a)
         return every[which, torch.arange(len(obs), device=obs.device)]
 
-    def losses(self, critic, obs: torch.Tensor) -> torch.Tensor:
-        """Each actor's loss ``(M,)``: -mean_s Q1(s, pi_m(s)[, b_target_m])."""
+    def losses(self, critic, obs: torch.Tensor, goal=None) -> torch.Tensor:
+        """Each actor's loss ``(M,)``: -mean_s Q1(s, pi_m(s)[, b_target_m]).
+        ``goal``: the minibatch's goals, read by a :class:`ConditionedActor`
+        only (these actors have fixed targets)."""
         actions = nets.forward(self.params, obs, tanh_output=True)  # (M, N, a)
         goal = None if self.targets is None else self.targets[:, None, :]
         return -critic.q1(obs, actions, goal).mean(dim=1)
 
-    def update(self, critic, obs: torch.Tensor) -> float:
+    def update(self, critic, obs: torch.Tensor, goal=None) -> float:
         """One Adam step of every actor, then Polyak on their targets; mean loss."""
-        losses = self.losses(critic, obs)
+        losses = self.losses(critic, obs, goal)
         self.optimiser.zero_grad(set_to_none=True)
         losses.sum().backward()
         self.optimiser.step()
@@ -140,26 +142,16 @@ class ConditionedActor(GreedyActors):
         actions = self.act(obs, goal=goal)
         return -critic.q1(obs, actions, goal).mean()[None]
 
-    def update(self, critic, obs: torch.Tensor, goal=None) -> float:
-        """One Adam step on :meth:`losses`, then Polyak on its target; the loss."""
-        losses = self.losses(critic, obs, goal)
-        self.optimiser.zero_grad(set_to_none=True)
-        losses.sum().backward()
-        self.optimiser.step()
-        nets.soft_update(self.target, self.params, self.tau)
-        return losses.mean().item()
-
     def inject(self, descriptors: np.ndarray) -> np.ndarray:
         """Archive genomes ``(K, n_params)``: pi(. | d_k) as plain policies of
         ``shape`` (DCRL-ME's actor injection). The descriptor part of the first
         layer folds into its bias: W_eq = W[:, :obs_dim] and
         b_eq = b + W[:, obs_dim:] d_hat, with d_hat on the critic's [-1, 1]
         scale; every later layer is copied."""
-        d_hat = (
-            2.0
-            * np.asarray(descriptors, dtype=np.float32).reshape(-1, self.descriptor_dim)
-            - 1.0
-        )
+        from bdlab.critic import critic_descriptor
+
+        d = np.asarray(descriptors, dtype=np.float32).reshape(-1, self.descriptor_dim)
+        d_hat = critic_descriptor(d)
         layers = [
             (w.detach().cpu().numpy()[0], b.detach().cpu().numpy()[0])
             for w, b in zip(self.params[0::2], self.params[1::2], strict=True)
