@@ -117,8 +117,11 @@ def test_walker_init_is_stochastic_and_seeded(rng):
 
 
 @pytest.mark.parametrize("simulator", SIMULATORS)
-def test_episode_does_not_depend_on_env_history(rng, simulator):
-    # an env that ran other episodes first gives exactly what a fresh env gives
+def test_a_new_envs_first_episode_equals_the_same_episode_on_a_used_env(rng, simulator):
+    """The base env computes a new env's first initial potential before the
+    floor joins the robot's parts (so without the floor in the part-mean body
+    position); bdlab recomputes state and potential after every reset. Without
+    that, this episode's first reward differs on the new env."""
     task = get_task("walker", simulator=simulator)
     shape = policy_shape_for(task)
     g = shape.init(3, rng)
@@ -137,6 +140,31 @@ def test_episode_does_not_depend_on_env_history(rng, simulator):
     episode(reused, g[0], 11)
     episode(reused, g[1], 12)
     assert episode(reused, g[2], 13)[0] == episode(fresh, g[2], 13)[0]
+
+
+def test_the_base_env_computes_its_first_potential_without_the_floor():
+    """Why bdlab recomputes after reset (tasks/locomotion.py): the
+    pybullet_envs base env's first potential is not the one of its world, its
+    later ones are; and link frames are current after a reset without
+    recomputing forward kinematics (so bdlab does not)."""
+    from bdlab.tasks.locomotion import _base_env
+
+    base = _base_env("walker")
+    try:
+        for episode in range(2):
+            base.reset(seed=episode)
+            potential, robot, p = base.potential, base.robot, base._p
+            robot.initial_z = None
+            robot.calc_state()
+            assert (robot.calc_potential() == potential) == (episode > 0)
+            links = list(range(p.getNumJoints(robot.objects[0])))
+            assert links
+            cached = [s[0] for s in p.getLinkStates(robot.objects[0], links)]
+            fresh = p.getLinkStates(robot.objects[0], links, computeForwardKinematics=1)
+            assert cached == [s[0] for s in fresh]
+            base.step(np.ones(base.action_space.shape, np.float32))
+    finally:
+        base.close()
 
 
 @pytest.mark.parametrize("simulator", SIMULATORS)

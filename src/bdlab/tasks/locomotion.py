@@ -18,12 +18,20 @@ Each env returns ``info["descriptor"]`` (normalised to [0, 1]^d) and
 ``info["fitness"]`` on its last step. Episodes end when the robot dies (the base
 env's ``terminated``) or after ``episode_length`` steps (``truncated``).
 
-One correction to the base env: after ``reset`` pybullet's cached link frames
-still hold the *previous* episode's last pose, so the base env computes its
-initial potential (and here x0, y0) from stale positions, and an episode's
-result would depend on which episode the env ran before it. The env below
-recomputes forward kinematics after every reset, so an episode depends only on
-its genome and seed, whichever worker runs it.
+One correction to the base env: its first episode differs from every later
+one. ``WalkerBaseBulletEnv.reset`` lets the robot compute its first state and
+initial potential (``MJCFBaseBulletEnv.reset``: ``robot.reset`` then
+``calc_potential``) and only *then* adds the floor to the robot's ``parts``
+(``addToScene(ground_plane_mjcf)``). The body position ``calc_state`` takes is
+the mean over ``parts``, so a fresh env's first initial potential (and first
+observation) is computed without the floor, and every later one with it: the
+first step's progress reward, and so the fitness, of an episode would depend on
+whether its env was new. The env below recomputes the state and the potential
+(and the omni ant's x0, y0) after every reset, once the floor has joined, so an
+episode depends only on its genome and seed, whichever worker runs it and
+however many episodes that worker's env ran before. (pybullet 3.2.7's link
+frames are already up to date after a reset: recomputing forward kinematics
+there changes no number, so bdlab does not.)
 """
 
 from __future__ import annotations
@@ -171,7 +179,8 @@ class QDLocomotionEnv(gymnasium.Env):
             base.reset(seed=int(seed))
         self._connected = True
         robot = base.robot
-        self._refresh_kinematics()
+        # base.reset computed the first state and potential before the floor
+        # joined robot.parts (see the module docstring): compute them again.
         robot.initial_z = None
         if self.task.name == "ant-omni":
             robot.start_xy = None
@@ -181,14 +190,6 @@ class QDLocomotionEnv(gymnasium.Env):
         self._fitness = 0.0
         self._contacts = np.zeros(len(robot.foot_list))
         return obs, {}
-
-    def _refresh_kinematics(self):
-        """Recompute every link's world frame from the restored joint state."""
-        p = self._base._p
-        for body in self._base.robot.objects:
-            n = p.getNumJoints(body)
-            if n:
-                p.getLinkStates(body, list(range(n)), computeForwardKinematics=1)
 
     def step(self, action):
         obs, reward, terminated, _, _ = self._base.step(
