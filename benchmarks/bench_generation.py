@@ -22,7 +22,7 @@ import argparse
 import os
 import statistics
 
-from bdlab.algorithms import Driver
+from bdlab.algorithms import Algorithm
 from bdlab.config import make_config
 
 COLUMNS = ("time_evaluation_s", "time_critic_s", "time_variation_s")
@@ -40,16 +40,16 @@ def generation_times(task: str, algo: str, args) -> dict:
         workers=args.workers,
         progress=False,
     )
-    driver = Driver(config)
+    algorithm = Algorithm(config)
     try:
-        driver.step()  # generation 0: random genomes, no learning
+        algorithm.step()  # generation 0: random genomes, no learning
         rows, steps = [], []
         for _ in range(args.generations):
-            before = driver.env_steps
-            rows.append(driver.step())
-            steps.append(driver.env_steps - before)
+            before = algorithm.env_steps
+            rows.append(algorithm.step())
+            steps.append(algorithm.env_steps - before)
     finally:
-        driver.evaluator.close()
+        algorithm.close()
     out = {c: statistics.median(r[c] for r in rows) for c in COLUMNS}
     out["env_steps"] = statistics.median(steps)
     return out

@@ -22,11 +22,11 @@ import tempfile
 
 import numpy as np
 
-from bdlab.algorithms import Driver
 from bdlab.config import make_config
 from bdlab.evaluation import Transitions
 from bdlab.manifest import peak_memory_mb
 from bdlab.replay import ReplayBuffer
+from bdlab.runner import Runner
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -68,28 +68,29 @@ def main() -> None:
     del buffer
 
     with tempfile.TemporaryDirectory() as tmp:
-        driver = Driver(config, out=os.path.join(tmp, "run"))
+        runner = Runner(config, out=os.path.join(tmp, "run"))
+        algorithm = runner.algorithm
         try:
-            driver.step()  # generation 0 (500 random genomes)
+            runner.step()  # generation 0 (500 random genomes)
             # late-run state: every buffer slot and every archive cell used
-            while len(driver.buffer) < driver.buffer.capacity:
-                n = min(10**5, driver.buffer.capacity - len(driver.buffer))
-                driver.buffer.add(
+            while len(algorithm.buffer) < algorithm.buffer.capacity:
+                n = min(10**5, algorithm.buffer.capacity - len(algorithm.buffer))
+                algorithm.buffer.add(
                     fake_transitions(n, task, rng), rng.uniform(0, 1, (1, 2))
                 )
-            archive = driver.archive
+            archive = algorithm.archive
             parents = archive.genomes[archive.sample(archive.n_cells, rng)]
             archive.add(parents, archive.centroids, np.full(archive.n_cells, 1e6))
             for _ in range(2):
-                driver.step()
-            driver.checkpoint()
-            workers = [rss_mb(pid) for pid in driver.evaluator.executor._processes]
+                runner.step()
+            runner.checkpoint()
+            workers = [rss_mb(pid) for pid in algorithm.evaluator.executor._processes]
         finally:
-            driver.evaluator.close()
-        peak = peak_memory_mb(driver.evaluator.worker_peak_mb)
+            runner.close()
+        peak = peak_memory_mb(algorithm.evaluator.worker_peak_mb)
     print(
         f"small ant-omni bd-pga run, full buffer and archive "
-        f"({driver.archive.filled_cells} cells): peak resident memory "
+        f"({algorithm.archive.filled_cells} cells): peak resident memory "
         f"{peak['main']:.0f} MB main process, {peak['largest_worker']:.0f} MB "
         f"largest worker ({args.workers} workers)"
     )

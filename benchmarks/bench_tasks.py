@@ -14,7 +14,8 @@ batch with 1 vs N worker processes (N = the cores) and the parallel efficiency.
     .venv/bin/python benchmarks/bench_tasks.py            # full (a few minutes)
     .venv/bin/python benchmarks/bench_tasks.py --quick    # a rough look
 
-Figures are medians of ``--repeats`` runs, measured side by side in one run.
+Figures are medians of ``--repeats`` runs, measured side by side in one run;
+a batch's throughput is the median of up to 5 batches on the same warm pool.
 """
 
 from __future__ import annotations
@@ -126,18 +127,24 @@ def population(name: str, n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
     return parents + noise, episode_seeds(1, 1, n)
 
 
-def parallel_throughput(name, genomes, seeds, workers: int) -> tuple[float, np.ndarray]:
-    """Env steps per second of one batch on ``workers`` warm workers, and the
-    episode lengths."""
+def parallel_throughput(
+    name, genomes, seeds, workers: int, batches: int = 5, enough_s: float = 2.0
+) -> tuple[float, np.ndarray]:
+    """Env steps per second of a batch on ``workers`` warm workers, and the
+    episode lengths. The median of up to ``batches`` batches on the same pool,
+    until ``enough_s`` seconds are timed: one falling batch lasts a quarter of
+    a second, too short to time alone on a shared machine."""
     task = get_task(name)
     shape = policy_shape_for(task)
     with Evaluator(task, shape, workers=workers) as evaluator:
         for _ in range(2):  # every worker has made its env before the clock starts
             evaluator(genomes[: 4 * workers], seeds[: 4 * workers])
-        t = time.perf_counter()
-        results = evaluator(genomes, seeds)
-        elapsed = time.perf_counter() - t
-    return results.env_steps / elapsed, results.steps
+        times = []
+        while len(times) < batches and sum(times) < enough_s:
+            t = time.perf_counter()
+            results = evaluator(genomes, seeds)
+            times.append(time.perf_counter() - t)
+    return results.env_steps / statistics.median(times), results.steps
 
 
 def main() -> None:

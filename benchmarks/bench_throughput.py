@@ -42,7 +42,10 @@ LABELS = ("evaluation", "critic", "PG+GA", "generation")
 def measure(task: str, algo: str, generations: int, workers: int, schedule: str):
     """Median phase seconds of ``generations`` generations after the initial
     population (run in the child process, with whichever bdlab it imports)."""
-    from bdlab.algorithms import Driver
+    try:
+        from bdlab.algorithms import Algorithm as Driver
+    except ImportError:  # commits before the runner split (c. 2026-12-13)
+        from bdlab.algorithms import Driver
     from bdlab.config import make_config
 
     extra = {} if schedule == "old" else {"schedule": schedule}
@@ -59,11 +62,15 @@ def measure(task: str, algo: str, generations: int, workers: int, schedule: str)
     finally:
         driver.close()
     walls = [rows[0]["wall_time_s"] - driver.rows[0]["wall_time_s"]]
-    walls += [b["wall_time_s"] - a["wall_time_s"] for a, b in zip(rows, rows[1:], strict=False)]
+    walls += [
+        b["wall_time_s"] - a["wall_time_s"]
+        for a, b in zip(rows, rows[1:], strict=False)
+    ]
     out = {p: statistics.median(r[p] for r in rows) for p in PHASES[:3]}
     out["generation_s"] = statistics.median(walls)
     out["env_steps"] = statistics.median(
-        b["env_steps"] - a["env_steps"] for a, b in zip(driver.rows, driver.rows[1:], strict=False)
+        b["env_steps"] - a["env_steps"]
+        for a, b in zip(driver.rows, driver.rows[1:], strict=False)
     )
     out["batch"] = config.batch_size
     return out

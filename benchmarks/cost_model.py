@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from bdlab.algorithms import Driver
+from bdlab.algorithms import Algorithm
 from bdlab.config import make_config
 from bdlab.evaluation import Evaluator
 from bdlab.policy import policy_shape_for
@@ -61,11 +61,11 @@ def learning_seconds(algo: str, workers: int) -> tuple[float, float]:
         "demo", task=TASK, algo=algo, evaluations=400, initial_population=100,
         workers=workers, progress=False,
     )  # fmt: skip
-    driver = Driver(config)
+    algorithm = Algorithm(config)
     try:
-        rows = [driver.step() for _ in range(4)][1:]
+        rows = [algorithm.step() for _ in range(4)][1:]
     finally:
-        driver.close()
+        algorithm.close()
     return tuple(
         statistics.median(r[key] for r in rows)
         for key in ("time_critic_s", "time_variation_s")
@@ -135,15 +135,17 @@ def main() -> None:
             evaluations=args.check_evaluations, initial_population=200,
             workers=n, progress=False,
         )  # fmt: skip
-        driver = Driver(config)
+        algorithm = Algorithm(config)
         t = time.perf_counter()
-        driver.step()  # generation 0: random genomes, no learning
+        algorithm.step()  # generation 0: random genomes, no learning
         zero = time.perf_counter() - t
-        zero_steps = driver.env_steps
-        driver.run()
+        zero_steps = algorithm.env_steps
+        while not algorithm.finished:
+            algorithm.step()
+        algorithm.close()
         measured = time.perf_counter() - t - zero
-        g = driver.generation
-        steps = driver.env_steps - zero_steps
+        g = algorithm.generation
+        steps = algorithm.env_steps - zero_steps
         predicted = g * generation_seconds(
             schedule, *learn["pga-me"], steps / g, r, n, eta
         )

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from bdlab.algorithms import Driver
 from bdlab.config import ConfigError, make_config, override
 from bdlab.io import read_metrics
+from bdlab.runner import Runner
 
 try:
     settings = json.loads(options)
@@ -50,12 +50,12 @@ folder = Path(out)
 config = make_config(budget, task=task, seed=seed, workers=workers, progress=progress)
 config = override(config, {"algo": algo, "greedy_actors": greedy_actors, **settings})
 if (folder / "checkpoint" / "latest.json").exists():
-    driver = Driver.resume(folder, workers=workers, progress=progress)
-    print(f"resuming {folder} after generation {driver.generation}")
+    runner = Runner.resume(folder, workers=workers, progress=progress)
+    print(f"resuming {folder} after generation {runner.algorithm.generation}")
 else:
-    driver = Driver(config, folder)
-driver.run()
-last = driver.rows[-1]
+    runner = Runner(config, folder)
+runner.run()
+last = runner.algorithm.rows[-1]
 print(
     f"{algo} on {task}, seed {seed}: {last['evaluations']} evaluations, "
     f"coverage {last['coverage_frac']:.3f}, QD-score {last['qd_score']:.6g}"

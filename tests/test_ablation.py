@@ -461,11 +461,11 @@ def test_a_failed_run_stops_the_ablation_before_its_report(tmp_path, monkeypatch
 
 
 def test_a_report_refuses_an_unfinished_run(tmp_path):
-    from bdlab.algorithms import Driver
+    from bdlab.runner import Runner
 
     ablation = load_ablation(write(tmp_path, GOOD))
     job = ablation.jobs()[0]
-    driver = Driver(job.config(workers=1), job.folder(tmp_path / "runs"))
+    driver = Runner(job.config(workers=1), job.folder(tmp_path / "runs"))
     driver.step()
     driver.close()
     with pytest.raises(ValueError, match="'running', not finished"):

@@ -5,11 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from bdlab.algorithms import Driver, make_archive, offspring_split, run
+from bdlab.algorithms import Algorithm, make_archive, offspring_split
 from bdlab.archive import Archive
 from bdlab.config import ConfigError, make_config
 from bdlab.io import read_metrics
 from bdlab.metrics import OPERATORS
+from bdlab.runner import run
 
 
 def test_map_elites_on_point_omni_raises_qd_score_and_coverage():
@@ -23,7 +24,7 @@ def test_map_elites_on_point_omni_raises_qd_score_and_coverage():
         cvt_samples=20_000,
         progress=False,
     )
-    driver = run(config)
+    driver = run(config).algorithm
     first, last = driver.rows[0], driver.rows[-1]
     assert last["evaluations"] == 3000
     assert last["coverage_frac"] > first["coverage_frac"] + 0.1
@@ -39,7 +40,7 @@ def test_same_seed_same_run_other_seed_other_run():
     config = make_config("smoke", task="point-omni", evaluations=300, progress=False)
 
     def signature(cfg):
-        d = run(cfg)
+        d = run(cfg).algorithm
         drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
         same = lambda v: "nan" if v != v else v  # noqa: E731  (NaN == NaN here)
         return [
@@ -60,7 +61,7 @@ def test_same_seed_same_run_other_seed_other_run():
 def test_smoke_map_elites_on_walker_writes_a_well_formed_run_folder(tmp_path):
     out = tmp_path / "walker"
     config = make_config("smoke", task="walker", workers=2, progress=False)
-    driver = run(config, out)
+    driver = run(config, out).algorithm
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(driver.rows) >= 3
@@ -109,7 +110,7 @@ def test_smoke_map_elites_on_walker_writes_a_well_formed_run_folder(tmp_path):
 
 
 def test_a_finished_run_is_finished():
-    driver = Driver(make_config("smoke", task="point-omni", progress=False))
+    driver = Algorithm(make_config("smoke", task="point-omni", progress=False))
     while not driver.finished:
         driver.step()
     with pytest.raises(RuntimeError, match="budget is spent"):
@@ -141,7 +142,7 @@ def _algorithm_config(algo, task="point-omni", **extra):
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_every_algorithm_runs_on_point_omni(algo, tmp_path):
     config = _algorithm_config(algo)
-    driver = run(config, tmp_path / algo)
+    driver = run(config, tmp_path / algo).algorithm
     m = read_metrics(tmp_path / algo / "metrics.csv")
     assert m["evaluations"][-1] == config.evaluations
     n_greedy, n_ga, n_pg = offspring_split(config, config.batch_size)
@@ -170,7 +171,7 @@ def test_pg_offspring_enter_the_archive():
         rl={"critic_steps": 50, "pg_steps": 10},
         progress=False,
     )
-    rows = run(config).rows
+    rows = run(config).algorithm.rows
     pg = sum(r["pg_new_cells"] + r["pg_improvements"] for r in rows)
     assert pg > 0
 
@@ -179,7 +180,7 @@ def test_every_critic_gets_the_same_reward_offset():
     """One reward policy: every algorithm that trains a critic stores rewards
     with the task's offset (ant-omni +3.0) unless the config names another."""
     offsets = {
-        algo: Driver(
+        algo: Algorithm(
             make_config("smoke", task="ant-omni", algo=algo, workers=1)
         ).buffer.reward_offset
         for algo in ("pga-me", "bd-input", "bd-pga", "bd-pga-explore")
@@ -189,7 +190,7 @@ def test_every_critic_gets_the_same_reward_offset():
         explicit = make_config(
             "smoke", task="ant-omni", algo=algo, workers=1, rl={"reward_offset": 0.0}
         )
-        assert Driver(explicit).buffer.reward_offset == 0.0
+        assert Algorithm(explicit).buffer.reward_offset == 0.0
     assert make_config("smoke", task="ant-omni", algo="me").critic_reward_offset() == 0
 
 
@@ -221,7 +222,7 @@ def test_extra_greedy_slots_spend_the_budget_exactly():
         evaluations=70,
         progress=False,
     )
-    rows = run(config).rows
+    rows = run(config).algorithm.rows
     assert [r["evaluations"] for r in rows] == [20, 43, 66, 70]
     assert [r["greedy_candidates"] for r in rows] == [0, 4, 4, 4]
     assert [r["ga_candidates"] + r["pg_candidates"] for r in rows] == [0, 19, 19, 0]
@@ -238,17 +239,17 @@ def test_shared_greedy_slots_must_fit_the_batch():
 
 
 def test_bd_pga_conditions_pg_offspring_on_their_parents_descriptors():
-    driver = Driver(_algorithm_config("bd-pga"))
+    driver = Algorithm(_algorithm_config("bd-pga"))
     driver.step()
     parents = np.flatnonzero(driver.archive.filled)[:5]
     np.testing.assert_array_equal(
         driver.pg_goals(parents), driver.archive.descriptors[parents]
     )
-    assert Driver(_algorithm_config("pga-me")).pg_goals(parents) is None
+    assert Algorithm(_algorithm_config("pga-me")).pg_goals(parents) is None
 
 
 def test_explore_offspring_aim_at_the_nearest_empty_cell():
-    driver = Driver(_algorithm_config("bd-pga-explore"))
+    driver = Algorithm(_algorithm_config("bd-pga-explore"))
     driver.step()
     archive = driver.archive
     parents = np.flatnonzero(archive.filled)[:4]
@@ -276,7 +277,7 @@ def test_nearest_empty_cell_of_a_full_archive_is_the_descriptor_itself():
 @pytest.mark.parametrize("algo", [a for a in ALGORITHMS if a != "me"])
 def test_every_critic_algorithm_runs_on_walker(algo, tmp_path):
     config = _algorithm_config(algo, task="walker", workers=2)
-    driver = run(config, tmp_path / algo)
+    driver = run(config, tmp_path / algo).algorithm
     m = read_metrics(tmp_path / algo / "metrics.csv")
     assert m["evaluations"][-1] == config.evaluations
     assert driver.buffer.added == m["env_steps"][-1]
@@ -289,7 +290,7 @@ def test_every_algorithm_repeats_exactly_from_the_same_seed(algo):
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
 
     def rows(seed):
-        driver = run(_algorithm_config(algo, seed=seed))
+        driver = run(_algorithm_config(algo, seed=seed)).algorithm
         return [
             {k: v for k, v in r.items() if k not in drop} for r in driver.rows
         ], driver
@@ -310,7 +311,9 @@ def test_every_algorithm_repeats_exactly_from_the_same_seed(algo):
 @pytest.mark.parametrize("algo", ["me", "bd-pga"])
 def test_walker_runs_are_identical_with_one_or_two_workers(algo):
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
-    runs = [run(_algorithm_config(algo, task="walker", workers=w)) for w in (1, 2)]
+    runs = [
+        run(_algorithm_config(algo, task="walker", workers=w)).algorithm for w in (1, 2)
+    ]
     a, b = (
         [{k: v for k, v in r.items() if k not in drop} for r in d.rows] for d in runs
     )
@@ -327,7 +330,8 @@ def test_point_omni_runs_are_identical_on_one_or_two_cores(schedule):
     the next critic on a third): not one number changes."""
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
     runs = [
-        run(_algorithm_config("bd-pga", workers=w, schedule=schedule)) for w in (1, 2)
+        run(_algorithm_config("bd-pga", workers=w, schedule=schedule)).algorithm
+        for w in (1, 2)
     ]
     a, b = (
         [{k: v for k, v in r.items() if k not in drop} for r in d.rows] for d in runs
@@ -349,22 +353,20 @@ def test_the_pipelined_critic_is_one_generation_stale():
     transitions first); after it the critic for generation 2 has trained on the
     same buffer, without generation 1's transitions, with generation 2's
     random stream, and it makes generation 2's offspring."""
-    from bdlab import seeding
 
     config = _algorithm_config("bd-pga", workers=1)
     config = dataclasses.replace(  # generation 3 is not the last
         config, evaluations=config.initial_population + 4 * config.batch_size
     )
-    sync = Driver(config)
-    pipelined = Driver(dataclasses.replace(config, schedule="pipelined"))
+    sync = Algorithm(config)
+    pipelined = Algorithm(dataclasses.replace(config, schedule="pipelined"))
     sync.step()
     pipelined.step()
-    expected, _ = sync.ask()  # trains for generation 1 on generation 0's transitions
-    genomes, operators = pipelined.ask()  # the same, and starts generation 2's
-    np.testing.assert_array_equal(genomes, expected)
+    expected = sync.ask()  # trains for generation 1 on generation 0's transitions
+    offspring = pipelined.ask()  # the same, and starts generation 2's
+    np.testing.assert_array_equal(offspring.genomes, expected.genomes)
     assert pipelined._ahead is not None
-    seeds = seeding.episode_seeds(config.seed, 1, len(genomes))
-    pipelined.tell(genomes, operators, pipelined.evaluator(genomes, seeds))
+    pipelined.tell(offspring, pipelined.evaluate(offspring.genomes, 1))
     sync._train(2)  # on the buffer without generation 1's transitions
     for a, b in zip(_learner_state(sync), _learner_state(pipelined), strict=True):
         np.testing.assert_array_equal(a, b)
@@ -385,7 +387,7 @@ def test_pipelined_runs_repeat_and_differ_from_sync():
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
 
     def final(schedule):
-        d = run(_algorithm_config("pga-me", schedule=schedule))
+        d = run(_algorithm_config("pga-me", schedule=schedule)).algorithm
         return [{k: v for k, v in r.items() if k not in drop} for r in d.rows]
 
     a, b = final("pipelined"), final("pipelined")

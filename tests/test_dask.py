@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from bdlab.algorithms import run
 from bdlab.cli import main
 from bdlab.config import make_config
+from bdlab.runner import run
 
 distributed = pytest.importorskip("distributed")
 
@@ -30,8 +30,8 @@ def rows(driver):
 @pytest.mark.parametrize("algo", ["me", "bd-pga"])
 def test_evaluations_on_dask_equal_the_local_pool(algo, client):
     config = make_config("smoke", task="walker", algo=algo, workers=2, progress=False)
-    local = run(config)
-    on_dask = run(config, executor=client.get_executor())
+    local = run(config).algorithm
+    on_dask = run(config, executor=client.get_executor()).algorithm
     np.testing.assert_equal(rows(on_dask), rows(local))
     np.testing.assert_array_equal(on_dask.archive.genomes, local.archive.genomes)
 
@@ -53,7 +53,9 @@ def test_ablation_jobs_run_on_dask(client, tmp_path):
         log=lambda *a: None,
     )
     assert (folder / "stats.md").exists() and (folder / "index.html").exists()
-    local = run(make_config("smoke", task="point-omni", algo="bd-pga", progress=False))
+    local = run(
+        make_config("smoke", task="point-omni", algo="bd-pga", progress=False)
+    ).algorithm
     from bdlab.io import read_metrics
 
     m = read_metrics(

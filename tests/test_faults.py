@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from bdlab.algorithms import Driver
+from bdlab.algorithms import Algorithm
 from bdlab.cli import main
 from bdlab.config import make_config
 from bdlab.critic import NonFiniteError
 from bdlab.evaluation import Evaluations, Evaluator
 from bdlab.io import MetricsWriter
 from bdlab.policy import policy_shape_for
+from bdlab.runner import Runner
 from bdlab.seeding import episode_seeds
 from bdlab.tasks import get_task
 
@@ -109,21 +110,23 @@ def test_non_finite_results_stop_the_run_naming_generation_component_value(
     config = make_config(
         "smoke", task="point-omni", algo="pga-me", checkpoint_every=1, progress=False
     )
-    driver = Driver(config, tmp_path / "run")
-    driver.evaluator = _Poisoned(driver.evaluator, field)
+    driver = Runner(config, tmp_path / "run")
+    driver.algorithm.evaluator = _Poisoned(driver.algorithm.evaluator, field)
     with pytest.raises(NonFiniteError, match=message):
         driver.run()
-    assert np.isfinite(driver.archive.fitness[driver.archive.filled]).all()
+    assert np.isfinite(
+        driver.algorithm.archive.fitness[driver.algorithm.archive.filled]
+    ).all()
     assert (tmp_path / "run" / "checkpoint" / "failure.pt").exists()
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert manifest["status"] == "failed" and "generation 2" in manifest["error"]
     # the last good checkpoint (generation 1) is kept and resumable
-    assert Driver.resume(tmp_path / "run").generation == 1
+    assert Runner.resume(tmp_path / "run").algorithm.generation == 1
 
 
 def test_a_non_finite_critic_loss_stops_before_the_update():
     config = make_config("smoke", task="point-omni", algo="bd-pga", progress=False)
-    driver = Driver(config)
+    driver = Algorithm(config)
     driver.step()
     driver.buffer.reward[:] = np.nan
     before = [p.detach().clone() for p in driver.learner.critic.params]

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bdlab.ablation import AblationError, load_ablation
-from bdlab.algorithms import Driver
+from bdlab.algorithms import Algorithm
 from bdlab.cli import main
 from bdlab.config import EXECUTION_ONLY, RUN_AXES, setting_paths
 
@@ -77,7 +77,7 @@ def test_any_arm_is_loaded_and_runs_or_refused_in_one_line(arm, tmp_path):
         pytest.fail(f"{type(err).__name__} for {arm}: {err}")
     (job,) = ablation.jobs()
     config = job.config(workers=1)
-    driver = Driver(config)
+    driver = Algorithm(config)
     for _ in range(3):  # the initial population and two generations
         if driver.finished:
             break

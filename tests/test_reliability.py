@@ -16,12 +16,12 @@ import torch
 from test_resume import assert_same_run, start, wait_for_rows
 
 from bdlab import checkpoint
-from bdlab.algorithms import Driver, RunInterrupted, run
 from bdlab.cli import _parser, main
 from bdlab.config import make_config
 from bdlab.evaluation import EvaluationError
 from bdlab.io import MetricsWriter, RunLock, read_json_object, write_json
 from bdlab.manifest import git_state, lock_hash, project_root
+from bdlab.runner import RunInterrupted, Runner, run
 
 SMOKE = ["--task", "point-omni", "--budget", "smoke", "--no-progress"]
 
@@ -52,7 +52,7 @@ def write_stale_lock(folder, pid):
 
 def stopped(folder, algo="me", generations=2, **overrides):
     """A run stepped ``generations`` times, then let go of (as if killed)."""
-    driver = Driver(smoke(algo=algo, checkpoint_every=1, **overrides), folder)
+    driver = Runner(smoke(algo=algo, checkpoint_every=1, **overrides), folder)
     for _ in range(generations):
         driver.step()
     driver.close()
@@ -77,7 +77,7 @@ def test_a_folder_claimed_by_a_starting_run_is_refused_naming_its_pid(tmp_path, 
 
 def test_a_second_run_or_a_resume_while_a_run_is_going_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
-    driver = Driver(smoke(evaluations=100, checkpoint_every=1), out)
+    driver = Runner(smoke(evaluations=100, checkpoint_every=1), out)
     driver.step()
     for args in (["run", *SMOKE, "--out", str(out)], ["run", "--resume", str(out)]):
         code, err = cli(args, capsys)
@@ -85,7 +85,7 @@ def test_a_second_run_or_a_resume_while_a_run_is_going_is_refused(tmp_path, caps
         assert f"is in use by process {os.getpid()}" in err, args
     driver.run()
     rows = (out / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 1 + driver.generation + 1  # no interleaved rows
+    assert len(rows) == 1 + driver.algorithm.generation + 1  # no interleaved rows
     assert json.loads((out / "manifest.json").read_text())["status"] == "finished"
 
 
@@ -141,12 +141,12 @@ def test_the_lock_is_released_when_a_run_fails_or_is_interrupted(tmp_path):
         def close(self):
             self.inner.close()
 
-    driver = Driver(smoke(evaluations=100), tmp_path / "a")
-    driver.evaluator = Stop(driver.evaluator)
+    driver = Runner(smoke(evaluations=100), tmp_path / "a")
+    driver.algorithm.evaluator = Stop(driver.algorithm.evaluator)
     with pytest.raises(RunInterrupted, match="SIGTERM received"):
         driver.run()
     assert not (tmp_path / "a" / ".lock").exists()
-    assert Driver.resume(tmp_path / "a").generation == 1
+    assert Runner.resume(tmp_path / "a").algorithm.generation == 1
 
 
 # ------------------------------------------------------------ (3) damaged files
@@ -328,16 +328,16 @@ def test_dying_workers_record_failed_and_keep_a_consistent_checkpoint(
     # default checkpoint_every (10): the checkpoint after generation 0, and for
     # me (nothing changed before the evaluation) one at the failure itself
     config = smoke(algo=algo, evaluations=100)
-    driver = Driver(config, tmp_path / "run")
-    driver.evaluator = _Dying(driver.evaluator, at=3)
+    driver = Runner(config, tmp_path / "run")
+    driver.algorithm.evaluator = _Dying(driver.algorithm.evaluator, at=3)
     with pytest.raises(EvaluationError, match="generation 3: evaluation workers died"):
         driver.run()
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert manifest["status"] == "failed" and "workers died" in manifest["error"]
     assert manifest["resumable_from"] == resumable
     assert f"resumed from generation {resumable}" in driver.failure_note
-    resumed = Driver.resume(tmp_path / "run")
-    assert resumed.generation == resumable
+    resumed = Runner.resume(tmp_path / "run")
+    assert resumed.algorithm.generation == resumable
     resumed.run()
     run(config, tmp_path / "reference")
     assert_same_run(tmp_path / "run", tmp_path / "reference")
@@ -364,7 +364,7 @@ def test_a_disk_too_full_for_any_checkpoint_says_to_start_again(
 KILLED_IN_FIRST_CHECKPOINT = """
 import os, signal, sys
 import torch
-from bdlab.algorithms import Driver
+from bdlab.runner import Runner
 from bdlab.config import make_config
 
 def killed(obj, f, *a, **k):
@@ -374,7 +374,7 @@ def killed(obj, f, *a, **k):
 
 torch.save = killed
 config = make_config("smoke", task="point-omni", algo="pga-me", progress=False)
-Driver(config, sys.argv[1]).run()
+Runner(config, sys.argv[1]).run()
 """
 
 
@@ -398,12 +398,12 @@ def test_a_kill_during_the_first_checkpoint_says_what_to_do(tmp_path, capsys):
 def test_the_first_checkpoint_comes_after_generation_0(tmp_path):
     config = smoke(evaluations=100)
     assert config.checkpoint_every == 10  # the default
-    driver = Driver(config, tmp_path / "run")
+    driver = Runner(config, tmp_path / "run")
     driver.step()
     driver.close()  # as if killed after the initial population
     assert checkpoint.latest_generation(tmp_path / "run") == 0
-    resumed = Driver.resume(tmp_path / "run")
-    assert resumed.generation == 0
+    resumed = Runner.resume(tmp_path / "run")
+    assert resumed.algorithm.generation == 0
     resumed.run()
     run(config, tmp_path / "reference")
     assert_same_run(tmp_path / "run", tmp_path / "reference")
@@ -526,7 +526,7 @@ def test_another_machine_is_a_warning(command, template, tmp_path, capsys):
 def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     """cpu_s: the run's CPU time, summed over the sessions of a resumed run."""
     folder = tmp_path / "run"
-    driver = Driver(smoke(algo="pga-me", evaluations=100), folder)
+    driver = Runner(smoke(algo="pga-me", evaluations=100), folder)
     for _ in range(2):
         driver.step()
     with pytest.raises(RunInterrupted):
@@ -534,7 +534,7 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     driver.close()
     first = json.loads((folder / "manifest.json").read_text())["cpu_s"]
     assert first > 0
-    resumed = Driver.resume(folder).run()
+    resumed = Runner.resume(folder).run()
     total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
     assert total > first
-    assert resumed.rows[-1]["evaluations"] == 100
+    assert resumed.algorithm.rows[-1]["evaluations"] == 100

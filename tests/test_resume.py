@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from bdlab import checkpoint
-from bdlab.algorithms import Driver, run
 from bdlab.archive import Archive
 from bdlab.checkpoint import CheckpointError
 from bdlab.cli import main
 from bdlab.config import make_config
 from bdlab.io import read_metrics
+from bdlab.runner import Runner, run
 
 TIMINGS = ("wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s")
 ARGS = ["--task", "point-omni", "--budget", "smoke", "--evaluations", "240"]
@@ -113,7 +113,7 @@ def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True, schedule="s
         "smoke", task="point-omni", algo=algo, evaluations=240, checkpoint_every=2,
         progress=False, schedule=schedule,
     )  # fmt: skip
-    driver = Driver(config, tmp_path / "run")
+    driver = Runner(config, tmp_path / "run")
     for _ in range(generations):
         driver.step()
     if close:
@@ -126,16 +126,16 @@ def test_resume_in_process_equals_the_uninterrupted_run(tmp_path, schedule):
     """Pipelined: the checkpoint holds the critic already trained for the next
     generation, so a resumed run does not train it again."""
     config, _, folder = _stopped_run(tmp_path, generations=5, schedule=schedule)
-    resumed = Driver.resume(folder)
-    assert resumed.generation == 3  # the checkpoint after generation 3
-    assert len(resumed.rows) == 4
+    resumed = Runner.resume(folder)
+    assert resumed.algorithm.generation == 3  # the checkpoint after generation 3
+    assert len(resumed.algorithm.rows) == 4
     # rows written after the checkpoint were dropped from metrics.csv
     assert len(read_metrics(folder / "metrics.csv")["generation"]) == 4
     resumed.run()
-    reference = run(config, tmp_path / "reference")
+    reference = run(config, tmp_path / "reference").algorithm
     assert_same_run(folder, tmp_path / "reference")
     np.testing.assert_array_equal(
-        resumed.learner.greedy.genomes(), reference.learner.greedy.genomes()
+        resumed.algorithm.learner.greedy.genomes(), reference.learner.greedy.genomes()
     )
     # a finished run removes its checkpoint (it holds the replay buffer)
     assert not (folder / "checkpoint").exists()
@@ -145,7 +145,7 @@ def test_a_checkpoint_holds_the_whole_state(tmp_path):
     _, driver, folder = _stopped_run(tmp_path)
     state = torch.load(folder / "checkpoint" / "gen_000003.pt", weights_only=True)
     assert state["schema"] == checkpoint.SCHEMA
-    assert state["buffer"]["size"] == driver.buffer.size
+    assert state["buffer"]["size"] == driver.algorithm.buffer.size
     learner = state["learner"]
     for key in ("critic", "critic_target", "critic_optimiser", "greedy",
                 "greedy_target", "greedy_optimiser", "generator", "updates"):  # fmt: skip
@@ -159,7 +159,7 @@ def test_a_truncated_checkpoint_is_refused(tmp_path):
     path = folder / "checkpoint" / "gen_000003.pt"
     path.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="truncated or corrupted"):
-        Driver.resume(folder)
+        Runner.resume(folder)
 
 
 def test_a_checkpoint_of_another_config_is_refused(tmp_path):
@@ -170,7 +170,7 @@ def test_a_checkpoint_of_another_config_is_refused(tmp_path):
     with pytest.raises(
         CheckpointError, match=r"another config \(differs in \['seed'\]\)"
     ):
-        Driver.resume(folder)
+        Runner.resume(folder)
 
 
 def test_a_checkpoint_of_another_schema_is_refused(tmp_path):
@@ -179,7 +179,7 @@ def test_a_checkpoint_of_another_schema_is_refused(tmp_path):
     meta = json.loads(latest.read_text())
     latest.write_text(json.dumps({**meta, "schema": 99}))
     with pytest.raises(CheckpointError, match="schema 99"):
-        Driver.resume(folder)
+        Runner.resume(folder)
 
 
 def test_the_previous_checkpoint_survives_a_crash_while_writing(tmp_path, monkeypatch):
@@ -201,16 +201,16 @@ def test_the_previous_checkpoint_survives_a_crash_while_writing(tmp_path, monkey
         "gen_000003.pt",
         "latest.json",
     ]
-    assert Driver.resume(folder).generation == 3
+    assert Runner.resume(folder).algorithm.generation == 3
 
 
 def test_resume_without_a_checkpoint_or_of_a_finished_run_is_refused(tmp_path, capsys):
     config = make_config("smoke", task="point-omni", checkpoint_every=0, progress=False)
-    driver = Driver(config, tmp_path / "fresh")
+    driver = Runner(config, tmp_path / "fresh")
     driver.step()
     driver.close()
     with pytest.raises(CheckpointError, match="has no checkpoint"):
-        Driver.resume(tmp_path / "fresh")
+        Runner.resume(tmp_path / "fresh")
     run(config, tmp_path / "done")
     with pytest.raises(SystemExit) as exit_:
         main(["run", "--resume", str(tmp_path / "done")])

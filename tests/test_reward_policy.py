@@ -5,9 +5,9 @@ weighting needs r >= 0: a negative reward would reward missing the goal)."""
 import numpy as np
 import pytest
 
-from bdlab.algorithms import Driver
 from bdlab.config import make_config
 from bdlab.policy import policy_shape_for
+from bdlab.runner import Runner
 from bdlab.tasks import TASKS, get_task, make_env
 
 
@@ -58,7 +58,7 @@ def test_every_reward_in_the_buffer_is_non_negative_after_learning(name):
         "smoke", task=name, algo="pga-me", evaluations=50, batch_size=15,
         initial_population=20, workers=1, progress=False,
     )  # fmt: skip
-    driver = Driver(config).run()
+    driver = Runner(config).run().algorithm
     rewards = driver.buffer.state_dict()["reward"][: len(driver.buffer)]
     assert driver.buffer.reward_offset == get_task(name).reward_offset
     assert len(rewards) > 1000 and float(np.min(rewards)) >= 0

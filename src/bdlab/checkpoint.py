@@ -83,7 +83,7 @@ def comparable(config: dict) -> dict:
 
 
 def save(folder: str | Path, state: dict) -> Path:
-    """Write ``state`` (from :meth:`bdlab.algorithms.Driver.state_dict`) as the
+    """Write ``state`` (from :meth:`bdlab.runner.Runner.state_dict`) as the
     run's newest checkpoint; returns its path."""
     folder = Path(folder) / "checkpoint"
     folder.mkdir(parents=True, exist_ok=True)

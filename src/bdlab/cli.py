@@ -272,37 +272,37 @@ CONFIG_FLAGS = (
 )  # fmt: skip
 
 
-def _execute(make_driver, parser) -> int:
-    """Build the driver (bad input: exit 2), run it, and report the outcome."""
-    from bdlab.algorithms import RunInterrupted
+def _execute(make_runner, parser) -> int:
+    """Build the runner (bad input: exit 2), run it, and report the outcome."""
     from bdlab.checkpoint import CheckpointError
     from bdlab.critic import NonFiniteError
     from bdlab.evaluation import EvaluationError
+    from bdlab.runner import RunInterrupted
 
     try:
-        driver = make_driver()
+        runner = make_runner()
     except (ConfigError, RunFolderError, CheckpointError) as err:
         parser.error(str(err))
     except OSError as err:
         return _fail(f"cannot write the run folder: {err}")
     try:
-        driver.run()
+        runner.run()
     except RunInterrupted as err:
         print(f"bdlab: {err}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print(
             f"bdlab: interrupted at once (a second SIGINT); resume from the last "
-            f"checkpoint with: bdlab run --resume {driver.folder}",
+            f"checkpoint with: bdlab run --resume {runner.folder}",
             file=sys.stderr,
         )
         return 130
     except (NonFiniteError, EvaluationError) as err:
         return _fail(str(err))
     except OSError as err:
-        return _fail(f"cannot write to {driver.folder}: {err}{driver.failure_note}")
-    last = driver.rows[-1]
-    print(f"run folder: {driver.folder}")
+        return _fail(f"cannot write to {runner.folder}: {err}{runner.failure_note}")
+    last = runner.algorithm.rows[-1]
+    print(f"run folder: {runner.folder}")
     print(
         f"evaluations {last['evaluations']}, coverage {last['coverage_frac']:.3f} "
         f"({last['filled_cells']} cells), QD-score {last['qd_score']:.6g}, "
@@ -317,7 +317,7 @@ def _fail(message: str) -> int:
 
 
 def _run(args, parser) -> int:
-    from bdlab.algorithms import Driver
+    from bdlab.runner import Runner
 
     if args.resume is not None:
         given = [f for f in CONFIG_FLAGS if getattr(args, f) is not None]
@@ -329,7 +329,7 @@ def _run(args, parser) -> int:
                 "--strict-version)"
             )
         return _execute(
-            lambda: Driver.resume(
+            lambda: Runner.resume(
                 args.resume,
                 workers=args.workers,
                 progress=not args.no_progress,
@@ -391,19 +391,19 @@ def _run(args, parser) -> int:
         )
     client = _client(args, parser)
     if client is None:
-        return _execute(lambda: Driver(config, out), parser)
+        return _execute(lambda: Runner(config, out), parser)
     from bdlab.executors import executor_for
 
     with client:
-        return _execute(lambda: Driver(config, out, executor_for(client)), parser)
+        return _execute(lambda: Runner(config, out, executor_for(client)), parser)
 
 
 def _rerun(args, parser) -> int:
     import dataclasses
 
-    from bdlab.algorithms import Driver
     from bdlab.io import read_json_object
     from bdlab.manifest import differences, manifest
+    from bdlab.runner import Runner
 
     source = args.source
     if not (source / "config.json").is_file():
@@ -437,7 +437,7 @@ def _rerun(args, parser) -> int:
         parser.error(f"--strict-version: {'; '.join(code)}")
     for line in code + machine:
         print(f"bdlab: warning: {line}", file=sys.stderr)
-    return _execute(lambda: Driver(config, args.out), parser)
+    return _execute(lambda: Runner(config, args.out), parser)
 
 
 def _ablate(args, parser) -> int:

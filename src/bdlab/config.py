@@ -101,6 +101,18 @@ BUDGETS = {
             critic_steps=20,
             pg_steps=5,
         ),
+        # The teaching notebooks: each under 3 minutes on 2 cores on point-omni
+        # (fewer critic and PG steps than PGA-ME's 300 and 50, and said so).
+        Budget(
+            "teach",
+            evaluations=2_000,
+            batch_size=100,
+            initial_population=200,
+            n_cells=256,
+            cvt_samples=20_000,
+            critic_steps=100,
+            pg_steps=10,
+        ),
         # The README's main command: about 10 minutes on 2 cores for ant-omni.
         Budget(
             "demo",
@@ -259,7 +271,7 @@ class RunConfig:
     algo: str = "me"
     """Algorithm: one of ALGORITHMS."""
     budget: str = "demo"
-    """Budget preset the numbers below came from ('smoke', 'demo', 'small',
+    """Budget preset the numbers below came from ('smoke', 'teach', 'demo', 'small',
     'paper'); recorded, the numbers themselves are what counts."""
     seed: int = 0
     """Root of the run's seed tree (>= 0)."""

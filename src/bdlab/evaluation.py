@@ -64,6 +64,7 @@ class Evaluations:
     descriptors: np.ndarray  # (n, descriptor_dim), normalised to [0, 1]
     steps: np.ndarray  # (n,) env steps each episode ran
     transitions: Transitions | None
+    wall_s: float = 0.0  # seconds the batch took (set by Evaluator)
 
     @property
     def env_steps(self) -> int:
@@ -228,8 +229,17 @@ class Evaluator:
         genomes = np.asarray(genomes, dtype=np.float32)
         if len(seeds) != len(genomes):
             raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
+        t0 = time.perf_counter()
         if self.task.vectorised:
-            return self._simulate(genomes, collect)
+            evaluations = self._simulate(genomes, collect)
+        else:
+            evaluations = self._run(genomes, seeds, collect)
+        evaluations.wall_s = time.perf_counter() - t0
+        return evaluations
+
+    def _run(
+        self, genomes: np.ndarray, seeds: np.ndarray, collect: bool
+    ) -> Evaluations:
         n = len(genomes)
         if self._own_pool:
             calls = list(zip(genomes, seeds, [collect] * n, strict=True))

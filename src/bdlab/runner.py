@@ -1,0 +1,455 @@
+"""A run's life: its folder, signals, progress bar, checkpoints, manifest, resume.
+
+:class:`Runner` drives a :class:`bdlab.algorithms.Algorithm` generation by
+generation and keeps its run folder (layout: :mod:`bdlab.io`), knowing nothing
+of what a generation does; the algorithm knows nothing of files.
+
+    >>> from bdlab.config import make_config
+    >>> runner = Runner(make_config("smoke", task="point-omni", progress=False))
+    >>> runner.run().algorithm.finished
+    True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import Executor
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from bdlab import checkpoint
+from bdlab.algorithms import Algorithm
+from bdlab.config import ConfigError, RunConfig
+from bdlab.critic import NonFiniteError
+from bdlab.evaluation import EvaluationError
+from bdlab.io import (
+    MetricsWriter,
+    RunFolderError,
+    RunLock,
+    claim_new_run_folder,
+    read_json_object,
+    remove_debris,
+    write_json,
+    write_metrics,
+)
+from bdlab.manifest import (
+    differences,
+    machine,
+    manifest,
+    now,
+    peak_memory_mb,
+    process_cpu_s,
+)
+
+
+class RunInterrupted(RuntimeError):
+    """A run stopped by SIGINT or SIGTERM, after writing its checkpoint."""
+
+
+def _warn(message: str | None) -> None:
+    if message:
+        print(f"bdlab: warning: {message}", file=sys.stderr)
+
+
+class Runner:
+    """One run of ``config``: its :attr:`algorithm` and its run folder.
+
+    ``out``: run folder to write (None writes nothing). ``executor``: a
+    ``concurrent.futures.Executor`` for evaluations instead of a local pool.
+    :meth:`resume` continues a run folder from its checkpoint.
+
+    Life cycle of a run folder: it is claimed (:class:`bdlab.io.RunLock`)
+    before any work and held until the run ends: finished, failed or
+    interrupted (:meth:`run` releases it; a runner stepped by hand releases it
+    with :meth:`close`). A checkpoint is written after generation 0 and then
+    every ``checkpoint_every`` generations, so a run that has done any work can
+    be resumed. A run that fails (a file it cannot write, non-finite numbers,
+    evaluation workers that keep dying) records ``"status": "failed"`` and the
+    reason in manifest.json, as far as the disk allows, and, where its state is
+    consistent (the failure is not in the middle of a generation), a checkpoint
+    to resume from once the cause is gone; :attr:`failure_note` says which.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        out: str | Path | None = None,
+        executor: Executor | None = None,
+    ):
+        lock = None
+        if out is not None:  # claimed first: before seconds of set-up
+            lock = claim_new_run_folder(out)
+            _warn(lock.stale_message())
+        self._open(config, lock, executor)
+
+    def _open(self, config, lock, executor, state=None, run_manifest=None) -> None:
+        """Set up the algorithm (from ``state``, a checkpoint, if given) and the
+        folder's files: new ones, or a resumed run's ``run_manifest``."""
+        self._lock = lock
+        self.folder: Path | None = None if lock is None else lock.folder
+        self.failure_note = ""
+        self._failure: str | None = None
+        self._metrics: MetricsWriter | None = None
+        self._manifest: dict = {}
+        self.algorithm: Algorithm | None = None
+        try:
+            self.algorithm = Algorithm(config, executor)
+            self._snapshot_due = sorted(
+                {math.ceil(f * config.evaluations) for f in config.snapshots}
+            )
+            if state is not None:
+                self.algorithm.load_state_dict(state)
+                self._snapshot_due = list(state["snapshot_due"])
+            self._cpu_start = process_cpu_s()
+            if self.folder is None:
+                return
+            if run_manifest is None:
+                self._manifest = manifest(config.to_dict(), config.n_workers())
+                write_json(self.folder / "config.json", config.to_dict())
+                write_json(self.folder / "manifest.json", self._manifest)
+            else:
+                write_metrics(self.folder / "metrics.csv", self.algorithm.rows)
+                self._manifest = run_manifest
+                write_json(self.folder / "manifest.json", run_manifest)
+            self._metrics = MetricsWriter(self.folder / "metrics.csv")
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def config(self) -> RunConfig:
+        return self.algorithm.config
+
+    # ------------------------------------------------------------ steps
+    def step(self) -> dict:
+        """One generation of the algorithm, then its files: the metrics row,
+        snapshots and checkpoint when due. Returns the metrics row."""
+        if self._failure is not None:
+            raise RuntimeError(
+                f"this run failed ({self._failure}); continue it with Runner.resume"
+            )
+        algorithm = self.algorithm
+        before = algorithm.generation
+        try:
+            row = algorithm.step()
+            if self._metrics is not None:
+                self._metrics.append(row)
+            self._save_due_snapshots()
+            every = self.config.checkpoint_every  # after generation 0, then every G
+            g = algorithm.generation
+            due = every and (g == 0 or (g + 1) % every == 0) and not algorithm.finished
+            if due and self.folder is not None:
+                self.checkpoint()
+            return row
+        except (NonFiniteError, EvaluationError, OSError) as err:
+            # consistent: the generation is complete (a file of its end could
+            # not be written), or nothing has changed yet (no critic trained)
+            consistent = algorithm.generation > before or algorithm.learner is None
+            if isinstance(err, OSError):
+                self._fail(f"cannot write to {self.folder}: {err}", consistent)
+                raise
+            inspect = isinstance(err, NonFiniteError)
+            message = str(err) + self._fail(str(err), consistent, inspect)
+            raise type(err)(message) from None
+
+    def run(self) -> Runner:
+        """Generations until the budget is spent; then the final files.
+
+        SIGINT or SIGTERM stops the run at the end of the current generation,
+        after writing a checkpoint (a second SIGINT stops it at once), and
+        raises :class:`RunInterrupted`.
+        """
+        config, algorithm = self.config, self.algorithm
+        bar = tqdm(
+            total=config.evaluations,
+            initial=algorithm.evaluations,
+            disable=not config.progress,
+            unit="eval",
+            desc=f"{config.algo} {config.task}",
+        )
+        stop: list[str] = []
+        previous = {}
+
+        def request_stop(signum, frame):
+            if stop and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            stop.append(signal.Signals(signum).name)
+            print(
+                f"\nbdlab: {stop[-1]}: stopping after this generation "
+                "(checkpoint first)",
+                file=sys.stderr,
+            )
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, request_stop)
+        try:
+            try:
+                while not algorithm.finished:
+                    if stop:
+                        self._interrupt(stop[0])
+                    evaluations = algorithm.evaluations
+                    row = self.step()
+                    bar.update(algorithm.evaluations - evaluations)
+                    bar.set_postfix(
+                        cov=f"{row['coverage_frac']:.2f}", qd=f"{row['qd_score']:.4g}"
+                    )
+            finally:
+                bar.close()
+                algorithm.close()
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+            try:
+                self._finish()
+            except OSError as err:
+                self._fail(f"cannot write to {self.folder}: {err}", consistent=True)
+                raise
+        except KeyboardInterrupt:  # a second SIGINT: at once, the last checkpoint
+            if self.folder is not None and self._failure is None:
+                self._manifest.update(
+                    status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
+                )
+                try:
+                    write_json(self.folder / "manifest.json", self._manifest)
+                except OSError:
+                    pass
+            raise
+        finally:
+            self._release()
+        return self
+
+    def close(self) -> None:
+        """Stop the evaluation workers and learning threads and release the
+        run folder (a runner stepped by hand; :meth:`run` does this itself)."""
+        if self.algorithm is not None:
+            self.algorithm.close()
+        self._release()
+
+    # ------------------------------------------------------------ files
+    def state_dict(self) -> dict:
+        """The algorithm's state and which archive snapshots are still due."""
+        return {
+            **self.algorithm.state_dict(),
+            "snapshot_due": list(self._snapshot_due),
+        }
+
+    def checkpoint(self) -> Path:
+        """Write the run's checkpoint now (atomically; the previous one is kept
+        until this one is complete)."""
+        if self.folder is None:
+            raise RuntimeError("this run has no folder to checkpoint into")
+        return checkpoint.save(self.folder, self.state_dict())
+
+    def _save_due_snapshots(self) -> None:
+        evaluations = self.algorithm.evaluations
+        while self._snapshot_due and evaluations >= self._snapshot_due[0]:
+            if self.folder is not None:  # saved, then done: a failed save is due still
+                self.algorithm.archive.save(self.folder / f"archive_{evaluations}.npz")
+            self._snapshot_due.pop(0)
+
+    def _fail(self, message: str, consistent: bool, inspect: bool = False) -> str:
+        """Record a failure in the run folder, as far as the disk allows, and
+        release it; returns (and keeps in :attr:`failure_note`) what to add to
+        the message: the state kept, and what to do next."""
+        if self.folder is None:
+            return ""
+        self._failure = message
+        notes = []
+        if inspect:
+            try:
+                path = checkpoint.save_failure(self.folder, self.state_dict())
+                notes.append(f"the state at the failure is in {path} (for inspection)")
+            except OSError:
+                pass
+        resumable = None
+        if consistent:
+            try:
+                self.checkpoint()
+                resumable = self.algorithm.generation
+            except OSError:
+                pass
+        if resumable is None:
+            resumable = checkpoint.latest_generation(self.folder)
+        if resumable is None:
+            notes.append(
+                "no checkpoint could be written, so it cannot be resumed: start "
+                f"it again with a new --out (or delete {self.folder})"
+            )
+        else:
+            notes.append(
+                f"it can be resumed from generation {resumable} once the cause is "
+                f"fixed: bdlab run --resume {self.folder}"
+            )
+        self._manifest.update(
+            status="failed", error=message, failed=now(), resumable_from=resumable
+        )
+        try:
+            write_json(self.folder / "manifest.json", self._manifest)
+        except OSError:
+            notes.append("manifest.json could not be updated")
+        self._release()
+        self.failure_note = "; " + "; ".join(notes)
+        return self.failure_note
+
+    def _interrupt(self, name: str) -> None:
+        where = ""
+        if self.folder is not None:
+            try:
+                self.checkpoint()
+            except OSError as err:
+                self._fail(f"{name} received; the checkpoint cannot be written: {err}",
+                           consistent=False)  # fmt: skip
+                raise
+            self._manifest.update(
+                status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
+            )
+            write_json(self.folder / "manifest.json", self._manifest)
+            where = f"; resume with: bdlab run --resume {self.folder}"
+        algorithm = self.algorithm
+        raise RunInterrupted(
+            f"{name} received: stopped after generation {algorithm.generation} "
+            f"({algorithm.evaluations} evaluations), checkpoint written{where}"
+        )
+
+    def _release(self) -> None:
+        """Give up the claim on the run folder (the run ended)."""
+        if self._lock is not None:
+            self._lock.release()
+
+    def _cpu_spent(self) -> float:
+        """CPU seconds of this run (main process and ended workers): those of
+        earlier sessions that stopped cleanly, plus this one's so far."""
+        before = float(self._manifest.get("cpu_s_before_resume", 0.0) or 0.0)
+        return round(before + process_cpu_s() - self._cpu_start, 1)
+
+    def _finish(self) -> None:
+        if self.folder is None:
+            return
+        from bdlab.plotting import save_archive_figure
+
+        algorithm = self.algorithm
+        algorithm.archive.save(self.folder / "archive_final.npz")
+        save_archive_figure(
+            algorithm.archive,
+            self.folder / "archive.png",
+            title=f"{self.config.algo} on {algorithm.task.name}: "
+            f"{algorithm.evaluations} evaluations",
+            labels=tuple(
+                f"{n} (normalised)" for n in algorithm.task.descriptor_names[:2]
+            ),
+        )
+        if self.config.keep_checkpoint:
+            self.checkpoint()
+        else:
+            shutil.rmtree(self.folder / "checkpoint", ignore_errors=True)
+        self._manifest.update(
+            status="finished",
+            finished=now(),
+            duration_s=round(time.perf_counter() - algorithm._start, 3),
+            peak_memory_mb=peak_memory_mb(algorithm.evaluator.worker_peak_mb),
+            cpu_s=self._cpu_spent(),
+        )
+        write_json(self.folder / "manifest.json", self._manifest)
+
+    # ------------------------------------------------------------ resume
+    @classmethod
+    def resume(
+        cls,
+        folder: str | Path,
+        executor: Executor | None = None,
+        workers: int | None = None,
+        progress: bool | None = None,
+        strict_version: bool = False,
+    ) -> Runner:
+        """Continue the run in ``folder`` from its newest checkpoint.
+
+        ``workers`` and ``progress`` may differ from the original run (they never
+        change results); everything else comes from the folder's config.json.
+        The folder is claimed first (a run still going is refused). A commit,
+        dirty tree or lock file other than the run's is a warning, or with
+        ``strict_version`` a refusal; another CPU model or torch CPU capability
+        is a warning (results may differ in the last digits). Each resume is
+        recorded in manifest.json's ``resumed`` with the code and machine.
+        """
+        folder = Path(folder)
+        if not (folder / "config.json").is_file():
+            raise RunFolderError(
+                f"{str(folder)!r} holds no run to resume (no config.json there)"
+            )
+        lock = RunLock(folder).acquire(
+            "that run is still going: stop it (SIGINT or SIGTERM) or let it end "
+            "before resuming"
+        )
+        try:
+            for place in (folder, folder / "checkpoint"):
+                remove_debris(place)  # of writes a kill cut short
+            return cls._resume(folder, lock, executor, workers, progress,
+                               strict_version)  # fmt: skip
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def _resume(cls, folder, lock, executor, workers, progress, strict_version):
+        hint = "; it cannot be resumed: start the run again with a new --out"
+        run_manifest = read_json_object(
+            folder / "manifest.json", "the run's manifest", hint
+        )
+        status = run_manifest.get("status")
+        if status == "finished":
+            raise RunFolderError(f"the run in {str(folder)!r} is already finished")
+        raw = read_json_object(folder / "config.json", "the run's config", hint)
+        try:
+            config = RunConfig.from_dict(raw)
+        except (ConfigError, TypeError, ValueError) as err:
+            raise RunFolderError(
+                f"{folder / 'config.json'} is not a bdlab config: {err}{hint}"
+            ) from None
+        changes = {"workers": workers, "progress": progress}
+        config = dataclasses.replace(
+            config, **{k: v for k, v in changes.items() if v is not None}
+        )
+        here = manifest(config.to_dict(), config.n_workers())
+        code, machine_ = differences(run_manifest, here, str(folder))
+        if code and strict_version:
+            raise RunFolderError(
+                f"--strict-version: {'; '.join(code)}; resume it with the run's "
+                "code, or without --strict-version"
+            )
+        state = checkpoint.load(folder, config.to_dict())
+        for line in [lock.stale_message(), *code, *machine_]:  # no refusal now
+            _warn(line)
+        record = {
+            "at": now(),
+            "generation": int(state["generation"]),
+            "workers": config.n_workers(),
+            "previous_status": status,
+            **{key: here.get(key) for key in ("git_sha", "git_dirty", "lock_sha256")},
+            **machine(config.to_dict()),
+        }
+        for key in ("error", "failed", "resumable_from"):  # of the last failure
+            if key in run_manifest:
+                record[f"previous_{key}"] = run_manifest.pop(key)
+        if not isinstance(run_manifest.get("resumed"), list):
+            run_manifest["resumed"] = []
+        run_manifest["resumed"].append(record)
+        run_manifest["status"] = "running"
+        # CPU seconds of the sessions before (those that stopped cleanly)
+        run_manifest["cpu_s_before_resume"] = run_manifest.get("cpu_s", 0.0)
+        runner = cls.__new__(cls)
+        runner._open(config, lock, executor, state, run_manifest)
+        return runner
+
+
+def run(
+    config: RunConfig, out: str | Path | None = None, executor: Executor | None = None
+) -> Runner:
+    """Run ``config`` to the end, writing the run folder ``out``."""
+    return Runner(config, out, executor).run()
