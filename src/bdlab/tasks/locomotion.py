@@ -1,6 +1,6 @@
 """QDgym locomotion tasks on the robots of ``pybullet_envs_gymnasium`` (the reference simulator).
 
-Three tasks, defined as in QDgym / QDgym_extended (see the README's task table):
+Three tasks, defined as in QDgym / QDgym_extended (see docs/tasks.md):
 
 * ``walker`` (QDWalker2D): stochastic joint init U(-0.1, 0.1), fitness = summed
   pybullet reward, descriptor = fraction of executed steps each foot
