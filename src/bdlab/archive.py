@@ -5,8 +5,14 @@ empty cell (``NEW``), replaces a worse elite (``IMPROVED``, strictly greater
 fitness) or is dropped (``REJECTED``). Candidates of one batch are added in
 order, so two landing in the same cell compete as if they came one by one.
 
-    >>> archive = CVTArchive(cvt_centroids(1024, 2, seed=0), genome_dim=n)
-    >>> status = archive.add(genomes, descriptors, fitness)   # (n,) int8
+    >>> import numpy as np
+    >>> archive = CVTArchive(cvt_centroids(64, 2, 5_000, seed=0), genome_dim=3)
+    >>> genomes = np.zeros((2, 3), np.float32)
+    >>> descriptors = np.array([[0.2, 0.2], [0.21, 0.2]])  # the same cell
+    >>> [STATUS_NAMES[s] for s in archive.add(genomes, descriptors, np.array([1.0, 2.0]))]
+    ['new', 'improved']
+    >>> archive.filled_cells
+    1
 """
 
 from __future__ import annotations

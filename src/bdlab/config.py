@@ -4,7 +4,9 @@ Every value is checked when a config is built, before any compute, and a bad
 one raises :class:`ConfigError` naming the value and what is allowed.
 
     >>> config = make_config("demo", task="walker", seed=3)
-    >>> dataclasses.replace(config, evaluations=500)      # derive a variant
+    >>> variant = dataclasses.replace(config, evaluations=500)  # derive a variant
+    >>> variant.evaluations, variant.n_cells
+    (500, 256)
 """
 
 from __future__ import annotations

@@ -6,7 +6,10 @@ addressed by its path rather than by the order in which draws happen, results do
 not depend on how many workers ran, in which order episodes finished, or whether
 a run was resumed half-way.
 
-    >>> episode_seed(run_seed=0, generation=3, index=7)   # the env's reset seed
+    >>> episode_seed(run_seed=0, generation=3, index=7)  # the env's reset seed
+    3427708674
+    >>> int(episode_seeds(run_seed=0, generation=3, n=8)[7])  # the same, in a batch
+    3427708674
 """
 
 from __future__ import annotations
