@@ -246,15 +246,15 @@ def test_the_citation_names_this_version():
 
 
 def test_the_readme_python_example_runs():
-    """The first Python block (stepping a driver by hand at smoke) runs as
-    written and leaves a driver past generation 1."""
+    """The first Python block (stepping the generation object by hand at
+    smoke) runs as written and leaves it past generation 1."""
     example = _blocks(README, "python")[0]
-    assert "Driver(" in example and "smoke" in example
+    assert "Algorithm(" in example and "smoke" in example
     namespace = {"print": lambda *a, **k: None}
     exec(compile(example, "README.md", "exec"), namespace)  # noqa: S102
-    driver = namespace["driver"]
-    assert driver.generation == 1 and driver.archive.filled_cells > 0
-    driver.close()
+    algorithm = namespace["algorithm"]
+    assert algorithm.generation == 1 and algorithm.archive.filled_cells > 0
+    algorithm.close()
 
 
 # ------------------------------------------------------------- run folder
