@@ -248,10 +248,6 @@ class BulletLocomotionEnv(gymnasium.Env):
         )  # fmt: skip
         if first:
             self._saved_state = p.saveState()
-        # Link frames still hold the last pose until recomputed (see locomotion).
-        p.getLinkStates(
-            body, list(range(p.getNumJoints(body))), computeForwardKinematics=1
-        )
         self._feet_contact = [0.0] * len(self._feet)
         self._initial_z = None
         self._start_xy = None
