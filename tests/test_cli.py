@@ -182,3 +182,281 @@ def test_rerun_of_a_bad_folder_is_refused(files, message, tmp_path, capsys):
     assert exit_.value.code == 2 and message in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "new").exists()
+
+
+# ------------------------------------------------------------- every setting a flag
+
+import dataclasses  # noqa: E402
+import re  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from bdlab import cli  # noqa: E402
+from bdlab.config import (  # noqa: E402
+    GA_OPERATORS,
+    SCHEDULES,
+    RLConfig,
+    VariationConfig,
+    field_docs,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _paths() -> list[str]:
+    """Every leaf field of the run config, as a dotted path."""
+    paths = []
+    for section, cls in cli.SECTIONS:
+        for f in dataclasses.fields(cls):
+            if not dataclasses.is_dataclass(f.default_factory):
+                paths.append(f"{section}.{f.name}" if section else f.name)
+    return paths
+
+
+def test_every_config_field_is_a_flag_of_bdlab_run_with_its_docstring():
+    settings = {s.path: s for s in cli.settings()}
+    assert set(settings) == set(_paths())
+    assert len(settings) >= 46
+    run = cli._subcommand(cli._parser(), "run")
+    by_dest = {a.dest: a for a in run._actions}
+    for section, cls in cli.SECTIONS:
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(f.default_factory):
+                continue
+            path = f"{section}.{f.name}" if section else f.name
+            assert f.name in docs, f"{cls.__name__}.{f.name} has no docstring"
+            action = by_dest[path]
+            assert action.option_strings[0] == "--" + f.name.replace("_", "-")
+            if path != "budget":
+                assert cli._plain(docs[f.name]) in action.help.replace("%%", "%")
+    assert settings["rl.critic_lr"].flag == "--critic-lr"
+    assert settings["variation.sigma_iso"].flag == "--sigma-iso"
+    assert settings["variation.operator"].choices == GA_OPERATORS
+    assert settings["schedule"].choices == SCHEDULES
+    assert settings["n_cells"].flags == ("--n-cells", "--cells")
+
+
+def test_a_nested_name_that_clashes_gets_its_section_as_a_prefix(monkeypatch):
+    @dataclasses.dataclass(frozen=True)
+    class Other:
+        seed: int = 1
+        """A seed of its own."""
+        tau: float = 0.1
+        """Another tau."""
+
+    monkeypatch.setattr(cli, "SECTIONS", (*cli.SECTIONS, ("other", Other)))
+    cli.settings.cache_clear()
+    try:
+        flags = {s.path: s.flag for s in cli.settings()}
+    finally:
+        cli.settings.cache_clear()
+    assert flags["seed"] == "--seed" and flags["other.seed"] == "--other-seed"
+    assert flags["rl.tau"] == "--rl-tau" and flags["other.tau"] == "--other-tau"
+
+
+def _other(setting):
+    """A valid value other than the default: (command-line words, config value)."""
+    special = {
+        "task": (["walker"], "walker"),
+        "budget": (["teach"], "teach"),
+        "algo": (["bd-input"], "bd-input"),
+        "archive": (["grid", "--n-cells", "36"], "grid"),
+        "descriptor_bounds": (["-2", "2", "-1", "1"], ((-2.0, 2.0), (-1.0, 1.0))),
+        "snapshots": (["0.5", "1"], (0.5, 1.0)),
+        "greedy_actors": (["2"], 2),
+        "rl.reward_offset": (["1.5"], 1.5),
+        "rl.device": (["cpu"], "cpu"),  # the only device every machine has
+        "rl.buffer_capacity": (["5000"], 5000),
+    }
+    if setting.path in special:
+        return special[setting.path]
+    config = make_config("smoke", task="point-omni", algo="bd-pga").to_dict()
+    section, _, name = setting.path.rpartition(".")
+    default = (config[section] if section else config)[name]
+    if setting.choices is not None:
+        value = next(c for c in setting.choices if c != default)
+        return [value], value
+    if setting.kind is bool:
+        return [], not default
+    if setting.count == "many":
+        return ["8", "8"], (8, 8)
+    if setting.kind is int:
+        return [str(default + 1)], default + 1
+    if setting.kind is float:
+        return [repr(default * 0.5)], default * 0.5
+    raise AssertionError(f"no other value for {setting.path}")
+
+
+@pytest.mark.parametrize("path", _paths())
+def test_each_flag_reaches_its_field(path):
+    setting = cli._setting(path)
+    words, value = _other(setting)
+    flag = setting.flag
+    if setting.kind is bool:
+        flag = setting.flag if value else "--no-" + setting.flag[2:]
+    base = ["--task", "point-omni", "--budget", "smoke", "--algo", "bd-pga"]
+    config = cli.run_config([*base, flag, *words])
+    section, _, name = path.rpartition(".")
+    got = getattr(getattr(config, section) if section else config, name)
+    assert got == value
+
+
+def test_only_the_flags_given_reach_make_config(monkeypatch):
+    calls = []
+    monkeypatch.setattr(cli, "make_config", lambda **kw: calls.append(kw) or kw)
+    cli.run_config([])
+    cli.run_config(["--budget", "smoke", "--seed", "3", "--critic-lr", "1e-3"])
+    cli.run_config(["--sigma-line", "0.1", "--pg-settings", "gecco21"])
+    assert calls[0] == {"rl": {}}
+    assert calls[1] == {"budget": "smoke", "seed": 3, "rl": {"critic_lr": 0.001}}
+    assert calls[2] == {
+        "rl": {"pg_steps": 10, "pg_lr": 0.001},
+        "variation": VariationConfig(sigma_line=0.1),
+    }
+
+
+def test_no_flags_give_the_budgets_numbers_and_the_dataclass_defaults():
+    assert cli.run_config([]) == make_config()
+    smoke = cli.run_config(["--budget", "smoke"])
+    assert smoke == make_config("smoke")
+    assert (smoke.evaluations, smoke.rl.critic_steps) == (60, 20)
+    config = cli.run_config(["--budget", "smoke", "--evaluations", "80",
+                             "--no-reward-clip", "--operator", "gaussian"])  # fmt: skip
+    assert config == make_config(
+        "smoke",
+        evaluations=80,
+        rl=RLConfig(critic_steps=20, pg_steps=5, reward_clip=False),
+        variation=VariationConfig(operator="gaussian"),
+    )
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--operator", "blend"], "invalid choice: 'blend'"),
+        (["--sigma-iso", "-1"], "variation.sigma_iso = -1.0 must be a finite number >= 0"),
+        (["--critic-lr", "0"], "rl.critic_lr = 0.0 must be a finite number > 0"),
+        (["--gamma", "2"], "rl.gamma = 2.0 must be a number in [0, 1]"),
+        (["--policy-hidden", "0"], "policy_hidden = (0,) must be positive integers"),
+        (["--critic-hidden", "8", "x"], "invalid int value: 'x'"),
+        (["--snapshots", "0"], "snapshots = (0.0,) must be fractions in (0, 1]"),
+        (["--schedule", "async"], "invalid choice: 'async'"),
+        (["--pg-settings", "gecco21", "--pg-lr", "0.1"], "give either the preset or --pg-lr"),
+        (["--resume", "/tmp", "--cells", "16"], "--cells cannot be given with it"),
+        (["--resume", "/tmp", "--critic-lr", "1e-3", "--out", "/tmp/x"],
+         "--critic-lr, --out cannot be given with it"),
+        (["--resume", "/tmp", "--pg-settings", "pga22"], "--pg-settings cannot be given"),
+        (["--resume", "/tmp", "--no-reward-clip"], "--reward-clip cannot be given"),
+    ],
+)  # fmt: skip
+def test_a_bad_setting_gets_one_message_and_exit_2(args, message, capsys, tmp_path):
+    out = [] if "--resume" in args else ["--out", str(tmp_path / "x")]
+    code, err = run_cli([*args, *out], capsys)
+    assert code == 2 and message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_version(capsys):
+    import bdlab
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out == f"bdlab {bdlab.__version__}\n"
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["rerun"], ["ablate"], ["init"]])
+def test_help_is_plain_text(command, capsys):
+    with pytest.raises(SystemExit):
+        main([*command, "--help"])
+    text = capsys.readouterr().out
+    assert "``" not in text and not re.search(r":\w+:`", text)
+
+
+def test_rerun_takes_the_shared_flags_from_the_same_settings():
+    args = cli._parser().parse_args(
+        ["rerun", "src", "--out", "new", "--workers", "2", "--no-progress"]
+    )
+    assert (args.workers, args.progress) == (2, False)
+    rerun = cli._subcommand(cli._parser(), "rerun")
+    helps = {a.dest: a.help for a in rerun._actions}
+    assert helps["workers"] == cli._setting("workers").help()
+
+
+def test_every_setting_flag_is_in_docs_cli_md():
+    text = (ROOT / "docs" / "cli.md").read_text()
+    named = set(re.findall(r"`(--[a-z][a-z-]*)`", text))
+    flags = {f for s in cli.settings() for f in s.flags}
+    flags |= {"--no-" + s.flag[2:] for s in cli.settings() if s.kind is bool}
+    assert flags <= named, sorted(flags - named)
+
+
+def test_docs_cli_md_settings_table_is_current():
+    path = ROOT / "docs" / "cli.md"
+    text = path.read_text()
+    assert cli.docs_with_settings_table(text) == text, (
+        "docs/cli.md's settings table is out of date (a config field or its "
+        "docstring changed); rewrite it with the command docs/cli.md gives "
+        "under 'Every setting'"
+    )
+
+
+# ------------------------------------------------------------- quiet success
+
+NOISE = re.compile(r"error|warning", re.I)
+
+
+def _noise(text: str) -> list[str]:
+    return [line for line in text.splitlines() if NOISE.search(line)]
+
+
+def test_a_successful_run_prints_no_error_or_warning_line(tmp_path):
+    """`bdlab run` as the README's quickstart writes it first (MAP-Elites on
+    point-omni at smoke, the progress bar on), in its own process so that the
+    evaluation workers' output counts too. The algorithms with a critic run
+    quietly in the ablation test below."""
+    done = subprocess.run(
+        [sys.executable, "-m", "bdlab.cli", "run", "--task", "point-omni",
+         "--budget", "smoke", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "coverage" in done.stdout
+    assert not _noise(done.stdout + done.stderr)
+
+
+def _notebook_outputs(path: Path) -> str:
+    notebook = json.loads(path.read_text())
+    texts = []
+    for cell in notebook["cells"]:
+        for output in cell.get("outputs", []):
+            if output["output_type"] == "stream":
+                texts.append("".join(output["text"]))
+            elif output["output_type"] == "error":
+                texts.append(f"error {output['ename']}")
+    return "\n".join(texts)
+
+
+@pytest.mark.slow
+def test_a_successful_ablation_prints_no_error_or_warning_line(tmp_path):
+    """`make demo`'s command (`bdlab ablate ablations/contrastive_only.toml
+    --budget demo --task point-omni --jobs 2`, several minutes) at smoke and
+    one seed: nothing it prints, and nothing in the notebooks it executes
+    (three runs and the report), is an error or a warning line."""
+    done = subprocess.run(
+        [sys.executable, "-m", "bdlab.cli", "ablate",
+         str(ROOT / "ablations" / "contrastive_only.toml"), "--budget", "smoke",
+         "--task", "point-omni", "--seeds", "1", "--jobs", "2",
+         "--runs-dir", str(tmp_path / "runs"), "--reports-dir", str(tmp_path / "reports")],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "report:" in done.stdout
+    assert not _noise(done.stdout + done.stderr)
+    notebooks = sorted(tmp_path.rglob("*.ipynb"))
+    assert len(notebooks) >= 4
+    for path in notebooks:
+        assert not _noise(_notebook_outputs(path)), path.name

@@ -62,7 +62,24 @@ ARM_KEYS = {"label": str, "pg_settings": str}
 (``pg_settings`` expands to ``rl.pg_steps`` and ``rl.pg_lr``)."""
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 """Ablation and arm names name folders: one path component, no '..' tricks."""
-NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
+
+
+def shipped(name: str) -> Path:
+    """bdlab's ``notebooks`` or ``ablations`` folder: the copy an installed
+    package carries (``bdlab/notebooks``, ``bdlab/ablations``: pyproject.toml
+    maps the checkout's top-level folders into the wheel), or, in a source
+    checkout (an editable install), the top-level folder itself."""
+    here = Path(__file__).resolve().parent
+    for folder in (here / name, here.parents[1] / name):
+        if folder.is_dir():
+            return folder
+    raise FileNotFoundError(
+        f"bdlab's {name}/ is neither in the installed package ({here / name}) "
+        f"nor in a source checkout ({here.parents[1] / name}); reinstall bdlab"
+    )
+
+
+NOTEBOOKS = shipped("notebooks")
 
 
 class AblationError(ValueError):
@@ -581,11 +598,20 @@ class _StopRequests:
             signal.signal(sig, handler)
 
 
+KERNEL_WARNINGS = ("ignore:IProgress not found",)
+"""Warning filters (``PYTHONWARNINGS`` entries) of the kernels that run the
+notebooks. tqdm.auto, imported by bdlab.runner, warns in any kernel without
+ipywidgets that it cannot draw a notebook bar ("IProgress not found"), and
+every executed run notebook carried that TqdmWarning; the runs of an ablation
+draw no bar at all, and tqdm falls back to its text bar in any case."""
+
+
 def _quiet():
     """papermill's kernel manager, without the interrupt that jupyter_client
-    sends before every shutdown: the notebook has finished, so it interrupts
-    nothing, and the kernel answers it with an ERROR line
-    ("KeyboardInterrupt caught in kernel") in every successful ablation."""
+    sends before every shutdown (the notebook has finished, so it interrupts
+    nothing, and the kernel answers it with an ERROR line, "KeyboardInterrupt
+    caught in kernel", in every successful ablation), and with
+    :data:`KERNEL_WARNINGS` in the kernel's environment."""
     from jupyter_client.manager import AsyncKernelManager
 
     class Quiet(AsyncKernelManager):
@@ -593,7 +619,22 @@ def _quiet():
             if not self.shutting_down:
                 await super()._async_interrupt_kernel()
 
+        async def _async_pre_start_kernel(self, **kw):
+            kw["env"] = kernel_env(kw.get("env"))
+            return await super()._async_pre_start_kernel(**kw)
+
     return Quiet
+
+
+def kernel_env(env: dict | None = None) -> dict:
+    """``env`` (default: this process's) with :data:`KERNEL_WARNINGS` added
+    to its ``PYTHONWARNINGS``."""
+    env = dict(os.environ if env is None else env)
+    filters = [f for f in env.get("PYTHONWARNINGS", "").split(",") if f]
+    env["PYTHONWARNINGS"] = ",".join(
+        [*filters, *(f for f in KERNEL_WARNINGS if f not in filters)]
+    )
+    return env
 
 
 def _tracked(stop):

@@ -3,6 +3,15 @@
     bdlab run --task ant-omni --algo me --budget demo --seed 0 --out runs/demo
     bdlab run --resume runs/demo           # continue from its checkpoint
     bdlab rerun runs/demo --out runs/again # the same config again, from scratch
+    bdlab init lab                         # the notebooks and ablation files, to edit
+
+``bdlab run`` has one flag per field of the run configuration
+(:class:`~bdlab.config.RunConfig`, its ``rl`` :class:`~bdlab.config.RLConfig`
+and its ``variation`` :class:`~bdlab.config.VariationConfig`), made here from
+the dataclasses: the flag is the field's name with dashes (``--critic-lr``),
+typed from its annotation, documented by its docstring, with the allowed
+values that config.py checks (:func:`settings`). Only the flags given reach
+:func:`~bdlab.config.make_config`, so the budget preset fills in the rest.
 
 Every flag is checked before any compute; a bad one gets one message naming
 the value and what is allowed, and exit code 2, and so does a run folder that
@@ -17,21 +26,27 @@ exits with 1.
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import functools
+import inspect
 import re
 import sys
+import textwrap
+import types
+import typing
 from datetime import datetime
 from pathlib import Path
 
+import bdlab
 from bdlab.config import (
-    ALGORITHMS,
-    ARCHIVES,
     BUDGETS,
-    GREEDY_SLOTS,
     PG_SETTINGS,
-    SCHEDULES,
+    Budget,
     ConfigError,
     RLConfig,
     RunConfig,
+    VariationConfig,
     field_docs,
     make_config,
 )
@@ -62,19 +77,347 @@ def _folder(text: str) -> Path:
     return Path(text)
 
 
-def _parser() -> argparse.ArgumentParser:
-    from bdlab.tasks import SIMULATORS, TASKS
+# ------------------------------------------------------------------ settings
 
-    docs = field_docs(RunConfig)
-    parser = _Parser(prog="bdlab", description=__doc__.split("\n")[0])
+SECTIONS = (("", RunConfig), ("rl", RLConfig), ("variation", VariationConfig))
+"""The config dataclasses, by the path of their fields: ``seed``,
+``rl.critic_lr``, ``variation.sigma_iso``."""
+
+ALIASES = {"n_cells": ("--cells",)}
+"""Older spellings that keep working beside the field's own flag."""
+
+METAVARS = {"greedy_actors": "M", "checkpoint_every": "G", "rl.reward_offset": "C"}
+"""Placeholders of ``--help`` where the kind's (N, X, NAME) says too little."""
+
+RESERVED = ("--help", "--version", "--out", "--resume", "--strict-version",
+            "--pg-settings", "--executor", "--scheduler")  # fmt: skip
+"""``bdlab run``'s flags that are not config fields."""
+
+RESUMABLE = ("workers", "progress")
+"""Settings that ``--resume`` and ``bdlab rerun`` may change (they never
+change results)."""
+
+ROLE = re.compile(r":\w+:`~?([^`]+)`")
+
+
+def _plain(text: str) -> str:
+    """A docstring's reST as terminal text."""
+    return ROLE.sub(r"\1", text).replace("``", "")
+
+
+def _markdown(text: str) -> str:
+    """A docstring's reST as the text of a Markdown table cell."""
+    return ROLE.sub(r"`\1`", text).replace("``", "`").replace("|", "\\|")
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One field of the run configuration as a flag of ``bdlab run``."""
+
+    path: str
+    """Dotted path in the config: ``seed``, ``rl.critic_lr``."""
+    flags: tuple[str, ...]
+    """Its option strings: the field's name with dashes first, aliases after
+    (a bool has ``--x`` and ``--no-x``)."""
+    kind: type
+    """int, float, str or bool: what each value is read as."""
+    count: str
+    """'one' value, 'many' (a tuple) or 'pairs' (a tuple of (low, high))."""
+    choices: tuple | None
+    """The values config.py allows, where it names them."""
+    doc: str
+    """The field's docstring."""
+    default: str
+    """The value a run gets without the flag, in words."""
+
+    @property
+    def flag(self) -> str:
+        return self.flags[0]
+
+    @property
+    def section(self) -> str:
+        return self.path.rpartition(".")[0]
+
+    @property
+    def name(self) -> str:
+        return self.path.rpartition(".")[2]
+
+    def help(self) -> str:
+        """The flag's ``--help`` text."""
+        how = {"many": " One or more values.",
+               "pairs": " Give LOW HIGH per dimension, e.g. -3 3 -3 3."}  # fmt: skip
+        text = f"{_plain(self.doc)}{how.get(self.count, '')} Default: {self.default}."
+        return text.replace("%", "%%")
+
+
+def _allowed_values() -> dict[str, tuple]:
+    """What config.py checks with ``_choice(name, value, allowed)``, by path:
+    the ``allowed`` expressions of the dataclasses' own source, evaluated in
+    config.py's namespace (and bdlab.tasks', which ``__post_init__`` imports)."""
+    import bdlab.config
+    import bdlab.tasks
+
+    namespace = {**vars(bdlab.tasks), **vars(bdlab.config)}
+    found = {}
+    for _, cls in SECTIONS:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Name)
+                and node.func.id == "_choice"
+                and len(node.args) == 3
+                and isinstance(node.args[0], ast.Constant)
+            ):
+                expr = ast.Expression(node.args[2])
+                code = compile(expr, bdlab.config.__file__, "eval")
+                try:  # config.py's own source, never user input
+                    found[node.args[0].value] = tuple(eval(code, namespace))  # noqa: S307
+                except NameError:  # a name local to the check: config.py still checks
+                    continue
+    return found
+
+
+def _kind(annotation) -> tuple[type | None, str]:
+    """(kind, count) of a field's annotation; ``X | None`` reads as X; a type
+    that a flag cannot give is (None, 'none')."""
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        (annotation,) = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if typing.get_origin(annotation) is tuple:
+        inner = typing.get_args(annotation)[0]
+        if typing.get_origin(inner) is tuple:
+            return typing.get_args(inner)[0], "pairs"
+        return inner, "many"
+    if annotation in (int, float, str, bool):
+        return annotation, "one"
+    return None, "none"  # no flag (tests/test_cli.py fails on such a field)
+
+
+def _default_words(path: str, field: dataclasses.Field, kind: type, flag: str) -> str:
+    """What a run gets without the flag: the budget preset's number for the
+    fields :func:`make_config` takes from it, else the dataclass default."""
+    presets = {f.name for f in dataclasses.fields(Budget)} - {"name"}
+    top_level = {f.name for f in dataclasses.fields(RunConfig)}
+    # a preset number is a top-level field, or an rl one RunConfig lacks (critic_steps)
+    if field.name in presets and (path == field.name) == (field.name in top_level):
+        return (
+            "the budget's ("
+            + ", ".join(f"{b.name} {getattr(b, field.name)}" for b in BUDGETS.values())
+            + ")"
+        )
+    if path == "budget":
+        return str(inspect.signature(make_config).parameters["budget"].default)
+    value = field.default
+    if value is dataclasses.MISSING:
+        value = field.default_factory()
+    if kind is bool and value is not None:
+        return flag if value else "--no-" + flag[2:]
+    if isinstance(value, tuple):
+        return " ".join(str(v) for v in value)
+    return str(value)
+
+
+@functools.cache
+def settings() -> tuple[Setting, ...]:
+    """Every field of :class:`RunConfig`, :class:`RLConfig` and
+    :class:`VariationConfig` as a :class:`Setting`, in the dataclasses' order.
+    A nested field whose name another field has too is ``--<section>-<name>``."""
+    allowed = _allowed_values()
+    allowed["budget"] = tuple(
+        BUDGETS
+    )  # make_config's presets ('custom' is recorded only)
+    fields = []
+    for section, cls in SECTIONS:
+        hints = typing.get_type_hints(cls)
+        docs = field_docs(cls)
+        for field in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[field.name]):
+                continue
+            # a field without a docstring still gets a flag (tests/test_cli.py fails)
+            doc = docs.get(field.name, "(undocumented)")
+            fields.append((section, field, hints[field.name], doc))
+    names = [field.name for _, field, _, _ in fields]
+    out = []
+    for section, field, annotation, doc in fields:
+        path = f"{section}.{field.name}" if section else field.name
+        name = field.name
+        if section and (names.count(name) > 1 or f"--{name}" in RESERVED):
+            name = f"{section}_{name}"
+        flag = "--" + name.replace("_", "-")
+        kind, count = _kind(annotation)
+        if kind is None:
+            continue
+        if path == "budget":  # on the command line: the preset make_config starts from
+            presets = ", ".join(
+                f"{b.name} ({b.evaluations} evals, {b.n_cells} cells)"
+                for b in BUDGETS.values()
+            )
+            doc = (f"{Budget.__doc__} Presets: {presets}; the other flags "
+                   "override its numbers.")  # fmt: skip
+        out.append(Setting(
+            path=path,
+            flags=(flag, *ALIASES.get(path, ())),
+            kind=kind,
+            count=count,
+            choices=allowed.get(path),
+            doc=doc,
+            default=_default_words(path, field, kind, flag),
+        ))  # fmt: skip
+    strings = [f for s in out for f in s.flags]
+    strings += ["--no-" + s.flag[2:] for s in out if s.kind is bool]
+    clashes = {f for f in strings if strings.count(f) > 1 or f in RESERVED}
+    if clashes:
+        raise TypeError(f"config fields give clashing flags {sorted(clashes)}")
+    return tuple(out)
+
+
+def _setting(path: str) -> Setting:
+    return next(s for s in settings() if s.path == path)
+
+
+def _add_setting(parser, setting: Setting) -> None:
+    kwargs = {"dest": setting.path, "default": None, "help": setting.help()}
+    if setting.kind is bool:
+        kwargs["action"] = argparse.BooleanOptionalAction
+    else:
+        kwargs["type"] = setting.kind
+        if setting.choices is not None:
+            kwargs["choices"] = setting.choices
+        else:
+            kwargs["metavar"] = METAVARS.get(
+                setting.path,
+                {int: "N", float: "X"}.get(setting.kind, setting.name.upper()),
+            )
+        if setting.count != "one":
+            kwargs["nargs"] = "+"
+    parser.add_argument(*setting.flags, **kwargs)
+
+
+def _add_settings(parser) -> None:
+    """One flag per setting, in one group per dataclass."""
+    for section, cls in SECTIONS:
+        title = f"{cls.__name__} ({section}.*)" if section else cls.__name__
+        group = parser.add_argument_group(
+            title, _plain(cls.__doc__.strip().splitlines()[0])
+        )
+        for setting in settings():
+            if setting.section == section:
+                _add_setting(group, setting)
+        if section == "rl":
+            group.add_argument(
+                "--pg-settings",
+                choices=list(PG_SETTINGS),
+                help="PG variation preset (steps, learning rate), setting "
+                "--pg-steps and --pg-lr: "
+                + ", ".join(f"{k} {v}" for k, v in PG_SETTINGS.items())
+                + " (the budget's steps and pga22's rate without it)",
+            )
+
+
+def _strict_version(parser, whose: str) -> None:
+    parser.add_argument(
+        "--strict-version",
+        action="store_true",
+        help=f"refuse, instead of warning, when the commit, dirty tree or lock "
+        f"file differ from {whose}",
+    )
+
+
+def _given(args, argv: list[str], parser) -> dict[str, object]:
+    """``{path: value}`` of the settings given on the command line (and only
+    those: the budget preset fills in the rest)."""
+    given = {}
+    for setting in settings():
+        value = getattr(args, setting.path, None)
+        if value is None:
+            continue
+        if setting.count == "pairs":
+            if len(value) % 2:
+                parser.error(
+                    f"{_typed(setting, argv)} {value} must be LOW HIGH pairs "
+                    "(an even number of values)"
+                )
+            value = tuple(zip(value[0::2], value[1::2], strict=True))
+        elif setting.count == "many":
+            value = tuple(value)
+        given[setting.path] = value
+    return given
+
+
+def _typed(setting: Setting, argv: list[str]) -> str:
+    """The flag as the command line wrote it (an alias, if one was used)."""
+    for flag in setting.flags:
+        if any(a == flag or a.startswith(flag + "=") for a in argv):
+            return flag
+    return setting.flag
+
+
+def settings_table() -> str:
+    """docs/cli.md's table of every setting flag, made from :func:`settings`."""
+    kinds = {int: "integer", float: "number", str: "text"}
+    lines = ["| flag | values | default | meaning |", "| --- | --- | --- | --- |"]
+    for s in settings():
+        flags = ", ".join(f"`{f}`" for f in s.flags)
+        if s.kind is bool:
+            flags, values = f"`{s.flag}`, `--no-{s.flag[2:]}`", "on / off"
+        elif s.choices is not None:
+            values = ", ".join(f"`{c}`" for c in s.choices)
+        else:
+            values = kinds[s.kind]
+            values = {"many": f"{values}s", "pairs": f"{values} pairs LOW HIGH"}.get(
+                s.count, values
+            )
+        default = s.default if s.default.startswith("the budget") else f"`{s.default}`"
+        lines.append(f"| {flags} | {values} | {default} | {_markdown(s.doc)} |")
+    return "\n".join(lines) + "\n"
+
+
+TABLE_START = "<!-- settings table: made by bdlab.cli.settings_table -->\n"
+TABLE_END = "<!-- end of the settings table -->\n"
+
+
+def docs_with_settings_table(text: str) -> str:
+    """``text`` (docs/cli.md) with the settings table between its markers
+    replaced by :func:`settings_table`'s."""
+    head, _, rest = text.partition(TABLE_START)
+    if TABLE_END not in rest:
+        raise ValueError("no settings table markers in the text")
+    tail = rest.partition(TABLE_END)[2]
+    return f"{head}{TABLE_START}{settings_table()}{TABLE_END}{tail}"
+
+
+# ------------------------------------------------------------------ parser
+
+
+def _parser() -> argparse.ArgumentParser:
+    from bdlab.tasks import TASKS
+
+    parser = _Parser(prog="bdlab", description=_plain(__doc__.split("\n")[0]))
+    parser.add_argument(
+        "--version", action="version", version=f"bdlab {bdlab.__version__}"
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser(
         "run",
         help="run one algorithm on one task into a run folder",
+        usage="bdlab run [SETTING FLAGS] [--out FOLDER] [--executor dask ...]\n"
+        "       bdlab run --resume FOLDER [--workers N] [--no-progress] "
+        "[--strict-version]",
         description="Run one (config, seed) into a run folder: config.json, "
-        "manifest.json, metrics.csv, archive_<evals>.npz snapshots, archive.png.",
+        "manifest.json, metrics.csv, archive_<evals>.npz snapshots, archive.png. "
+        "Every field of the run config is a flag (the config dataclasses' "
+        "fields, with dashes); the budget preset fills in those not given.",
     )
-    run.add_argument(
+    control = run.add_argument_group("run folder")
+    control.add_argument(
+        "--out",
+        type=_folder,
+        default=None,
+        metavar="FOLDER",
+        help="run folder to create (default: runs/<task>_<algo>_<budget>"
+        "_s<seed>_<time>); refused if it already holds a run",
+    )
+    control.add_argument(
         "--resume",
         type=_folder,
         metavar="FOLDER",
@@ -83,101 +426,16 @@ def _parser() -> argparse.ArgumentParser:
         "warns when the code (commit, dirty tree, lock file) or the machine "
         "(CPU model, torch's CPU capability) differ from the run's",
     )
-    run.add_argument(
-        "--strict-version",
-        action="store_true",
-        help="with --resume: refuse, instead of warning, when the commit, "
-        "dirty tree or lock file differ from the run's",
-    )
-    run.add_argument(
-        "--task", choices=sorted(TASKS), help=docs["task"] + " Default: ant-omni."
-    )
-    run.add_argument("--algo", choices=ALGORITHMS, help=docs["algo"] + " Default: me.")
-    run.add_argument(
-        "--budget",
-        choices=list(BUDGETS),
-        help="budget preset: "
-        + ", ".join(
-            f"{b.name} ({b.evaluations} evals, {b.n_cells} cells)"
-            for b in BUDGETS.values()
-        )
-        + " (default: demo)",
-    )
-    run.add_argument("--seed", type=int, help=docs["seed"] + " Default: 0.")
-    run.add_argument(
-        "--out",
-        type=_folder,
-        default=None,
-        help="run folder to create (default: runs/<task>_<algo>_<budget>"
-        "_s<seed>_<time>); refused if it already holds a run",
-    )
-    run.add_argument("--evaluations", type=int, help="override: " + docs["evaluations"])
-    run.add_argument("--batch-size", type=int, help="override: " + docs["batch_size"])
-    run.add_argument(
-        "--initial-population", type=int, help="override: " + docs["initial_population"]
-    )
-    run.add_argument(
-        "--cells", type=int, dest="n_cells", help="override: " + docs["n_cells"]
-    )
-    run.add_argument("--archive", choices=ARCHIVES, help=docs["archive"])
-    run.add_argument(
-        "--descriptor-bounds",
-        type=float,
-        nargs="+",
-        metavar="X",
-        help="raw descriptor bounds as LOW HIGH per dimension, e.g. "
-        "'-3 3 -3 3' for ant-omni (default: the task's)",
-    )
-    run.add_argument(
-        "--simulator", choices=SIMULATORS, help=docs["simulator"] + " Default: fast."
-    )
-    run.add_argument(
-        "--greedy-actors", type=int, metavar="M", help=docs["greedy_actors"]
-    )
-    run.add_argument(
-        "--greedy-slots",
-        choices=GREEDY_SLOTS,
-        help=docs["greedy_slots"] + " Default: shared.",
-    )
-    run.add_argument(
-        "--schedule", choices=SCHEDULES, help=docs["schedule"] + " Default: sync."
-    )
-    rl_docs = field_docs(RLConfig)
-    run.add_argument(
-        "--pg-settings",
-        choices=list(PG_SETTINGS),
-        help="PG variation preset (steps, learning rate): "
-        + ", ".join(f"{k} {v}" for k, v in PG_SETTINGS.items())
-        + " (default: pga22, the thesis's)",
-    )
-    run.add_argument(
-        "--critic-steps", type=int, help="override: " + rl_docs["critic_steps"]
-    )
-    run.add_argument(
-        "--length-scale", type=float, help="override: " + rl_docs["length_scale"]
-    )
-    run.add_argument(
-        "--reward-offset",
-        type=float,
-        metavar="C",
-        help="override: " + rl_docs["reward_offset"],
-    )
-    run.add_argument("--device", help=rl_docs["device"] + " Default: cpu.")
-    run.add_argument(
-        "--checkpoint-every",
-        type=int,
-        metavar="G",
-        help=docs["checkpoint_every"] + " Default: 10.",
-    )
-    run.add_argument("--workers", type=int, help=docs["workers"])
-    _executor_flags(run, "evaluations")
-    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _strict_version(control, "the run's (with --resume)")
+    _executor_flags(control, "evaluations")
+    _add_settings(run)
     ablate = sub.add_parser(
         "ablate",
         help="run an ablation file's runs (papermill) and write its report",
         description="Run every (arm, task, seed) of an ablation file with "
         "notebooks/run_experiment (skipping finished runs, copying identical "
-        "finished runs of other ablations, resuming interrupted ones), then notebooks/ablation_report into a new "
+        "finished runs of other ablations, resuming interrupted ones), then "
+        "notebooks/ablation_report into a new "
         "reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/ folder.",
     )
     ablate.add_argument(
@@ -222,14 +480,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     rerun.add_argument("source", type=_folder, help="a run folder")
     rerun.add_argument("--out", type=_folder, required=True, help="the new run folder")
-    rerun.add_argument(
-        "--strict-version",
-        action="store_true",
-        help="refuse, instead of warning, when the commit, dirty tree or lock "
-        "file differ from SOURCE's",
+    _strict_version(rerun, "SOURCE's")
+    for path in RESUMABLE:
+        _add_setting(rerun, _setting(path))
+    init = sub.add_parser(
+        "init",
+        help="copy the notebooks and ablation files into a working folder",
+        description="Copy bdlab's notebooks (notebooks/*.py, jupytext) and "
+        "ablation files (ablations/*.toml) into DIR/notebooks and DIR/ablations, "
+        "from the installed package or the checkout; an existing file is "
+        "never overwritten.",
     )
-    rerun.add_argument("--workers", type=int, help=docs["workers"])
-    rerun.add_argument("--no-progress", action="store_true", help="no progress bar")
+    init.add_argument("dir", type=_folder, help="the working folder (created)")
     return parser
 
 
@@ -262,14 +524,6 @@ def _client(args, parser):
         return dask_client(args.scheduler)
     except ExecutorError as err:
         parser.error(str(err))
-
-
-CONFIG_FLAGS = (
-    "task", "algo", "budget", "seed", "out", "evaluations", "batch_size",
-    "initial_population", "n_cells", "archive", "descriptor_bounds",
-    "greedy_actors", "greedy_slots", "schedule", "pg_settings", "critic_steps",
-    "length_scale", "reward_offset", "checkpoint_every", "simulator", "device",
-)  # fmt: skip
 
 
 def _execute(make_runner, parser) -> int:
@@ -316,79 +570,79 @@ def _fail(message: str) -> int:
     return 1
 
 
-def _run(args, parser) -> int:
+def _config(args, given: dict, parser, argv: list[str]) -> RunConfig:
+    """The run config of the settings given: ``make_config(budget, **given)``,
+    with ``rl.*`` as its ``rl`` dict and ``variation.*`` as a VariationConfig."""
+    top = {p: v for p, v in given.items() if "." not in p}
+    nested = {section: {s.name: given[s.path] for s in settings()
+                        if s.section == section and s.path in given}
+              for section in ("rl", "variation")}  # fmt: skip
+    if args.pg_settings is not None:
+        both = [_typed(_setting(f"rl.{n}"), argv) for n in ("pg_steps", "pg_lr")
+                if n in nested["rl"]]  # fmt: skip
+        if both:
+            parser.error(
+                f"--pg-settings sets --pg-steps and --pg-lr; give either the "
+                f"preset or {' and '.join(both)}, not both"
+            )
+        nested["rl"]["pg_steps"], nested["rl"]["pg_lr"] = PG_SETTINGS[args.pg_settings]
+    try:
+        if nested["variation"]:
+            top["variation"] = VariationConfig(**nested["variation"])
+        config = make_config(rl=nested["rl"], **top)
+    except ConfigError as err:
+        parser.error(str(err))
+    return config
+
+
+def run_config(argv: list[str]) -> RunConfig:
+    """The config that ``bdlab run *argv`` would run, built without running
+    it; bad input exits with 2, as the command does.
+
+    >>> run_config(["--task", "point-omni", "--budget", "smoke", "--critic-lr", "1e-3"]).rl.critic_lr
+    0.001
+    """
+    parser = _parser()
+    args = parser.parse_args(["run", *argv])
+    sub = _subcommand(parser, "run")
+    return _config(args, _given(args, argv, sub), sub, argv)
+
+
+def _subcommand(parser, name: str):
+    return parser._subparsers._group_actions[0].choices[name]
+
+
+def _run(args, parser, argv: list[str]) -> int:
     from bdlab.runner import Runner
 
+    given = _given(args, argv, parser)
     if args.resume is not None:
-        given = [f for f in CONFIG_FLAGS if getattr(args, f) is not None]
-        if given:
-            flags = ", ".join("--" + f.replace("_", "-") for f in given)
+        refused = [_typed(_setting(p), argv) for p in given if p not in RESUMABLE]
+        refused += [f for f, v in (("--out", args.out), ("--pg-settings", args.pg_settings))
+                    if v is not None]  # fmt: skip
+        if refused:
             parser.error(
-                f"--resume continues a run as it was configured; {flags} cannot "
-                "be given with it (only --workers, --no-progress and "
+                f"--resume continues a run as it was configured; {', '.join(refused)} "
+                "cannot be given with it (only --workers, --no-progress and "
                 "--strict-version)"
             )
         return _execute(
             lambda: Runner.resume(
                 args.resume,
-                workers=args.workers,
-                progress=not args.no_progress,
+                workers=given.get("workers"),
+                progress=given.get("progress", True),
                 strict_version=args.strict_version,
             ),
             parser,
         )
     if args.strict_version:
         parser.error("--strict-version applies to --resume only")
-    args.task = args.task or "ant-omni"
-    args.algo = args.algo or "me"
-    args.budget = args.budget or "demo"
-    args.seed = 0 if args.seed is None else args.seed
-    bounds = None
-    if args.descriptor_bounds is not None:
-        values = args.descriptor_bounds
-        if len(values) % 2:
-            parser.error(
-                f"--descriptor-bounds {values} must be LOW HIGH pairs "
-                "(an even number of values)"
-            )
-        bounds = tuple(zip(values[0::2], values[1::2], strict=True))
-    rl = {
-        "critic_steps": args.critic_steps,
-        "length_scale": args.length_scale,
-        "reward_offset": args.reward_offset,
-        "device": args.device,
-    }
-    if args.pg_settings is not None:
-        rl["pg_steps"], rl["pg_lr"] = PG_SETTINGS[args.pg_settings]
-    try:
-        config = make_config(
-            args.budget,
-            task=args.task,
-            algo=args.algo,
-            seed=args.seed,
-            evaluations=args.evaluations,
-            batch_size=args.batch_size,
-            initial_population=args.initial_population,
-            n_cells=args.n_cells,
-            archive=args.archive,
-            descriptor_bounds=bounds,
-            simulator=args.simulator,
-            greedy_actors=args.greedy_actors,
-            greedy_slots=args.greedy_slots,
-            schedule=args.schedule,
-            rl=rl,
-            checkpoint_every=args.checkpoint_every,
-            workers=args.workers,
-            progress=not args.no_progress,
-        )
-    except ConfigError as err:
-        parser.error(str(err))
+    config = _config(args, given, parser, argv)
     out = args.out
     if out is None:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        out = (
-            Path("runs") / f"{args.task}_{args.algo}_{args.budget}_s{args.seed}_{stamp}"
-        )
+        name = f"{config.task}_{config.algo}_{config.budget}_s{config.seed}_{stamp}"
+        out = Path("runs") / name
     client = _client(args, parser)
     if client is None:
         return _execute(lambda: Runner(config, out), parser)
@@ -398,9 +652,7 @@ def _run(args, parser) -> int:
         return _execute(lambda: Runner(config, out, executor_for(client)), parser)
 
 
-def _rerun(args, parser) -> int:
-    import dataclasses
-
+def _rerun(args, parser, argv: list[str]) -> int:
     from bdlab.io import read_json_object
     from bdlab.manifest import differences, manifest
     from bdlab.runner import Runner
@@ -411,7 +663,11 @@ def _rerun(args, parser) -> int:
     try:
         raw = read_json_object(source / "config.json", "the run's config")
         config = RunConfig.from_dict(raw)
-        changes = {"workers": args.workers, "progress": not args.no_progress}
+        given = _given(args, argv, parser)
+        changes = {
+            "workers": given.get("workers"),
+            "progress": given.get("progress", True),
+        }
         config = dataclasses.replace(
             config, **{k: v for k, v in changes.items() if v is not None}
         )
@@ -498,16 +754,46 @@ def _ablate(args, parser) -> int:
     return 0
 
 
+def _init(args, parser) -> int:
+    """Copy the notebooks and ablation files into a working folder."""
+    import shutil
+
+    from bdlab.ablation import shipped
+
+    copied, kept = 0, []
+    for name, pattern in (("notebooks", "*.py"), ("ablations", "*.toml")):
+        target = args.dir / name
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+            for path in sorted(shipped(name).glob(pattern)):
+                if (target / path.name).exists():
+                    kept.append(str(target / path.name))
+                    continue
+                shutil.copy2(path, target / path.name)
+                copied += 1
+        except OSError as err:
+            return _fail(f"cannot copy into {target}: {err}")
+    print(f"{args.dir}: {copied} files copied (notebooks/, ablations/)")
+    if kept:
+        print(f"kept {len(kept)} existing file(s) as they were, e.g. {kept[0]}")
+    print(f"next: cd {args.dir} && bdlab ablate ablations/contrastive_only.toml "
+          "--budget smoke --task point-omni")  # fmt: skip
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser()
     args = parser.parse_args(argv)
-    sub = parser._subparsers._group_actions[0].choices[args.command]
+    sub = _subcommand(parser, args.command)
     if args.command == "run":
-        return _run(args, sub)
+        return _run(args, sub, argv)
     if args.command == "rerun":
-        return _rerun(args, sub)
+        return _rerun(args, sub, argv)
     if args.command == "ablate":
         return _ablate(args, sub)
+    if args.command == "init":
+        return _init(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
