@@ -232,7 +232,8 @@ def _toml(value) -> str:
 OTHER = {"descriptor_bounds": ((-2.0, 2.0), (-2.0, 2.0)), "reward_offset": 1.5,
          "greedy_actors": 2, "archive": "grid", "operator": "gaussian",
          "greedy_slots": "extra", "schedule": "pipelined", "policy_hidden": (8, 8), "critic_hidden": (16, 16),
-         "snapshots": (0.5, 1.0), "n_cells": 36, "algo": "pga-me"}  # fmt: skip
+         "snapshots": (0.5, 1.0), "n_cells": 36, "algo": "pga-me",
+         "greedy_kind": "conditioned", "negatives": "intended"}  # fmt: skip
 
 
 def _different(name, value):

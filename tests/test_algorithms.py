@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from bdlab.algorithms import Algorithm, make_archive, offspring_split
+from bdlab import nets
+from bdlab.algorithms import Algorithm, Split, make_archive, offspring_split
 from bdlab.archive import Archive
 from bdlab.config import ConfigError, make_config
 from bdlab.io import read_metrics
@@ -125,11 +126,14 @@ from bdlab.config import ALGORITHMS  # noqa: E402
 
 def test_offspring_split_follows_pga_me():
     pga = make_config("small", task="point-omni", algo="pga-me")
-    assert offspring_split(pga, 100) == (1, 49, 50)  # 1 greedy + 49 GA + 50 PG
+    assert offspring_split(pga, 100) == (1, 49, 50, 0, 0)  # 1 greedy + 49 GA + 50 PG
     many = make_config("small", task="point-omni", algo="bd-pga", greedy_actors=16)
-    assert offspring_split(many, 100) == (16, 42, 42)
-    assert offspring_split(make_config("small", algo="me"), 100) == (0, 100, 0)
+    assert offspring_split(many, 100) == (16, 42, 42, 0, 0)
+    assert offspring_split(make_config("small", algo="me"), 100) == (0, 100, 0, 0, 0)
     assert sum(offspring_split(pga, 7)) == 7  # the budget's last, short batch
+
+
+_SPEC = {"ai": "injection", "dc": "actor_rollouts"}  # operator -> its spec switch
 
 
 def _algorithm_config(algo, task="point-omni", **extra):
@@ -145,9 +149,22 @@ def test_every_algorithm_runs_on_point_omni(algo, tmp_path):
     driver = run(config, tmp_path / algo).algorithm
     m = read_metrics(tmp_path / algo / "metrics.csv")
     assert m["evaluations"][-1] == config.evaluations
-    n_greedy, n_ga, n_pg = offspring_split(config, config.batch_size)
-    assert list(m["greedy_candidates"][1:]) == [n_greedy] * (len(m["generation"]) - 1)
-    assert list(m["pg_candidates"][1:]) == [n_pg] * (len(m["generation"]) - 1)
+    # every generation's evaluations split among the operators as offspring_split says
+    for n, *counts in zip(
+        np.diff(m["evaluations"]), *(m[f"{op}_candidates"][1:] for op in Split._fields),
+        strict=True,
+    ):  # fmt: skip
+        assert tuple(counts) == offspring_split(config, int(n))
+    # a generation's targeted offspring report how far they landed from their target
+    targeted = config.spec.descriptor_aware
+    assert np.isfinite(m["pg_descriptor_error"][1:]).all() == targeted
+    if config.actor_kind() == "conditioned":
+        assert m["greedy_candidates"].sum() == 0
+        op = "ai" if config.spec.injection else "dc"
+        assert m[f"{op}_candidates"].sum() > 0
+        assert np.isfinite(m[f"{op}_descriptor_error"][1:]).any()
+    if op_never := [o for o in ("ai", "dc") if not getattr(config.spec, _SPEC[o])]:
+        assert all(m[f"{o}_candidates"].sum() == 0 for o in op_never)
     if config.spec.critic is None:
         assert driver.buffer is None and np.isnan(m["critic_loss"]).all()
     else:
@@ -208,7 +225,7 @@ def test_greedy_slots_split_a_full_generation(slots, m, split):
     config = make_config(
         "demo", task="point-omni", algo="bd-pga", greedy_actors=m, greedy_slots=slots
     )
-    assert offspring_split(config, config.generation_size()) == split
+    assert offspring_split(config, config.generation_size())[:3] == split
 
 
 def test_extra_greedy_slots_spend_the_budget_exactly():
@@ -301,7 +318,8 @@ def test_every_algorithm_repeats_exactly_from_the_same_seed(algo):
     np.testing.assert_array_equal(da.archive.genomes, db.archive.genomes)
     if da.learner is not None:
         np.testing.assert_array_equal(
-            da.learner.greedy.genomes(), db.learner.greedy.genomes()
+            nets.to_genomes(da.learner.greedy.params),
+            nets.to_genomes(db.learner.greedy.params),
         )
     c, _ = rows(1)
     assert c[-1]["qd_score"] != a[-1]["qd_score"]

@@ -250,3 +250,65 @@ def test_plain_critic_prefers_the_high_reward_policy_whatever_the_goal():
         q_still = critic.q(s0, torch.tensor([[0.0, 0.0]]))[0].item()
         q_far = critic.q(s0, torch.tensor([[1.0, 0.0]]))[0].item()
     assert q_still > q_far  # reward 1.0 vs 0.75 per step
+
+
+def _conditioned_learner(seed=0, **rl):
+    """A contrastive critic with DCRL-ME's negatives and one conditioned actor."""
+    from bdlab.greedy import ConditionedActor
+
+    shape = PolicyShape(3, 2, (8,))
+    g = torch.Generator().manual_seed(seed)
+    critic = Critic(3, 2, 1, (16, 16), g)
+    wide = ConditionedActor.widened(shape, 1)
+    actor = ConditionedActor(
+        wide.init(1, np.random.default_rng(seed))[0], shape, 1, 1e-3, 0.005
+    )
+    settings = RLConfig(**rl)
+    generator = torch.Generator().manual_seed(1)
+    return ActorCritic(critic, actor, "contrastive", settings, generator, "intended")
+
+
+def test_intended_negatives_weight_rewards_by_similarity_by_hand():
+    """DCRL-ME: every sample's goal is its intended descriptor d', its reward
+    is S r with S = exp(-||d_hat - d_hat'|| / l) on the [-1, 1] scale, and the
+    next action is the conditioned actor's target network at d'."""
+    learner = _conditioned_learner(length_scale=0.3, gamma=0.9)
+    batch = _batch()
+    batch.intended = torch.tensor([[0.1], [0.5], [0.9], [0.3], [0.7], [0.2]])
+    noise_gen = torch.Generator().manual_seed(1)
+    goal, y = learner.targets(batch)
+    torch.testing.assert_close(goal, batch.intended)
+    similarity = torch.exp(-(2 * batch.intended - 2 * batch.descriptor).norm(dim=1) / 0.3)
+    x = torch.cat([batch.next_obs, 2 * batch.intended - 1], dim=1)
+    actions = nets.forward(learner.greedy.target, x, True)[0]
+    eps = (torch.randn(actions.shape, generator=noise_gen) * 0.2).clamp(-0.5, 0.5)
+    next_a = (actions + eps).clamp(-1, 1)
+    q = nets.forward(
+        learner.critic.target,
+        torch.cat([batch.next_obs, next_a, 2 * batch.intended - 1], dim=1),
+        False,
+    )[..., 0]
+    expected = similarity * batch.reward + 0.9 * batch.not_done * q.min(dim=0).values
+    torch.testing.assert_close(y, expected)
+    # a transition that reached its target keeps its whole reward
+    batch.intended = batch.descriptor.clone()
+    _, y_same = _conditioned_learner(length_scale=0.3, gamma=0.9).targets(batch)
+    assert (y_same > y).any()
+
+
+def test_the_conditioned_actor_climbs_the_critic_at_the_minibatch_goals():
+    """Its delayed update ascends Q1(s, pi(s | d'), d') at the intended goals."""
+    learner = _conditioned_learner(policy_delay=1)
+    batch = _batch()
+    batch.intended = torch.rand(6, 1, generator=torch.Generator().manual_seed(3))
+    actor = learner.greedy
+
+    def value():
+        with torch.no_grad():
+            actions = actor.act(batch.obs, goal=batch.intended)
+            return learner.critic.q1(batch.obs, actions, batch.intended).mean()
+
+    before = value()
+    for _ in range(20):
+        learner.greedy.update(learner.critic, batch.obs, batch.intended)
+    assert value() > before

@@ -84,3 +84,30 @@ def test_memory_is_float32_and_preallocated():
     # 1e6 ant-omni transitions (obs 30, action 8, descriptor 2) fit in 300 MB
     buffer = ReplayBuffer(1_000_000, 30, 8, 2)
     assert buffer.nbytes < 300e6
+
+
+def test_the_buffer_stores_each_episodes_intended_descriptor():
+    """Rows of NaN (GA, random and greedy policies) store the achieved one."""
+    from bdlab.evaluation import Transitions
+
+    buffer = ReplayBuffer(100, 2, 1, 2)
+    t = Transitions(
+        obs=np.zeros((5, 2), np.float32), action=np.zeros((5, 1), np.float32),
+        reward=np.ones(5, np.float32), next_obs=np.zeros((5, 2), np.float32),
+        terminated=np.zeros(5, bool), truncated=np.zeros(5, bool),
+        episode=np.array([0, 0, 1, 1, 1]),
+    )  # fmt: skip
+    achieved = np.array([[0.1, 0.2], [0.3, 0.4]])
+    buffer.add(t, achieved, np.array([[np.nan, np.nan], [0.9, 0.8]]))
+    np.testing.assert_allclose(buffer.descriptor[:5], achieved[[0, 0, 1, 1, 1]])
+    np.testing.assert_allclose(buffer.intended[:5], [[0.1, 0.2]] * 2 + [[0.9, 0.8]] * 3)
+    buffer.add(t, achieved)  # no intended: the achieved one
+    np.testing.assert_allclose(buffer.intended[5:10], achieved[[0, 0, 1, 1, 1]])
+    batch = buffer.sample(50, np.random.default_rng(0))
+    assert batch.intended.shape == (50, 2)
+    # a checkpoint from before 'intended' existed loads with the achieved one
+    state = buffer.state_dict()
+    del state["intended"]
+    fresh = ReplayBuffer(100, 2, 1, 2)
+    fresh.load_state_dict(state)
+    np.testing.assert_array_equal(fresh.intended[:10], fresh.descriptor[:10])

@@ -15,6 +15,8 @@ Its methods are the lines of Algorithms 1-6 of the thesis, one call each:
 ``ga(parents, others, rng)``       Alg. 1, line 8: Iso+LineDD (or Gaussian)
 ``pg_goals(parents)``              Alg. 5's input b: the parents' descriptors
 ``pg(parents, goals, critic, g)``  Alg. 3 (or Alg. 5 with goals)
+``inject(trained, cells)``         DCRL-ME's actor injection: pi(. | d) of the
+                                   conditioned actor as plain policies
 ``evaluate(genomes, g)``           Alg. 1, line 9: fitness, descriptor,
                                    transitions (the seed path of each episode)
 ``add(genomes, results)``          Alg. 1, lines 10-17 (archive) and the
@@ -46,6 +48,7 @@ import json
 import time
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,7 +57,14 @@ from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
 from bdlab.critic import NonFiniteError
 from bdlab.evaluation import EvaluationError, Evaluations, Evaluator
-from bdlab.metrics import archive_metrics, learning_columns, operator_counts
+from bdlab.metrics import (
+    CONDITIONED_OPERATORS,
+    archive_metrics,
+    complete_row,
+    descriptor_errors,
+    learning_columns,
+    operator_counts,
+)
 from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.variation import gaussian, iso_line_dd, pg_variation
 
@@ -78,7 +88,7 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     import torch
 
     from bdlab.critic import ActorCritic, Critic
-    from bdlab.greedy import GreedyActors, target_descriptors
+    from bdlab.greedy import ConditionedActor, GreedyActors, target_descriptors
     from bdlab.replay import ReplayBuffer
 
     spec, rl, task = config.spec, config.rl, config.task_spec()
@@ -95,15 +105,22 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
         init,
         rl.device,
     )
-    targets = None
-    if spec.descriptor_aware:
-        targets = target_descriptors(config.greedy_actors, d, config.centroid_seed)
-    genomes = shape.init(
-        config.greedy_actors, seeding.generator(config.seed, "torch", 1)
-    )
-    greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets, rl.device)
+    actor_init = seeding.generator(config.seed, "torch", 1)
+    if config.actor_kind() == "conditioned":  # SWITCH(greedy_kind)
+        wide = ConditionedActor.widened(shape, d)
+        greedy = ConditionedActor(
+            wide.init(1, actor_init)[0], shape, d, rl.greedy_lr, rl.tau, rl.device
+        )
+    else:
+        targets = None
+        if spec.descriptor_aware:
+            targets = target_descriptors(config.greedy_actors, d, config.centroid_seed)
+        genomes = shape.init(config.greedy_actors, actor_init)
+        greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets, rl.device)
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
-    learner = ActorCritic(critic, greedy, spec.critic, rl, noise)
+    learner = ActorCritic(
+        critic, greedy, spec.critic, rl, noise, config.critic_negatives()
+    )
     offset = config.critic_reward_offset()
     buffer = ReplayBuffer(
         rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset, rl.reward_clip
@@ -111,18 +128,36 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     return learner, buffer
 
 
-def offspring_split(config: RunConfig, n: int) -> tuple[int, int, int]:
-    """How ``n`` offspring divide into (greedy, GA, PG): the greedy actors
-    first, then the GA share int(rest * (1 - pg_share)) and PG the rest
-    (PGA-ME: 100 = 1 + 49 + 50). A full generation has
-    ``config.generation_size()`` offspring, so with ``greedy_slots = 'extra'``
-    the GA and PG counts are those of M = 1 (116 = 16 + 49 + 50)."""
+class Split(NamedTuple):
+    """Offspring of one generation per operator (:func:`offspring_split`)."""
+
+    greedy: int
+    ga: int
+    pg: int
+    ai: int = 0  # dcrl-me: actor-injection offspring
+    dc: int = 0  # dcg-me: rollouts of the conditioned actor (never archived)
+
+
+def offspring_split(config: RunConfig, n: int) -> Split:
+    """How ``n`` evaluations divide among the operators: the greedy actors
+    first (none with the conditioned actor), then dcg-me's rollouts (those a
+    full generation has beyond the batch, so a short last one has none), then
+    the GA share int(rest * (1 - pg_share)) and PG the rest, of which dcrl-me
+    gives int(PG * injection_share) to actor injection (PGA-ME: 100 = 1 + 49
+    + 50; dcrl-me: 50 GA + 25 PG + 25 AI). A full generation has
+    ``config.generation_size()`` evaluations, so with ``greedy_slots =
+    'extra'`` the GA and PG counts are those of M = 1 (116 = 16 + 49 + 50)
+    and dcg-me's 125 are 25 rollouts + 50 + 50."""
     if config.spec.critic is None:
-        return 0, n, 0
-    greedy = min(config.greedy_actors, n)
-    rest = n - greedy
+        return Split(0, n, 0)
+    greedy = 0 if config.actor_kind() == "conditioned" else min(config.greedy_actors, n)
+    rollouts = config.actor_rollouts()  # the last, short generation cuts them first
+    dc = max(0, min(rollouts, n - (config.generation_size() - rollouts)))
+    rest = n - greedy - dc
     ga = int(rest * (1 - config.rl.pg_share))
-    return greedy, ga, rest - ga
+    pg = rest - ga
+    ai = int(pg * config.rl.injection_share) if config.spec.injection else 0
+    return Split(greedy, ga, pg - ai, ai, dc)
 
 
 def nearest_empty_cells(archive: Archive, descriptors: np.ndarray) -> np.ndarray:
@@ -166,6 +201,10 @@ class Offspring:
     """Diagnostics of the critic training these offspring came from."""
     timings: dict = field(default_factory=dict)
     """Seconds of critic training and of variation (``time_critic_s``, ``time_variation_s``)."""
+    targets: np.ndarray | None = None
+    """(n, d): the descriptor each offspring was meant to reach (a PG
+    offspring's goal, a greedy actor's target, the conditioned actor's
+    target), NaN where none; None: none had one."""
 
 
 @dataclass
@@ -173,8 +212,11 @@ class Trained:
     """What :meth:`Algorithm.train_critic` gives the generation's variation."""
 
     critic: object  # the bdlab.critic.Critic the PG offspring climb
-    greedy: np.ndarray  # (M, n_params): the greedy actors, as genomes
+    greedy: np.ndarray  # (M, n_params): the greedy actors, as genomes (M = 0
+    # for the conditioned actor, no archive policy)
     learning: dict  # the training's diagnostics (losses, Q values)
+    greedy_targets: np.ndarray | None = None  # (M, d) their target descriptors
+    actor: object = None  # the conditioned actor, a frozen copy (else None)
 
 
 class Algorithm:
@@ -250,7 +292,7 @@ class Algorithm:
         learner = self.learner
         if self.config.schedule == "sync":
             learning = self._train(g)
-            return Trained(learner.critic, learner.greedy.genomes(), learning)
+            return self._trained(learner.critic, learning)
         if self._ahead is not None:
             raise RuntimeError(
                 "ask() again before tell(): with schedule = 'pipelined' the next "
@@ -259,14 +301,24 @@ class Algorithm:
         if self._trained_for != g:
             self._learning_ahead = self._train(g)
             self._trained_for = g
-        trained = Trained(
-            learner.critic.frozen(), learner.greedy.genomes(), self._learning_ahead
-        )
+        trained = self._trained(learner.critic.frozen(), self._learning_ahead)
         if not last:  # the last generation's successor is never used
             if self._critic_thread is None:
                 self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
             self._ahead = self._critic_thread.submit(self._train, g + 1)
         return trained
+
+    def _trained(self, critic, learning: dict) -> Trained:
+        """The greedy actors (as genomes, with their targets) or a frozen copy
+        of the conditioned actor, beside ``critic``."""
+        actor = self.learner.greedy
+        if self.config.actor_kind() == "conditioned":
+            empty = np.empty((0, self.shape.n_params), np.float32)
+            return Trained(critic, empty, learning, actor=actor.frozen())
+        targets = None
+        if actor.targets is not None:
+            targets = actor.targets.cpu().numpy().astype(np.float64)
+        return Trained(critic, actor.genomes(), learning, targets)
 
     def greedy(self, trained: Trained, n: int) -> np.ndarray:
         """The first ``n`` greedy actors (Algorithms 4 and 6 train them), as
@@ -344,6 +396,18 @@ class Algorithm:
             threads,
         )
 
+    def inject(self, trained: Trained, cells: np.ndarray) -> np.ndarray:
+        """The conditioned actor pi(. | d) for the descriptors d of archive
+        ``cells``, as plain archive policies (DCRL-ME's actor injection): the
+        descriptor's part of the first layer folds into its bias,
+        W_eq = W[:, :obs_dim], b_eq = b + W[:, obs_dim:] d_hat
+        (:meth:`bdlab.greedy.ConditionedActor.inject`).
+
+        # SWITCH(injection): dcrl-me's 'ai' offspring enter the archive;
+        # SWITCH(actor_rollouts): dcg-me's 'dc' rollouts are only evaluated.
+        """
+        return trained.actor.inject(self.archive.descriptors[cells])
+
     def evaluate(self, genomes: np.ndarray, g: int) -> Evaluations:
         """Algorithm 1, line 9: one episode of each genome of generation ``g``,
         episode i from reset seed ``seeding.episode_seeds(seed, g, n)[i]``
@@ -351,14 +415,34 @@ class Algorithm:
         seeds = seeding.episode_seeds(self.config.seed, g, len(genomes))
         return self.evaluator(genomes, seeds, collect=self.buffer is not None)
 
-    def add(self, genomes: np.ndarray, results: Evaluations) -> np.ndarray:
+    def add(
+        self,
+        genomes: np.ndarray,
+        results: Evaluations,
+        operators: np.ndarray | None = None,
+        targets: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Algorithm 1, lines 10-17: each genome goes to its cell if the cell is
-        empty or it is fitter than the cell's elite; every transition goes to
-        the replay buffer with its episode's final descriptor. Returns each
-        genome's status (:meth:`bdlab.archive.Archive.add`)."""
-        status = self.archive.add(genomes, results.descriptors, results.fitness)
+        empty or it is fitter than the cell's elite (dcg-me's rollouts, operator
+        'dc', do not); every transition goes to the replay buffer with its
+        episode's final descriptor and the one it was meant to reach
+        (``targets``; a greedy actor's, a GA or random genome's: the achieved
+        one). Returns each genome's status (:meth:`bdlab.archive.Archive.add`;
+        'rejected' for a rollout)."""
+        from bdlab.archive import REJECTED
+
+        keep = slice(None) if operators is None else operators != "dc"
+        status = np.full(len(genomes), REJECTED, dtype=np.int8)
+        status[keep] = self.archive.add(
+            genomes[keep], results.descriptors[keep], results.fitness[keep]
+        )
         if self.buffer is not None and results.transitions is not None:
-            self.buffer.add(results.transitions, results.descriptors)
+            intended = None
+            if targets is not None:
+                intended = np.array(targets, dtype=np.float64)
+                if operators is not None:
+                    intended[operators == "greedy"] = np.nan
+            self.buffer.add(results.transitions, results.descriptors, intended)
         return status
 
     # ------------------------------------------------------------ ask / tell
@@ -372,7 +456,7 @@ class Algorithm:
         config = self.config
         left = config.evaluations - self.evaluations
         n = min(config.generation_size(), left)
-        n_greedy, n_ga, n_pg = offspring_split(config, n)
+        split = offspring_split(config, n)
         t0 = time.perf_counter()
         trained = None
         if self.learner is not None:  # SWITCH(critic): none for me
@@ -380,27 +464,45 @@ class Algorithm:
         t1 = time.perf_counter()
         select = seeding.generator(config.seed, "selection", g)
         mutate = seeding.generator(config.seed, "variation", g)
-        parts, operators = [], []
-        if n_greedy:
-            parts.append(self.greedy(trained, n_greedy))
-            operators += ["greedy"] * n_greedy
-        if n_ga:
-            parents = self.select(n_ga, select)
+        d = self.task.descriptor_dim
+        parts, operators, targets = [], [], []
+
+        def offspring(name, genomes, aims=None):
+            parts.append(genomes)
+            operators.extend([name] * len(genomes))
+            targets.append(np.full((len(genomes), d), np.nan) if aims is None else aims)
+
+        if split.greedy:
+            aims = trained.greedy_targets
+            offspring("greedy", self.greedy(trained, split.greedy),
+                      None if aims is None else aims[: split.greedy])  # fmt: skip
+        if split.dc:  # SWITCH(actor_rollouts): dcg-me
+            cells = self.select(split.dc, select)
+            offspring(
+                "dc", self.inject(trained, cells), self.archive.descriptors[cells]
+            )
+        if split.ga:
+            parents = self.select(split.ga, select)
             others = None
             if config.variation.operator == "iso_line_dd":  # SWITCH: a second parent
-                others = self.select(n_ga, select)
-            parts.append(self.ga(parents, others, mutate))
-            operators += ["ga"] * n_ga
-        if n_pg:
-            parents = self.select(n_pg, select)
-            parts.append(self.pg(parents, self.pg_goals(parents), trained.critic, g))
-            operators += ["pg"] * n_pg
+                others = self.select(split.ga, select)
+            offspring("ga", self.ga(parents, others, mutate))
+        if split.pg:
+            parents = self.select(split.pg, select)
+            goals = self.pg_goals(parents)
+            offspring("pg", self.pg(parents, goals, trained.critic, g), goals)
+        if split.ai:  # SWITCH(injection): dcrl-me
+            cells = self.select(split.ai, select)
+            offspring(
+                "ai", self.inject(trained, cells), self.archive.descriptors[cells]
+            )
         return Offspring(
             g,
             np.concatenate(parts),
             np.array(operators),
             trained.learning if trained is not None else learning_columns(),
             {"time_critic_s": t1 - t0, "time_variation_s": time.perf_counter() - t1},
+            np.concatenate(targets),
         )
 
     def tell(self, offspring: Offspring, results: Evaluations) -> dict:
@@ -412,7 +514,9 @@ class Algorithm:
             )
         waited = self._catch_up()  # pipelined: the next critic's training
         check_finite(offspring.generation, results)
-        status = self.add(offspring.genomes, results)
+        status = self.add(
+            offspring.genomes, results, offspring.operators, offspring.targets
+        )
         self.generation = offspring.generation
         self.evaluations += len(offspring.genomes)
         self.env_steps += results.env_steps
@@ -429,6 +533,10 @@ class Algorithm:
             **archive_metrics(self.archive, self.task.qd_offset),
             **operator_counts(status, offspring.operators),
             **offspring.learning,
+            **operator_counts(status, offspring.operators, CONDITIONED_OPERATORS),
+            **descriptor_errors(
+                offspring.operators, self._targets(offspring), results.descriptors
+            ),
         }
         self.rows.append(row)
         return row
@@ -451,6 +559,11 @@ class Algorithm:
         except BaseException:
             self._settle()
             raise
+
+    def _targets(self, offspring: Offspring) -> np.ndarray:
+        if offspring.targets is not None:
+            return offspring.targets
+        return np.full((len(offspring.genomes), self.task.descriptor_dim), np.nan)
 
     # ------------------------------------------------------------ pipelining
     def _train(self, g: int) -> dict:
@@ -530,7 +643,7 @@ class Algorithm:
         self.generation = int(state["generation"])
         self.evaluations = int(state["evaluations"])
         self.env_steps = int(state["env_steps"])
-        self.rows = list(state["rows"])
+        self.rows = [complete_row(dict(row)) for row in state["rows"]]
         self._start = time.perf_counter() - float(state["elapsed_s"])
         if self.buffer is not None:
             self.buffer.load_state_dict(state["buffer"])

@@ -33,6 +33,22 @@ class AlgorithmSpec:
     """The critic, the PG variation and the greedy actors take a descriptor."""
     explore: bool = False
     """A share of PG offspring aim at the nearest empty cell instead of their own."""
+    actor: str = "greedy"
+    """The actor trained with the critic: 'greedy' (M greedy actors with fixed
+    target descriptors, offered to the archive) or 'conditioned' (one
+    descriptor-conditioned actor pi(s | d), DCG-ME and DCRL-ME)."""
+    negatives: str = "synthetic"
+    """Where a contrastive critic's negatives come from: 'synthetic' (thesis
+    Algorithm 6: half the minibatch paired with other transitions' goals) or
+    'intended' (DCRL-ME: each transition's goal is the descriptor its policy
+    was meant to reach, its reward weighted by exp(-||achieved - intended|| / l))."""
+    injection: bool = False
+    """DCRL-ME: a share of the PG slots are actor-injection offspring, the
+    conditioned actor folded into plain policies for descriptors of the archive."""
+    actor_rollouts: bool = False
+    """DCG-ME: the conditioned actor is also evaluated on targets from the
+    archive every generation (counted in the budget, not added to the archive),
+    so that the buffer holds transitions that missed their target."""
 
 
 ALGORITHM_SPECS = {
@@ -48,6 +64,25 @@ ALGORITHM_SPECS = {
     "bd-pga-explore": AlgorithmSpec(
         critic="contrastive", descriptor_aware=True, explore=True
     ),
+    # DCG-ME (Faldor et al., GECCO 2023): one descriptor-conditioned actor,
+    # negatives from transitions that missed their intended descriptor, and
+    # evaluated rollouts of the actor on archive targets.
+    "dcg-me": AlgorithmSpec(
+        critic="contrastive",
+        descriptor_aware=True,
+        actor="conditioned",
+        negatives="intended",
+        actor_rollouts=True,
+    ),  # fmt: skip
+    # DCRL-ME (Faldor et al., ACM TELO 2024): DCG-ME's critic and actor, with
+    # actor-injection offspring instead of the actor's rollouts.
+    "dcrl-me": AlgorithmSpec(
+        critic="contrastive",
+        descriptor_aware=True,
+        actor="conditioned",
+        negatives="intended",
+        injection=True,
+    ),  # fmt: skip
 }
 ALGORITHMS = tuple(ALGORITHM_SPECS)
 """Named algorithm configurations of the driver (:mod:`bdlab.algorithms`)."""
@@ -62,6 +97,10 @@ GREEDY_SLOTS = ("shared", "extra")
 GA_OPERATORS = ("iso_line_dd", "gaussian")
 SCHEDULES = ("sync", "pipelined")
 """When the critic trains (:attr:`RunConfig.schedule`)."""
+GREEDY_KINDS = ("greedy", "conditioned")
+"""The actor trained with the critic (:attr:`RunConfig.greedy_kind`)."""
+NEGATIVES = ("synthetic", "intended")
+"""Where a contrastive critic's negatives come from (:attr:`RLConfig.negatives`)."""
 
 
 class ConfigError(ValueError):
@@ -219,6 +258,16 @@ class RLConfig:
     """Replay buffer capacity in transitions."""
     explore_share: float = 0.5
     """bd-pga-explore: share of PG offspring conditioned on a nearby empty cell."""
+    negatives: str | None = None
+    """Contrastive critics: 'synthetic' (thesis Algorithm 6) or 'intended'
+    (DCRL-ME); None: the algorithm's (synthetic for bd-pga, intended for
+    dcg-me and dcrl-me)."""
+    injection_share: float = 0.5
+    """dcrl-me: share of the PG slots that are actor-injection offspring
+    (DCRL-ME: 64 of 128, so its 128 GA + 64 PG + 64 AI becomes 50 + 25 + 25)."""
+    actor_rollouts: float = 0.25
+    """dcg-me: rollouts of the conditioned actor per generation, as a share of
+    batch_size, on top of the batch (DCG-ME: 64 on top of 256)."""
     torch_threads: int = 1
     """Threads torch may use for training (fixed, so results never depend on the machine)."""
     device: str = "cpu"
@@ -235,7 +284,7 @@ class RLConfig:
                 f"rl.length_scale = {self.length_scale!r} must lie in [1e-4, 1e4] "
                 "(descriptors lie in [-1, 1]; the thesis's range is 0.02 to 1)"
             )
-        for name in ("gamma", "tau", "pg_share", "explore_share"):
+        for name in ("gamma", "tau", "pg_share", "explore_share", "injection_share"):
             _fraction(f"rl.{name}", getattr(self, name))
         for name in ("policy_noise", "noise_clip"):
             value = getattr(self, name)
@@ -258,6 +307,13 @@ class RLConfig:
                 "(the tasks' offsets are 0 to 3.24 per step)"
             )
         _bool("rl.reward_clip", self.reward_clip)
+        if self.negatives is not None:
+            _choice("rl.negatives", self.negatives, NEGATIVES)
+        if not _is_number(self.actor_rollouts) or not 0 <= self.actor_rollouts <= 10:
+            raise ConfigError(
+                f"rl.actor_rollouts = {self.actor_rollouts!r} must be a number in "
+                "[0, 10] (rollouts per generation as a share of batch_size)"
+            )
         _device("rl.device", self.device)
 
 
@@ -309,6 +365,10 @@ class RunConfig:
     the batch (batch_size = M + GA + PG, so more actors mean fewer GA and PG
     offspring), 'extra' keeps the GA and PG counts of M = 1 and grows the
     batch by M - 1. Either way every evaluation counts against the budget."""
+    greedy_kind: str | None = None
+    """The actor trained with the critic: 'greedy' (M greedy actors with target
+    descriptors, the thesis) or 'conditioned' (one pi(s | d), DCG-ME's; BD-aware
+    critics only); None: the algorithm's ('conditioned' for dcg-me and dcrl-me)."""
     schedule: str = "sync"
     """When the critic and greedy actors train (algorithms with a critic).
     'sync' (Algorithm 1 as the thesis writes it): before each generation's
@@ -380,6 +440,30 @@ class RunConfig:
         _choice("greedy_slots", self.greedy_slots, GREEDY_SLOTS)
         _choice("schedule", self.schedule, SCHEDULES)
         spec = ALGORITHM_SPECS[self.algo]
+        if self.greedy_kind is not None:
+            _choice("greedy_kind", self.greedy_kind, GREEDY_KINDS)
+            if self.greedy_kind == "conditioned" and not spec.descriptor_aware:
+                raise ConfigError(
+                    f"greedy_kind = 'conditioned' needs a BD-aware critic; algo "
+                    f"{self.algo!r} has {'no critic' if spec.critic is None else 'a plain one'}"
+                )
+            if self.greedy_kind == "greedy" and spec.actor == "conditioned":
+                raise ConfigError(
+                    f"algo {self.algo!r} is built on the conditioned actor "
+                    "(greedy_kind = 'greedy' would leave it nothing to inject or "
+                    "roll out); use bd-pga for greedy actors"
+                )
+        if self.actor_kind() == "conditioned" and self.greedy_actors != 1:
+            raise ConfigError(
+                f"greedy_actors = {self.greedy_actors} has no effect with the "
+                "conditioned actor (one pi(s | d) for every target); leave it at 1"
+            )
+        if self.rl.negatives is not None and spec.critic != "contrastive":
+            raise ConfigError(
+                f"rl.negatives = {self.rl.negatives!r} applies to contrastive "
+                f"critics only; algo {self.algo!r} has "
+                f"{'no critic' if spec.critic is None else repr(spec.critic)}"
+            )
         if self.greedy_actors > 1 and not spec.descriptor_aware:
             raise ConfigError(
                 f"greedy_actors = {self.greedy_actors} needs a BD-aware critic; "
@@ -432,12 +516,28 @@ class RunConfig:
             return float(self.rl.reward_offset)
         return float(self.task_spec().reward_offset)
 
+    def actor_kind(self) -> str:
+        """'greedy' or 'conditioned' (:attr:`greedy_kind`, or the algorithm's)."""
+        return self.greedy_kind or self.spec.actor
+
+    def critic_negatives(self) -> str:
+        """'synthetic' or 'intended' (:attr:`RLConfig.negatives`, or the algorithm's)."""
+        return self.rl.negatives or self.spec.negatives
+
+    def actor_rollouts(self) -> int:
+        """dcg-me's evaluated rollouts of the conditioned actor per generation."""
+        if not self.spec.actor_rollouts:
+            return 0
+        return round(self.rl.actor_rollouts * self.batch_size)
+
     def generation_size(self) -> int:
-        """Offspring per generation after generation 0: ``batch_size``, plus
-        M - 1 extra greedy actors with ``greedy_slots = 'extra'``."""
+        """Evaluations per generation after generation 0: ``batch_size``, plus
+        M - 1 extra greedy actors with ``greedy_slots = 'extra'``, plus dcg-me's
+        rollouts of the conditioned actor."""
+        size = self.batch_size + self.actor_rollouts()
         if self.spec.critic is not None and self.greedy_slots == "extra":
-            return self.batch_size + self.greedy_actors - 1
-        return self.batch_size
+            size += self.greedy_actors - 1
+        return size
 
     def n_workers(self) -> int:
         return self.workers or os.cpu_count() or 1

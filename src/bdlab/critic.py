@@ -169,7 +169,11 @@ class ActorCritic:
 
     ``mode``: 'td3' (plain critic, reward as is), 'positives' (BD-aware, each
     sample's goal is its own descriptor) or 'contrastive' (Algorithm 6).
-    ``settings``: a :class:`bdlab.config.RLConfig`.
+    ``negatives`` (contrastive): 'synthetic' (Algorithm 6's pairs) or
+    'intended' (DCRL-ME: each sample's goal is its intended descriptor).
+    ``greedy``: :class:`~bdlab.greedy.GreedyActors` or a
+    :class:`~bdlab.greedy.ConditionedActor`. ``settings``: a
+    :class:`bdlab.config.RLConfig`.
     """
 
     def __init__(
@@ -179,11 +183,15 @@ class ActorCritic:
         mode: str,
         settings,
         generator: torch.Generator,
+        negatives: str = "synthetic",
     ):
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}; choose one of {MODES}")
         if (mode != "td3") != bool(critic.descriptor_dim):
             raise ValueError(f"mode {mode!r} does not fit this critic")
+        if negatives not in ("synthetic", "intended"):
+            raise ValueError(f"negatives = {negatives!r}; 'synthetic' or 'intended'")
+        self.negatives = negatives
         self.critic, self.greedy, self.mode, self.settings = (
             critic,
             greedy,
@@ -200,13 +208,16 @@ class ActorCritic:
         goal, reward = None, batch.reward
         if self.mode == "positives":
             goal = batch.descriptor
-        elif self.mode == "contrastive":
+        elif self.mode == "contrastive" and self.negatives == "synthetic":
             goal, delta = contrastive_goals(batch.descriptor, s.length_scale)
             reward = delta * batch.reward
+        elif self.mode == "contrastive":  # 'intended': S = exp(-||d - d'|| / l)
+            goal = batch.intended
+            reward = kernel(goal, batch.descriptor, s.length_scale) * batch.reward
         with torch.no_grad():
             which = None if goal is None else self.greedy.closest(goal)
             next_action = smoothed_actions(
-                self.greedy.act(batch.next_obs, which, target=True),
+                self.greedy.act(batch.next_obs, which, target=True, goal=goal),
                 s.policy_noise,
                 s.noise_clip,
                 self.generator,
@@ -232,7 +243,7 @@ class ActorCritic:
         self.updates += 1
         out = {"critic_loss": loss.item(), "mean_q": q[0].mean().item()}
         if self.updates % self.settings.policy_delay == 0:
-            out["actor_loss"] = self.greedy.update(self.critic, batch.obs)
+            out["actor_loss"] = self.greedy.update(self.critic, batch.obs, goal)
             nets.soft_update(self.critic.target, self.critic.params, self.settings.tau)
         return out
 

@@ -10,6 +10,8 @@ actors are one stack (:mod:`bdlab.nets`), updated together in one pass.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 
@@ -62,8 +64,11 @@ class GreedyActors:
             return torch.zeros(len(goal), dtype=torch.long, device=goal.device)
         return torch.cdist(goal.float(), self.targets).argmin(dim=1)
 
-    def act(self, obs: torch.Tensor, which=None, target: bool = False) -> torch.Tensor:
-        """Actions ``(N, a)``: row n from actor ``which[n]`` (all from actor 0 if None)."""
+    def act(
+        self, obs: torch.Tensor, which=None, target: bool = False, goal=None
+    ) -> torch.Tensor:
+        """Actions ``(N, a)``: row n from actor ``which[n]`` (all from actor 0
+        if None); ``goal`` is read by a :class:`ConditionedActor` only."""
         params = self.target if target else self.params
         if which is None or self.m == 1:
             return nets.forward(nets.select(params, 0), obs, tanh_output=True)[0]
@@ -141,6 +146,14 @@ class ConditionedActor(GreedyActors):
         """Its loss ``(1,)``: -mean_s Q1(s, pi(s | d_s), d_s) over the goals."""
         actions = self.act(obs, goal=goal)
         return -critic.q1(obs, actions, goal).mean()[None]
+
+    def frozen(self) -> ConditionedActor:
+        """A copy of its parameters as they are now, without target network or
+        optimiser: what injection reads while the pipelined schedule trains on."""
+        frozen = copy.copy(self)
+        frozen.params = [p.detach().clone() for p in self.params]
+        frozen.target = frozen.optimiser = None
+        return frozen
 
     def inject(self, descriptors: np.ndarray) -> np.ndarray:
         """Archive genomes ``(K, n_params)``: pi(. | d_k) as plain policies of

@@ -24,11 +24,19 @@ critic_loss            mean of MSE(Q1, y) + MSE(Q2, y) over this generation's
                        critic steps (NaN without a critic)
 mean_q                 mean Q1(s, a[, b]) over those minibatches
 actor_loss             mean greedy-actor loss -Q1(s, pi(s)[, b_target])
+ai_candidates, ...     the three counts of ``ai`` and of ``dc`` (below)
+<op>_descriptor_error  mean ||target - achieved descriptor|| (in [0, 1]
+                       descriptor units) of this generation's ``pg``,
+                       ``greedy``, ``ai`` and ``dc`` offspring that had a
+                       target (NaN where none had)
 =====================  =====================================================
 
-Operators: ``random`` (initial population), ``ga``, ``pg``, ``greedy``.
-The critic columns describe the training *before* the generation's offspring
-were made (the critic that made its PG offspring).
+Operators: ``random`` (initial population), ``ga``, ``pg``, ``greedy``, and
+the conditioned actor's ``ai`` (DCRL-ME's actor-injection offspring) and
+``dc`` (DCG-ME's evaluated rollouts, which never enter the archive). Their
+columns come last, so that rows written before they existed extend
+(:func:`complete_row`). The critic columns describe the training *before* the
+generation's offspring were made (the critic that made its PG offspring).
 """
 
 from __future__ import annotations
@@ -38,6 +46,10 @@ import numpy as np
 from bdlab.archive import IMPROVED, NEW, Archive
 
 OPERATORS = ("random", "ga", "pg", "greedy")
+CONDITIONED_OPERATORS = ("ai", "dc")
+"""The conditioned actor's operators (their columns come after the critic's)."""
+TARGETED = ("pg", "greedy", "ai", "dc")
+"""Operators whose offspring can have a target descriptor."""
 
 
 def archive_metrics(archive: Archive, qd_offset: float) -> dict[str, float]:
@@ -55,14 +67,16 @@ def archive_metrics(archive: Archive, qd_offset: float) -> dict[str, float]:
     }
 
 
-def operator_counts(status: np.ndarray, operators: np.ndarray) -> dict[str, int]:
+def operator_counts(
+    status: np.ndarray, operators: np.ndarray, names=OPERATORS
+) -> dict[str, int]:
     """Candidates, new cells and improvements of each operator in one generation.
 
     ``status (n,)`` from :meth:`Archive.add`, ``operators (n,)`` the name of the
-    operator that made each candidate.
+    operator that made each candidate; ``names``: the operators to count.
     """
     counts = {}
-    for op in OPERATORS:
+    for op in names:
         mine = operators == op
         counts[f"{op}_candidates"] = int(mine.sum())
         counts[f"{op}_new_cells"] = int((mine & (status == NEW)).sum())
@@ -77,3 +91,29 @@ def learning_columns() -> dict[str, float]:
         "mean_q": float("nan"),
         "actor_loss": float("nan"),
     }
+
+
+def descriptor_errors(
+    operators: np.ndarray, targets: np.ndarray, achieved: np.ndarray
+) -> dict[str, float]:
+    """Mean ||target - achieved|| of each targeted operator's offspring that had
+    a target (``targets`` rows of NaN had none); NaN where none had."""
+    error = np.linalg.norm(np.asarray(targets) - np.asarray(achieved), axis=1)
+    out = {}
+    for op in TARGETED:
+        mine = (operators == op) & np.isfinite(error)
+        out[f"{op}_descriptor_error"] = (
+            float(error[mine].mean()) if mine.any() else float("nan")
+        )
+    return out
+
+
+def complete_row(row: dict) -> dict:
+    """A row written before the conditioned actor's columns existed, with them
+    appended (no candidates, no error): it then has today's columns in order."""
+    for op in CONDITIONED_OPERATORS:
+        for what in ("candidates", "new_cells", "improvements"):
+            row.setdefault(f"{op}_{what}", 0)
+    for op in TARGETED:
+        row.setdefault(f"{op}_descriptor_error", float("nan"))
+    return row

@@ -4,7 +4,10 @@ Preallocated float32 arrays of fixed capacity, written as a ring. Each
 transition carries ``not_done`` for bootstrapping (0 only when the episode
 *terminated*; a time-limit truncation is not terminal, as in PGA-ME) and the
 final descriptor of the episode it came from (thesis section 3.2.2: "all
-transitions are associated with the final BD"), normalised to [0, 1].
+transitions are associated with the final BD"), normalised to [0, 1], and the
+descriptor its policy was meant to reach (``intended``, DCRL-ME's
+``desc_prime``): a PG offspring's goal, an injected or rolled-out conditioned
+actor's target; the achieved one for every other policy.
 
 Rewards are stored as ``max(r + reward_offset, 0)`` (``reward_clip``, as
 DCRL-ME's ``OffsetRewardWrapper`` then ``ClipRewardWrapper``): the contrastive
@@ -22,7 +25,7 @@ import torch
 
 from bdlab.evaluation import Transitions
 
-FIELDS = ("obs", "action", "reward", "next_obs", "not_done", "descriptor")
+FIELDS = ("obs", "action", "reward", "next_obs", "not_done", "descriptor", "intended")
 
 
 @dataclass
@@ -34,7 +37,12 @@ class Batch:
     reward: torch.Tensor  # (N,) with the buffer's reward offset
     next_obs: torch.Tensor  # (N, obs_dim)
     not_done: torch.Tensor  # (N,) 0.0 where the episode terminated
-    descriptor: torch.Tensor  # (N, descriptor_dim) in [0, 1]
+    descriptor: torch.Tensor  # (N, descriptor_dim) in [0, 1], achieved
+    intended: torch.Tensor | None = None  # (N, descriptor_dim), None: = descriptor
+
+    def __post_init__(self):
+        if self.intended is None:
+            self.intended = self.descriptor
 
     def __len__(self) -> int:
         return len(self.reward)
@@ -74,6 +82,7 @@ class ReplayBuffer:
         self.next_obs = np.zeros((capacity, obs_dim), np.float32)
         self.not_done = np.zeros(capacity, np.float32)
         self.descriptor = np.zeros((capacity, descriptor_dim), np.float32)
+        self.intended = np.zeros((capacity, descriptor_dim), np.float32)
         self.size = 0
         self.added = 0  # transitions ever added
 
@@ -85,19 +94,32 @@ class ReplayBuffer:
         shifted = reward + self.reward_offset
         return np.maximum(shifted, 0.0) if self.reward_clip else shifted
 
-    def add(self, transitions: Transitions, descriptors: np.ndarray) -> None:
+    def add(
+        self,
+        transitions: Transitions,
+        descriptors: np.ndarray,
+        intended: np.ndarray | None = None,
+    ) -> None:
         """Store ``transitions``; ``descriptors (n_episodes, d)`` are the final
-        descriptors of the episodes they came from (``transitions.episode``)."""
+        descriptors of the episodes they came from (``transitions.episode``),
+        ``intended (n_episodes, d)`` the descriptors their policies were meant
+        to reach (None, or a row of NaN: the achieved one)."""
         n = len(transitions)
         if n == 0:
             return
+        descriptors = np.asarray(descriptors)
+        if intended is None:
+            intended = descriptors
+        else:
+            intended = np.where(np.isnan(intended), descriptors, intended)
         values = {
             "obs": transitions.obs,
             "action": transitions.action,
             "reward": self.transform(transitions.reward),
             "next_obs": transitions.next_obs,
             "not_done": 1.0 - transitions.terminated.astype(np.float32),
-            "descriptor": np.asarray(descriptors)[transitions.episode],
+            "descriptor": descriptors[transitions.episode],
+            "intended": intended[transitions.episode],
         }
         if n > self.capacity:  # only the newest fit
             values = {k: v[-self.capacity :] for k, v in values.items()}
@@ -135,8 +157,8 @@ class ReplayBuffer:
             raise ValueError(
                 f"{size} stored transitions exceed capacity {self.capacity}"
             )
-        for f in FIELDS:
-            getattr(self, f)[:size] = np.asarray(state[f])
+        for f in FIELDS:  # checkpoints before 'intended' existed: the achieved
+            getattr(self, f)[:size] = np.asarray(state.get(f, state["descriptor"]))
         self.size, self.added = size, int(state["added"])
 
     @property
