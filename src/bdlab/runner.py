@@ -22,7 +22,7 @@ import time
 from concurrent.futures import Executor
 from pathlib import Path
 
-from tqdm.auto import tqdm
+from tqdm import tqdm  # plain bars: tqdm.auto warns in Jupyter without ipywidgets
 
 from bdlab import checkpoint
 from bdlab.algorithms import Algorithm
