@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from bdlab.evaluation import Evaluator
+from bdlab.evaluation import Evaluator, guided_chunks, run_episodes
 from bdlab.policy import policy_shape_for
 from bdlab.seeding import episode_seeds
 from bdlab.tasks import get_task, make_env
@@ -147,9 +147,46 @@ def parallel_throughput(
     return results.env_steps / statistics.median(times), results.steps
 
 
+def _timed_chunk(task, shape, calls):
+    """run_episodes in a worker, with its wall and CPU seconds."""
+    t, c = time.perf_counter(), time.process_time()
+    out = run_episodes(task, shape, calls)
+    return time.perf_counter() - t, time.process_time() - c, out
+
+
+def batch_profile(name, genomes, seeds, workers: int, batches: int = 7) -> dict:
+    """Where a batch's time goes on ``workers`` warm workers (medians over
+    ``batches``): wall seconds, the seconds the workers spent inside episodes
+    (their sum), the main process's CPU seconds, and the in-process time of
+    the same batch (1 worker, no messages)."""
+    task = get_task(name)
+    shape = policy_shape_for(task)
+    calls = list(zip(genomes, seeds, [True] * len(genomes), strict=True))
+    alone = min(_timed_chunk(task, shape, calls)[0] for _ in range(2))
+    rows = []
+    with Evaluator(task, shape, workers=workers) as evaluator:
+        for _ in range(2):
+            evaluator(genomes[: 4 * workers], seeds[: 4 * workers])
+        for _ in range(batches):
+            chunks = [calls[c] for c in guided_chunks(len(calls), workers)]
+            t, c = time.perf_counter(), time.process_time()
+            futures = [
+                evaluator.executor.submit(_timed_chunk, task, shape, chunk)
+                for chunk in chunks
+            ]
+            busy = sum(f.result()[0] for f in futures)
+            rows.append((time.perf_counter() - t, busy, time.process_time() - c))
+    wall, busy, main_cpu = (statistics.median(r[i] for r in rows) for i in range(3))
+    return {"alone": alone, "wall": wall, "busy": busy, "main_cpu": main_cpu,
+            "chunks": len(chunks)}  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and repeats")
+    parser.add_argument(
+        "--parallel-only", action="store_true", help="only the 1 vs N workers part"
+    )
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="N of 1 vs N"
@@ -160,37 +197,38 @@ def main() -> None:
     batch = 4 * args.workers if args.quick else 50 * args.workers  # PGA-ME: 100
 
     print(f"cores: {os.cpu_count()}, repeats: {repeats} (medians)\n")
-    print(
-        "env steps per second (uniform random actions; 'policy': the fast env + an MLP)"
-    )
-    print(
-        f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
-        f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8} "
-        f"{'raw resting':>12} {'fast/rest':>9}"
-    )
-    for name in LOCOMOTION:
-        rates = [
-            (
-                *env_step_rates(name, steps, "fast", False),
-                env_step_rates(name, steps, "reference", False)[0],
-                env_step_rates(name, steps, "fast", True)[0],
-                resting_raw_rate(name, steps),
-            )
-            for _ in range(repeats)
-        ]  # interleaved, so that machine noise hits all of them alike
-        fast, raw, ref, policy, resting = (
-            statistics.median(r[i] for r in rates) for i in range(5)
+    if not args.parallel_only:
+        print(
+            "env steps per second (uniform random actions; 'policy': the fast env + an MLP)"
         )
         print(
-            f"{name:<10} {raw:>12,.0f} {fast:>8,.0f} {ref:>10,.0f} {fast / raw:>9.2f} "
-            f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f} "
-            f"{resting:>12,.0f} {fast / resting:>9.2f}"
+            f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
+            f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8} "
+            f"{'raw resting':>12} {'fast/rest':>9}"
         )
-    rate, gen = point_rates(max(repeats, 5))
-    print(
-        f"{'point-omni':<10} {'(numpy, vectorised)':>21} {rate:>18,.0f}   "
-        f"100 policies x 100 steps: {gen * 1000:.1f} ms"
-    )
+        for name in LOCOMOTION:
+            rates = [
+                (
+                    *env_step_rates(name, steps, "fast", False),
+                    env_step_rates(name, steps, "reference", False)[0],
+                    env_step_rates(name, steps, "fast", True)[0],
+                    resting_raw_rate(name, steps),
+                )
+                for _ in range(repeats)
+            ]  # interleaved, so that machine noise hits all of them alike
+            fast, raw, ref, policy, resting = (
+                statistics.median(r[i] for r in rates) for i in range(5)
+            )
+            print(
+                f"{name:<10} {raw:>12,.0f} {fast:>8,.0f} {ref:>10,.0f} {fast / raw:>9.2f} "
+                f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f} "
+                f"{resting:>12,.0f} {fast / resting:>9.2f}"
+            )
+        rate, gen = point_rates(max(repeats, 5))
+        print(
+            f"{'point-omni':<10} {'(numpy, vectorised)':>21} {rate:>18,.0f}   "
+            f"100 policies x 100 steps: {gen * 1000:.1f} ms"
+        )
 
     workers = args.workers
     print(
@@ -220,6 +258,24 @@ def main() -> None:
                 f"{one:>10,.0f} {many:>10,.0f} {many / one:>9.2f} "
                 f"{many / one / workers:>11.2f} ({each[0]:.2f}-{each[-1]:.2f})"
             )
+
+    print(
+        f"\nwhere a falling batch's time goes ({workers} workers, medians of 7 "
+        "batches): the workers' seconds inside episodes, their idle seconds "
+        "(waiting for messages, or done before the other), the main process's CPU"
+    )
+    for name in ("walker", "ant-omni"):
+        genomes, seeds = population(name, batch, "falling")
+        p = batch_profile(name, genomes, seeds, workers)
+        idle = workers * p["wall"] - p["busy"]
+        print(
+            f"{name:<10} in-process {p['alone'] * 1e3:.0f} ms; {workers} workers: "
+            f"{p['wall'] * 1e3:.0f} ms wall ({p['alone'] / workers / p['wall']:.2f} "
+            f"efficiency), inside episodes {p['busy'] * 1e3:.0f} worker-ms "
+            f"({p['busy'] / p['alone']:.2f}x in-process), idle {idle * 1e3:.0f} "
+            f"worker-ms, main process {p['main_cpu'] * 1e3:.0f} ms CPU, "
+            f"{p['chunks']} chunks"
+        )
 
 
 if __name__ == "__main__":
