@@ -9,126 +9,354 @@
 # ---
 
 # %% [markdown]
-# # 02 · The TD3 critic, the greedy actor and the PG variation
+# # 02 · The TD3 critic and the PG variation, one line at a time
 #
-# **What you will learn.** PGA-MAP-Elites' reinforcement-learning half, one
-# call at a time (thesis Algorithms 2-4): the replay buffer that every
-# evaluation fills, TD3's clipped double-Q target, a few hundred critic steps
-# with the greedy actor trained alongside, and the PG variation operator that
-# turns a parent into an offspring the critic values more.
+# **What you will learn.** PGA-MAP-Elites' reinforcement-learning half: one
+# step of the critic training of the thesis's Algorithm 4 (TD3, Algorithm 2)
+# computed by hand and checked against `bdlab`, a short training of the critic
+# and its greedy actor, and Algorithm 3's PG variation of one parent by hand,
+# checked against `Algorithm.pg`.
 #
-# Every computation is a call into `bdlab`; this notebook only orchestrates
-# and plots.
-
-# %% tags=["parameters"]
-task: str = "point-omni"  # 'point-omni' (fast), 'walker', 'ant-omni', 'ant'
-budget: str = "smoke"  # budget preset for the archive sizes
-critic_steps: int = 600  # critic steps to train for
-pg_steps: int = 50  # gradient steps of the PG variation (thesis: 50)
-seed: int = 0  # root of the seed tree
-progress: bool = False  # show progress bars
+# | Algorithm 4 (critic step) | call |
+# | --- | --- |
+# | Sample $N$ transitions $(s, a, r, s')$ from $\mathcal{B}$ | `buffer.sample(N, rng)` |
+# | $\epsilon \sim \text{clip}(\mathcal{N}(0, \tilde\sigma), -c, c)$, $\tilde a = \pi_{\phi'_c}(s') + \epsilon$ | `greedy.act(s', target=True)`, `smoothed_actions` |
+# | $y \leftarrow r + \gamma \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$ | `critic.q(s', ã, target=True)`, `td3_target`; all of it: `ActorCritic.targets(batch)` |
+# | $\theta_i \leftarrow \arg\min_{\theta_i} \frac{1}{N}\sum_n (y_n - Q_{\theta_i}(s_n, a_n))^2$ | `ActorCritic.step(batch)` |
+#
+# Every computation is a call into `bdlab`; this notebook only orchestrates,
+# checks and plots, except where a line is computed by hand to check it.
 
 # %%
+import time
+
+start = time.perf_counter()  # the notebook's clock (summary["seconds"])
+
+# %% tags=["parameters"]
+task: str = "point-omni"  # 'point-omni' (about 15 s at 'teach'), 'walker' (about 30 s), 'ant-omni' (216 episodes of 1 000 steps: about 1 min on 2 idle cores, 3 on busy ones)
+budget: str = "teach"  # budget preset: 'teach' (200 initial episodes, 100 critic steps, 10 PG steps) or 'smoke' (CI)
+seed: int = 0  # root of the seed tree
+
+# %%
+import json
+import math
+
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
 from bdlab import nets, seeding
-from bdlab.algorithms import Driver
+from bdlab.algorithms import Algorithm
 from bdlab.config import make_config
 from bdlab.critic import smoothed_actions, td3_target
-from bdlab.variation import pg_variation
 
-config = make_config(budget, task=task, algo="pga-me", seed=seed, initial_population=100,
-                     evaluations=1000, progress=progress)  # fmt: skip
-driver = Driver(config)
-driver.step()  # generation 0: random policies fill the archive and the buffer
-buffer, learner = driver.buffer, driver.learner
-print(f"replay buffer: {len(buffer)} transitions from {driver.evaluations} episodes")
+config = make_config(budget, task=task, algo="pga-me", seed=seed)
+rl = config.rl  # every setting below is read from here: N, gamma, noise, ...
+algorithm = Algorithm(config)
+algorithm.step()  # generation 0: random policies fill the archive and the buffer
+buffer, learner = algorithm.buffer, algorithm.learner
+print(f"replay buffer: {len(buffer)} transitions from {algorithm.evaluations} episodes")
 
 # %% [markdown]
-# ## The replay buffer
+# **You should see** 20 000 transitions from 200 episodes on point-omni: every
+# step of every evaluation, $T = 100$ per episode (01 made this generation by
+# hand).
+
+# %% [markdown]
+# ## Sample $N$ transitions from $\mathcal{B}$
+#
 # Each transition keeps `not_done` (0 only when the episode *terminated*, not
-# at the time limit) and the final descriptor of its episode.
+# when it hit the time limit) and the final descriptor of its episode (used by
+# the BD-aware critic of notebook 04). The minibatches of generation $g$'s
+# critic training come from the stream `(seed, "torch", 3, g)`.
 
 # %%
-rng = np.random.default_rng(seed)
-batch = buffer.sample(256, rng)
+rng = seeding.generator(seed, "torch", 3, 1)  # generation 1's training stream
+batch = buffer.sample(rl.critic_batch, rng)
 print(
     {
         k: tuple(getattr(batch, k).shape)
-        for k in ("obs", "action", "reward", "not_done", "descriptor")
+        for k in ("obs", "action", "reward", "next_obs", "not_done")
     }
 )
-print("terminal transitions in the batch:", int((batch.not_done == 0).sum()))
-
-# %% [markdown]
-# ## The TD3 target, by hand
-# y = r + gamma * not_done * min(Q1', Q2')(s', pi'(s') + clipped noise).
-
-# %%
-with torch.no_grad():
-    next_a = smoothed_actions(learner.greedy.act(batch.next_obs, target=True), 0.2, 0.5,
-                              torch.Generator().manual_seed(0))  # fmt: skip
-    next_q = learner.critic.q(batch.next_obs, next_a, target=True)
-    y = td3_target(batch.reward, batch.not_done, next_q, gamma=0.99)
 print(
-    "twin targets differ by", float((next_q[0] - next_q[1]).abs().mean()), "on average"
+    f"rewards {batch.reward.min():.3f} .. {batch.reward.max():.3f}; terminal: {int((batch.not_done == 0).sum())}"
 )
-print("y:", y[:5].numpy().round(3))
 
 # %% [markdown]
-# ## Training the critic and the greedy actor
-# `ActorCritic.step` is one critic step; every 2nd also updates the greedy
-# actor and the target networks (delayed updates).
+# **You should see** $N = 256$ rows, observations of 4 numbers (position/4 and
+# velocity), actions of 2, rewards between about 0.88 and 1
+# ($r_t = 1 - 0.25\lVert a_t\rVert^2$ lies in [0.5, 1]; random policies
+# thrust little) and 0 terminal transitions:
+# point-omni's episodes only ever stop at the time limit.
+
+# %% [markdown]
+# ## The TD3 target $y$, by hand
+#
+# Target policy smoothing: the greedy actor's *target* network proposes the
+# next action and a clipped noise is added,
+#
+# $$\tilde a = \text{clip}\big(\pi_{\phi'_c}(s') + \epsilon,\ -1, 1\big), \qquad
+# \epsilon \sim \text{clip}(\mathcal{N}(0, \tilde\sigma), -c, c)$$
+#
+# and clipped double Q-learning takes the smaller of the two target critics:
+#
+# $$y = r + \gamma \, \text{not\_done} \, \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$$
+#
+# The noise comes from the learner's own torch generator; we draw from a copy
+# of it, so that our $\epsilon$ is the one `ActorCritic.targets` draws next.
 
 # %%
-logs = [learner.step(buffer.sample(256, rng)) for _ in range(critic_steps)]
+noise = torch.Generator().set_state(learner.generator.get_state())
+with torch.no_grad():
+    next_action = smoothed_actions(
+        learner.greedy.act(batch.next_obs, target=True),
+        rl.policy_noise,
+        rl.noise_clip,
+        noise,
+    )
+    next_q = learner.critic.q(batch.next_obs, next_action, target=True)  # (2, N)
+    y_hand = batch.reward + rl.gamma * batch.not_done * next_q.min(dim=0).values
+print(f"sigma~ = {rl.policy_noise}, c = {rl.noise_clip}, gamma = {rl.gamma}")
+print(
+    f"Q'_1 - Q'_2: mean |difference| {float((next_q[0] - next_q[1]).abs().mean()):.3f}"
+)
+print(f"y - r: {float((y_hand - batch.reward).abs().max()):.3f} at most")
+
+# %% [markdown]
+# **You should see** the two target critics disagree by about 0.02 and $y$
+# differ from $r$ by under 0.1: freshly initialised critics output values
+# near 0, so at first $y \approx r$; the bootstrap $\gamma \min_i Q'_i$ grows as
+# the critic learns that rewards keep coming.
+
+# %% [markdown]
+# ### Check: the hand-made $y$ equals `td3_target` and `ActorCritic.targets`
+
+# %%
+td3_target_equal = bool(
+    torch.equal(y_hand, td3_target(batch.reward, batch.not_done, next_q, rl.gamma))
+)
+# ActorCritic.targets draws the same epsilon, from the learner's own generator
+goal, y_api = learner.targets(batch)
+target_equal = bool(torch.equal(y_hand, y_api))
+assert td3_target_equal, "the hand-made y differs from td3_target"
+assert target_equal, "the hand-made y differs from ActorCritic.targets"
+print(
+    "y by hand == td3_target:",
+    td3_target_equal,
+    "== ActorCritic.targets:",
+    target_equal,
+    "(goal:",
+    goal,
+    ")",
+)
+
+# %% [markdown]
+# **You should see** `True` twice and `goal: None`: PGA-ME's critic takes no
+# descriptor (notebook 04's BD-aware critic gets a goal here).
+
+# %% [markdown]
+# ## One critic update
+#
+# $$\theta_i \leftarrow \arg\min_{\theta_i} \frac{1}{N} \sum_n \big(y_n -
+# Q_{\theta_i}(s_n, a_n)\big)^2, \quad i = 1, 2$$
+#
+# as one Adam step on the loss $L = \text{MSE}(Q_1, y) + \text{MSE}(Q_2, y)$.
+# `ActorCritic.step` computes $y$ again, with the generator's *next* noise
+# (we save the generator's state and rewind it, so that our $y$ is the one
+# `step` computes), takes the step and returns the loss before it.
+
+# %%
+state = learner.generator.get_state()
+_, y = learner.targets(batch)  # the y step() computes (checked above) ...
+learner.generator.set_state(state)  # ... once the noise stream is rewound
+with torch.no_grad():
+    q = learner.critic.q(batch.obs, batch.action)  # (2, N): Q_1 and Q_2
+loss_hand = float(((q - y) ** 2).mean(dim=1).sum())
+log = learner.step(batch)
+with torch.no_grad():
+    loss_after = float(
+        ((learner.critic.q(batch.obs, batch.action) - y) ** 2).mean(dim=1).sum()
+    )
+loss_equal = math.isclose(log["critic_loss"], loss_hand, rel_tol=1e-6)
+assert loss_equal, (
+    f"the hand-made loss {loss_hand} differs from step()'s {log['critic_loss']}"
+)
+print(
+    f"loss by hand {loss_hand:.4f} == step()'s {log['critic_loss']:.4f}: {loss_equal}"
+)
+print(f"the same loss after the update: {loss_after:.4f}")
+
+# %% [markdown]
+# **You should see** a loss of about 1.9 (about twice the mean of $y^2$, as
+# $Q \approx 0$), equal to `step()`'s, and a lower loss on the same batch after
+# the update (about 1.75): one Adam step of learning rate `rl.critic_lr` = 3e-4
+# moves the critic a little towards $y$.
+
+# %% [markdown]
+# ## A short training: $n_{crit}$ steps, and the greedy actor
+#
+# Algorithm 4 repeats that step $n_{crit}$ = `rl.critic_steps` times on fresh
+# minibatches (`Algorithm.train_critic(g)` does it; notebook 03 calls it). Every
+# $d$-th step (`rl.policy_delay` = 2) also takes one gradient step of the greedy
+# actor $\pi_{\phi_c}$ up the critic,
+#
+# $$\nabla_\phi J(\phi) = \frac{1}{N} \sum \nabla_\phi \pi_\phi(s)\, \nabla_a
+# Q_{\theta_1}(s, a)\big|_{a = \pi_\phi(s)}$$
+#
+# and moves every target network towards its network,
+# $\theta'_i \leftarrow \tau \theta_i + (1 - \tau) \theta'_i$,
+# $\phi'_c \leftarrow \tau \phi_c + (1 - \tau)\phi'_c$. The update above was
+# the first of these steps.
+
+# %%
+logs = [log] + [
+    learner.step(buffer.sample(rl.critic_batch, rng))
+    for _ in range(rl.critic_steps - 1)
+]
 fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
-for ax, key in zip(axes, ("critic_loss", "mean_q", "actor_loss"), strict=True):
-    steps = [i for i, log in enumerate(logs) if key in log]
-    ax.plot(steps, [logs[i][key] for i in steps])
-    ax.set(xlabel="critic step", title=key)
+for ax, key, label in zip(
+    axes,
+    ("critic_loss", "mean_q", "actor_loss"),
+    ("critic loss MSE(Q1, y) + MSE(Q2, y)", "mean Q1(s, a) of the batch", "greedy actor loss -Q1(s, pi(s))"),
+    strict=True,
+):  # fmt: skip
+    steps = [i + 1 for i, entry in enumerate(logs) if key in entry]
+    ax.plot(steps, [logs[i - 1][key] for i in steps])
+    ax.set(xlabel="critic step", ylabel=label)
 fig.tight_layout()
 plt.show()
+critic_loss = [logs[0]["critic_loss"], logs[-1]["critic_loss"]]
+print(
+    f"critic loss: step 1 {critic_loss[0]:.3f}, step {len(logs)} {critic_loss[1]:.4f}"
+)
 
 # %% [markdown]
-# ## The PG variation (Algorithm 3)
-# Each parent is copied and takes `pg_steps` Adam steps of ascent on
-# Q1(s, pi(s)); the offspring of a generation do it together, as one stack.
+# **You should see** the critic loss fall from about 1.9 to near 0 within
+# 30 steps (about 0.006 at step 100), the mean $Q_1$ of the buffer's actions rise from 0 to about 1.1,
+# and the actor loss ($-Q_1$ of the greedy actor's actions) fall to about
+# $-1.5$. The critic has learned the immediate reward ($\approx 1$) and is
+# only starting on the bootstrapped future, which at $\gamma = 0.99$ is worth
+# up to about 100. It is a weak critic: 100 steps (`teach`), where the thesis's
+# PGA-ME trains 300 per generation. And the greedy actor already values its own
+# actions (1.5) above every action in the data (1.1): keep that in mind.
+
+# %% [markdown]
+# ## Algorithm 3: the PG variation of one parent, by hand
+#
+# $$\hat\phi \leftarrow \phi; \quad \text{repeat } n_{grad} \text{ times:}
+# \quad \nabla_\phi J(\phi) = \frac{1}{N} \sum \nabla_\phi \pi_\phi(s_t)\,
+# \nabla_a Q_{\theta_1}(s_t, a)\big|_{a = \pi_\phi(s_t)}, \quad \hat\phi
+# \leftarrow \hat\phi + \alpha \nabla_\phi J(\phi)$$
+#
+# with Adam of learning rate $\alpha$ = `rl.pg_lr` and $n_{grad}$ =
+# `rl.pg_steps`. In generation $g$ every PG offspring sees the same $n_{grad}$
+# minibatches of $N$ = `rl.pg_batch` states, from the stream
+# `(seed, "torch", 4, g)`. By hand: the parent as a torch network, Adam on
+# $-\frac{1}{N}\sum Q_1(s, \pi_{\hat\phi}(s))$.
 
 # %%
-parents = driver.archive.genomes[
-    driver.archive.sample(8, seeding.generator(seed, "selection", 1))
-]
-states = buffer.sample_states(pg_steps * 256, rng).reshape(pg_steps, 256, -1)
-offspring = pg_variation(parents, driver.shape, learner.critic, states, lr=0.005)
+g = 1
+parents = algorithm.select(8, seeding.generator(seed, "selection", g))
+states = buffer.sample_states(
+    rl.pg_steps * rl.pg_batch, seeding.generator(seed, "torch", 4, g)
+)
+states = states.reshape(rl.pg_steps, rl.pg_batch, -1)
+net = algorithm.shape.to_torch(algorithm.archive.genomes[parents[0]])
+adam = torch.optim.Adam(net.parameters(), lr=rl.pg_lr)
+for s in states:  # one minibatch of states per gradient step
+    loss = -learner.critic.q1(s, net(s)).mean()
+    adam.zero_grad()
+    loss.backward()
+    adam.step()
+offspring_hand = algorithm.shape.from_torch(net)
+offspring = algorithm.pg(parents, None, learner.critic, g)  # all 8 parents at once
+pg_equal = bool(np.array_equal(offspring_hand, offspring[0]))
+assert pg_equal, "the hand-made PG offspring differs from Algorithm.pg's"
+print(f"n_grad = {rl.pg_steps}, alpha = {rl.pg_lr}, N = {rl.pg_batch}")
+print("offspring of parent 0 by hand == Algorithm.pg:", pg_equal)
+
+# %% [markdown]
+# **You should see** `True`: `Algorithm.pg` takes the same steps for a whole
+# stack of parents at once (and splits it over threads), and each offspring's
+# numbers are exactly the ones of its own loop.
+#
+# What did the steps buy? The critic's value of each policy's actions on the
+# PG states, before and after:
 
 
-def value(genomes):
+# %%
+def critic_value(genomes):
+    """Mean Q1(s, pi(s)) over the first minibatch of PG states, per genome."""
     with torch.no_grad():
         actions = nets.forward(
-            nets.from_genomes(genomes, driver.shape), states[0], True
+            nets.from_genomes(genomes, algorithm.shape), states[0], tanh_output=True
         )
         return learner.critic.q1(states[0], actions).mean(dim=1).numpy()
 
 
-plt.bar(np.arange(8) - 0.2, value(parents), 0.4, label="parents")
-plt.bar(np.arange(8) + 0.2, value(offspring), 0.4, label="PG offspring")
+parent_genomes = algorithm.archive.genomes[parents]
+x = np.arange(len(parents))
+plt.bar(x - 0.2, critic_value(parent_genomes), 0.4, label="parents")
+plt.bar(x + 0.2, critic_value(offspring), 0.4, label="PG offspring")
+plt.xlabel("parent")
 plt.ylabel("mean Q1(s, pi(s))")
 plt.legend()
 plt.show()
 
 # %% [markdown]
-# Do the critic's preferences hold in the environment? Evaluate both.
+# **You should see** every offspring valued above its parent (about 1.3-1.5
+# against 1.1): the steps climb exactly this value. Does the critic's preference hold in the environment?
+# Evaluate both (same reset seeds for parent $i$ and offspring $i$).
 
 # %%
-seeds = seeding.episode_seeds(seed, 99, 8)
-before = driver.evaluator(parents, seeds, collect=False)
-after = driver.evaluator(offspring, seeds, collect=False)
+before = algorithm.evaluate(parent_genomes, g)
+after = algorithm.evaluate(offspring, g)
 print("fitness of the parents:  ", before.fitness.round(1))
 print("fitness of the offspring:", after.fitness.round(1))
-print(
-    "descriptor moved by",
-    np.linalg.norm(after.descriptors - before.descriptors, axis=1).round(3),
-)
+moved = np.linalg.norm(after.descriptors - before.descriptors, axis=1)
+print("descriptor moved by     ", moved.round(3))
+algorithm.close()
+
+# %% [markdown]
+# **You should see** it does not: every offspring's fitness falls from 90-100
+# to about 50, point-omni's minimum, and every descriptor moves by 0.4-0.7, out
+# to the edge of the box. Fitness 50 is full thrust on both axes at every step.
+# The critic was fitted on the small actions of 200 random policies; for
+# actions outside that data it extrapolates, and its gradient says "more
+# thrust is better" although the reward $1 - 0.25\lVert a \rVert^2$ says the
+# opposite. Ten Adam steps of $\alpha = 0.005$ are enough to saturate the
+# policy's $\tanh$ output. This is *extrapolation error*, the weakness of a
+# young critic: the PG operator is only as good as $Q_{\theta_1}$'s gradient,
+# and notebook 03 shows what it costs PGA-ME on point-omni.
+
+# %% [markdown]
+# ## Exercise
+#
+# What is $y$ for a transition whose episode *terminated*? How many terminal
+# transitions does the buffer hold on point-omni, and why does a transition at
+# the time limit still bootstrap?
+
+# %% jupyter={"source_hidden": true}
+# Answer
+terminal = int((buffer.not_done[: len(buffer)] == 0).sum())
+print(f"terminal transitions in the buffer: {terminal} of {len(buffer)}")
+
+# %% [markdown] jupyter={"source_hidden": true}
+# **Answer.** With `not_done` = 0, $y = r$: nothing follows a terminal state.
+# point-omni never terminates (the buffer holds 0 terminal transitions; the
+# walker's falls would be terminal). An episode cut at the time limit $T$ has
+# not ended for the agent, whose state carries no clock: the future it would
+# have earned still counts, so $y$ bootstraps from $s'$ (`not_done` = 1), as
+# PGA-ME and TD3 do.
+
+# %%
+summary = {
+    "seconds": time.perf_counter() - start,
+    "critic_loss": critic_loss,
+    "td3_target_equal": td3_target_equal,
+    "target_equal": target_equal,
+    "loss_equal": loss_equal,
+    "pg_equal": pg_equal,
+}
+print("summary:", json.dumps(summary))
