@@ -1,5 +1,8 @@
 """Notebooks run top to bottom (papermill) with tiny parameters."""
 
+import ast
+import json
+import math
 from pathlib import Path
 
 import jupytext
@@ -10,38 +13,8 @@ import pytest
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.slow
-def test_map_elites_notebook_runs_and_reaches_its_result(tmp_path):
-    notebook = jupytext.read(NOTEBOOKS / "01_map_elites.py")
-    source = tmp_path / "01.ipynb"
-    nbformat.write(notebook, source)
-    out = tmp_path / "01_out.ipynb"
-    papermill.execute_notebook(
-        str(source),
-        str(out),
-        parameters={"evaluations": 600},
-        kernel_name="python3",
-        progress_bar=False,
-        cwd=str(tmp_path),
-    )
-    executed = nbformat.read(out, as_version=4)
-    text = "".join(
-        o.get("text", "")
-        for c in executed.cells
-        if c.cell_type == "code"
-        for o in c.get("outputs", [])
-    )
-    assert "coverage" in text and "argv[0]" not in text
-    images = sum(
-        "image/png" in o.get("data", {})
-        for c in executed.cells
-        if c.cell_type == "code"
-        for o in c.get("outputs", [])
-    )
-    assert images >= 4
-
-
 TEACHING = [
+    "01_map_elites",
     "02_td3_critic",
     "03_pga_map_elites",
     "04_bd_aware_critic",
@@ -49,7 +22,9 @@ TEACHING = [
 ]
 
 
-def _execute(name, tmp_path, parameters):
+def _execute(name, tmp_path, parameters) -> tuple[dict, int]:
+    """Run a notebook with papermill; its ``summary:`` line (JSON) and how many
+    figures it drew. A failing assertion cell fails the run."""
     source = tmp_path / f"{name}.ipynb"
     nbformat.write(jupytext.read(NOTEBOOKS / f"{name}.py"), source)
     out = tmp_path / f"{name}_out.ipynb"
@@ -61,52 +36,87 @@ def _execute(name, tmp_path, parameters):
     outputs = [
         o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
     ]
-    return "".join(o.get("text", "") for o in outputs), sum(
-        "image/png" in o.get("data", {}) for o in outputs
-    )
+    text = "".join(o.get("text", "") for o in outputs)
+    lines = [line for line in text.splitlines() if line.startswith("summary: ")]
+    assert len(lines) == 1, f"{name} prints no single 'summary:' line"
+    images = sum("image/png" in o.get("data", {}) for o in outputs)
+    return json.loads(lines[0].removeprefix("summary: ")), images
+
+
+def _checks_hold(name: str, summary: dict) -> None:
+    """Every hand-made step equals the API's (the notebook asserts it too)."""
+    checks = {k: v for k, v in summary.items() if k.endswith("_equal")}
+    assert checks, f"{name} checks no hand-made step against the API"
+    assert all(v is True for v in checks.values()), checks
+    assert summary["seconds"] > 0
+
+
+@pytest.mark.parametrize("name", TEACHING)
+def test_teaching_notebooks_run_at_the_smoke_budget(name, tmp_path):
+    summary, images = _execute(name, tmp_path, {"budget": "smoke"})
+    _checks_hold(name, summary)
+    assert images >= 1
+
+
+def _rises(pair) -> bool:
+    first, last = pair
+    return last > first
+
+
+RESULTS = {
+    # MAP-Elites fills cells and raises the QD-score over the run
+    "01_map_elites": lambda s: _rises(s["coverage"]) and _rises(s["qd_score"]),
+    # TD3's critic loss is finite from the first step to the last
+    "02_td3_critic": lambda s: all(math.isfinite(v) for v in s["critic_loss"]),
+    # both algorithms it compares ran and scored
+    "03_pga_map_elites": lambda s: (
+        set(s["qd_score"]) == {"me", "pga-me"} and min(s["qd_score"].values()) > 0
+    ),
+    "04_bd_aware_critic": lambda s: s["qd_score"]["bd-pga"] > 0,
+    "05_many_greedy_actors": lambda s: (
+        len(s["qd_score"]) >= 2 and min(s["qd_score"].values()) > 0
+    ),
+}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "name, parameters, expected_text, images",
-    [
-        (
-            "02_td3_critic",
-            {"critic_steps": 60, "pg_steps": 5},
-            "fitness of the offspring",
-            2,
-        ),
-        (
-            "03_pga_map_elites",
-            {"evaluations": 400, "critic_steps": 10, "pg_steps": 3},
-            "pga-me",
-            3,
-        ),
-        (
-            "04_bd_aware_critic",
-            {"evaluations": 400, "critic_steps": 20},
-            "bd-pga: coverage",
-            3,
-        ),
-        (
-            "05_many_greedy_actors",
-            {"evaluations": 400, "critic_steps": 10},
-            "M = 16",
-            3,
-        ),
-    ],
-)
-def test_teaching_notebooks_run_at_the_smoke_budget(
-    name, parameters, expected_text, images, tmp_path
-):
-    text, n_images = _execute(name, tmp_path, {"budget": "smoke", **parameters})
-    assert expected_text in text
-    assert n_images >= images
+@pytest.mark.parametrize("name", TEACHING)
+def test_teaching_notebooks_reach_their_results_at_their_defaults(name, tmp_path):
+    summary, images = _execute(name, tmp_path, {})
+    _checks_hold(name, summary)
+    assert RESULTS[name](summary), summary
+    assert images >= 2
 
 
 def test_every_teaching_notebook_is_tested():
     names = {p.stem for p in NOTEBOOKS.glob("0*.py")}
-    assert names == {"01_map_elites", *TEACHING}
+    assert names == set(TEACHING) == set(RESULTS)
+
+
+def _parameters(path) -> tuple[list[str], str]:
+    """The names a notebook's parameters cell declares, and the rest of its code."""
+    nb = jupytext.read(path)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    tagged = [c for c in code if "parameters" in c.metadata.get("tags", [])]
+    names = [
+        node.target.id
+        for node in ast.parse(tagged[0].source).body
+        if isinstance(node, ast.AnnAssign)
+    ]
+    rest = "\n".join(c.source for c in code if c is not tagged[0])
+    return names, rest
+
+
+@pytest.mark.parametrize("path", sorted(NOTEBOOKS.glob("*.py")), ids=lambda p: p.stem)
+def test_every_parameter_a_notebook_declares_is_read(path):
+    names, rest = _parameters(path)
+    read = {
+        node.id
+        for node in ast.walk(ast.parse(rest))
+        if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Load)
+    }
+    unread = [n for n in names if n not in read]
+    assert not unread, f"{path.name} declares parameters it never reads: {unread}"
 
 
 def test_notebooks_declare_typed_parameters():
