@@ -53,7 +53,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bdlab import checkpoint, seeding
-from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
+from bdlab.archive import REJECTED, Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
 from bdlab.critic import NonFiniteError
 from bdlab.evaluation import EvaluationError, Evaluations, Evaluator
@@ -429,8 +429,6 @@ class Algorithm:
         (``targets``; a greedy actor's, a GA or random genome's: the achieved
         one). Returns each genome's status (:meth:`bdlab.archive.Archive.add`;
         'rejected' for a rollout)."""
-        from bdlab.archive import REJECTED
-
         keep = slice(None) if operators is None else operators != "dc"
         status = np.full(len(genomes), REJECTED, dtype=np.int8)
         status[keep] = self.archive.add(
