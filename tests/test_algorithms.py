@@ -419,3 +419,20 @@ def test_an_unknown_schedule_is_refused():
         match=r"schedule = 'async' is not known; choose one of \['sync', 'pipelined'\]",
     ):
         make_config("smoke", schedule="async")
+
+
+@pytest.mark.slow
+def test_dcrl_me_beats_pga_me_on_point_omni_at_the_teach_budget():
+    """Issue 16's check on a budget CI affords (2 000 evaluations, 100 critic
+    steps, 10 PG steps, seed 0; about a minute). Measured on seeds 0, 1, 2
+    (Intel Xeon, 2026-12-13): pga-me 9 423 / 9 920 / 10 831, dcrl-me 16 597 /
+    15 562 / 15 529 (1.4-1.8x), dcg-me 15 787 / 16 066 / 15 168, bd-pga
+    18 950 / 17 433 / 17 542. One seed, one budget, point-omni: a smoke test of
+    the claim, not the successors ablation's answer."""
+    scores = {
+        algo: run(
+            make_config("teach", task="point-omni", algo=algo, progress=False)
+        ).algorithm.rows[-1]["qd_score"]
+        for algo in ("pga-me", "dcrl-me")
+    }
+    assert scores["dcrl-me"] > 1.3 * scores["pga-me"], scores
