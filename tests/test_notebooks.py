@@ -19,6 +19,7 @@ TEACHING = [
     "03_pga_map_elites",
     "04_bd_aware_critic",
     "05_many_greedy_actors",
+    "06_descriptor_conditioned_actor",
 ]
 
 
@@ -75,6 +76,10 @@ RESULTS = {
     "04_bd_aware_critic": lambda s: s["qd_score"]["bd-pga"] > 0,
     "05_many_greedy_actors": lambda s: (
         len(s["qd_score"]) >= 2 and min(s["qd_score"].values()) > 0
+    ),
+    # the injected offspring land near their targets (a fraction of a cell)
+    "06_descriptor_conditioned_actor": lambda s: (
+        set(s["qd_score"]) >= {"dcrl-me", "bd-pga"} and s["ai_descriptor_error"] < 0.1
     ),
 }
 
