@@ -68,6 +68,7 @@ from bdlab.critic import (
     smoothed_actions,
     td3_target,
 )
+from bdlab.plotting import plot_curves
 
 config = make_config(
     budget,
@@ -423,13 +424,7 @@ baseline.close()
 algorithm.close()
 
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-for name, rows in (("pga-me", pga_rows), ("bd-pga", bd_rows)):
-    evals = [r["evaluations"] for r in rows]
-    axes[0].plot(evals, [r["qd_score"] for r in rows], label=name)
-    axes[1].plot(evals, [r["coverage_frac"] for r in rows], label=name)
-axes[0].set(xlabel="evaluations", ylabel="QD-score (sum of elite fitness)")
-axes[1].set(xlabel="evaluations", ylabel="coverage (filled fraction)")
-axes[0].legend()
+plot_curves({"pga-me": pga_rows, "bd-pga": bd_rows}, axes)
 fig.tight_layout()
 plt.show()
 qd_score = {"pga-me": pga_rows[-1]["qd_score"], "bd-pga": bd_rows[-1]["qd_score"]}

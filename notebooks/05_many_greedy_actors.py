@@ -52,6 +52,7 @@ from bdlab.algorithms import Algorithm, make_actor_critic
 from bdlab.config import make_config
 from bdlab.critic import contrastive_goals
 from bdlab.greedy import target_descriptors
+from bdlab.plotting import plot_curves
 from bdlab.policy import policy_shape_for
 
 
@@ -172,19 +173,14 @@ for m in actor_counts:
 qd_score = {f"M={m}": runs[m].rows[-1]["qd_score"] for m in actor_counts}
 
 fig, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+plot_curves({f"M = {m}": algorithm.rows for m, algorithm in runs.items()}, axes[:2])
 for m, algorithm in runs.items():
     rows = algorithm.rows
-    evals = [r["evaluations"] for r in rows]
-    axes[0].plot(evals, [r["qd_score"] for r in rows], label=f"M = {m}")
-    axes[1].plot(evals, [r["coverage_frac"] for r in rows], label=f"M = {m}")
     by_greedy = np.cumsum(
         [r["greedy_new_cells"] + r["greedy_improvements"] for r in rows]
     )
-    axes[2].plot(evals, by_greedy, label=f"M = {m}")
-axes[0].set(xlabel="evaluations", ylabel="QD-score (sum of elite fitness)")
-axes[1].set(xlabel="evaluations", ylabel="coverage (filled fraction)")
+    axes[2].plot([r["evaluations"] for r in rows], by_greedy, label=f"M = {m}")
 axes[2].set(xlabel="evaluations", ylabel="cells found or improved by greedy actors")
-axes[0].legend()
 fig.tight_layout()
 plt.show()
 

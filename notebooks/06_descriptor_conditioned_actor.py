@@ -61,6 +61,7 @@ from bdlab.algorithms import Algorithm, offspring_split
 from bdlab.config import make_config
 from bdlab.critic import kernel
 from bdlab.metrics import descriptor_errors
+from bdlab.plotting import plot_curves
 
 config = make_config(budget, task=task, algo="dcrl-me", seed=seed)
 rl = config.rl
@@ -436,13 +437,7 @@ bd_rows = baseline.rows
 baseline.close()
 
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-for name, rows in (("bd-pga", bd_rows), ("dcrl-me", dc_rows)):
-    evals = [r["evaluations"] for r in rows]
-    axes[0].plot(evals, [r["qd_score"] for r in rows], label=name)
-    axes[1].plot(evals, [r["coverage_frac"] for r in rows], label=name)
-axes[0].set(xlabel="evaluations", ylabel="QD-score (sum of elite fitness)")
-axes[1].set(xlabel="evaluations", ylabel="coverage (filled fraction)")
-axes[0].legend()
+plot_curves({"bd-pga": bd_rows, "dcrl-me": dc_rows}, axes)
 fig.tight_layout()
 plt.show()
 qd_score = {"dcrl-me": dc_rows[-1]["qd_score"], "bd-pga": bd_rows[-1]["qd_score"]}

@@ -114,3 +114,21 @@ def save_archive_figure(
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
+
+
+CURVE_LABELS = {
+    "qd_score": "QD-score (sum of elite fitness)",
+    "coverage_frac": "coverage (filled fraction)",
+}
+
+
+def plot_curves(runs: dict, axes, keys=("qd_score", "coverage_frac")) -> None:
+    """Each run's metrics rows (``{label: rows}``) against evaluations, one
+    metric ``keys[i]`` on ``axes[i]``, labelled, with a legend on the first."""
+    for label, rows in runs.items():
+        evals = [r["evaluations"] for r in rows]
+        for ax, key in zip(axes, keys, strict=False):
+            ax.plot(evals, [r[key] for r in rows], label=label)
+    for ax, key in zip(axes, keys, strict=False):
+        ax.set(xlabel="evaluations", ylabel=CURVE_LABELS.get(key, key))
+    axes[0].legend()
