@@ -113,3 +113,25 @@ def test_save_and_load_round_trip(tmp_path):
     np.testing.assert_array_equal(loaded.fitness, archive.fitness)
     np.testing.assert_array_equal(loaded.filled, archive.filled)
     np.testing.assert_array_equal(loaded.genomes, archive.genomes)
+
+
+def test_a_one_dimensional_archive_is_drawn_as_fitness_over_the_descriptor(rng):
+    """The hopper's 1-D archive: one point per filled cell, at its centroid and
+    its elite's fitness, in the task's units; empty cells are not drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bdlab.plotting import plot_archive
+
+    archive = CVTArchive(np.linspace(0.05, 0.95, 10)[:, None], 2)
+    archive.add(rng.normal(size=(3, 2)), [[0.06], [0.52], [0.94]], [1.0, 2.0, 3.0])
+    _, ax = plt.subplots()
+    plot_archive(archive, ax=ax, labels=("foot",), bounds=((0.0, 1.0),))
+    x, y = ax.lines[0].get_data()
+    drawn = ~np.isnan(y)
+    np.testing.assert_allclose(x[drawn], [0.05, 0.55, 0.95])
+    np.testing.assert_array_equal(y[drawn], [1.0, 2.0, 3.0])
+    assert ax.get_xlabel() == "foot" and ax.get_ylabel() == "fitness"
+    plt.close("all")

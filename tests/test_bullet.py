@@ -20,7 +20,7 @@ from bdlab.tasks import get_task, make_env
 from bdlab.tasks.bullet import BulletLocomotionEnv
 from bdlab.tasks.locomotion import QDLocomotionEnv
 
-LOCOMOTION = ("walker", "ant", "ant-omni")
+LOCOMOTION = ("walker", "ant", "ant-omni", "halfcheetah", "hopper")
 
 
 def rollout(env, seed: int, actions: np.ndarray) -> dict:
@@ -69,11 +69,11 @@ def test_fast_equals_reference_on_fixed_action_sequences(name):
         a, b = rollout(ref, seed, actions), rollout(fast, seed, actions)
         assert_same_episode(a, b)
         lengths.append(len(a["reward"]))
-    if name != "walker":  # the ants survive random actions: full 1000 steps
+    if name in ("ant", "ant-omni", "halfcheetah"):  # no fall ends them early
         assert max(lengths) == T
 
 
-@pytest.mark.parametrize("name", ["walker", "ant-omni"])
+@pytest.mark.parametrize("name", ["walker", "ant-omni", "halfcheetah", "hopper"])
 def test_fast_equals_reference_under_a_policy(name, rng):
     # actions computed from observations: any difference would compound
     fast_task = get_task(name)

@@ -278,7 +278,9 @@ def test_intended_negatives_weight_rewards_by_similarity_by_hand():
     noise_gen = torch.Generator().manual_seed(1)
     goal, y = learner.targets(batch)
     torch.testing.assert_close(goal, batch.intended)
-    similarity = torch.exp(-(2 * batch.intended - 2 * batch.descriptor).norm(dim=1) / 0.3)
+    similarity = torch.exp(
+        -(2 * batch.intended - 2 * batch.descriptor).norm(dim=1) / 0.3
+    )
     x = torch.cat([batch.next_obs, 2 * batch.intended - 1], dim=1)
     actions = nets.forward(learner.greedy.target, x, True)[0]
     eps = (torch.randn(actions.shape, generator=noise_gen) * 0.2).clamp(-0.5, 0.5)

@@ -4,6 +4,7 @@ import torch
 
 from bdlab.greedy import GreedyActors, target_descriptors
 from bdlab.policy import PolicyShape
+from bdlab.tasks import TASKS
 
 
 def test_one_greedy_actor_targets_the_centre():
@@ -75,7 +76,7 @@ def _conditioned(task_name, seed=0):
     return task, shape, ConditionedActor(genome, shape, d, 3e-4, 0.005)
 
 
-@pytest.mark.parametrize("task_name", ["point-omni", "walker", "ant", "ant-omni"])
+@pytest.mark.parametrize("task_name", sorted(TASKS))
 def test_an_injected_policy_acts_as_the_conditioned_actor_at_its_descriptor(task_name):
     """DCRL-ME's actor injection: the archive policy folded from pi(. | d)
     gives pi(s | d)'s actions on random states, for every task, to float32

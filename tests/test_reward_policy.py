@@ -32,7 +32,7 @@ def test_the_task_offset_makes_random_rewards_non_negative(name):
             lowest = min(lowest, reward)
             if terminated or truncated:
                 break
-    if name == "walker":  # its falling step: alive bonus -1 plus costs
+    if name in ("walker", "hopper"):  # the falling step: alive bonus -1 plus costs
         assert -3 < lowest + task.reward_offset < 0  # so reward_clip is needed
     else:
         assert lowest + task.reward_offset >= 0, (name, lowest)

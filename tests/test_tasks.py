@@ -7,7 +7,7 @@ from bdlab.evaluation import Evaluator, run_episode
 from bdlab.policy import policy_shape_for
 from bdlab.tasks import SIMULATORS, TASKS, TaskError, get_task, make_env, point
 
-LOCOMOTION = ["walker", "ant", "ant-omni"]
+LOCOMOTION = ["walker", "ant", "ant-omni", "halfcheetah", "hopper"]
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -114,6 +114,42 @@ def test_walker_init_is_stochastic_and_seeded(rng):
     a, b, c = (run_episode(task, shape, genome, s)[3]["obs"][0] for s in (1, 1, 2))
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_halfcheetah_is_qdgyms_definition(rng):
+    """QDHalfCheetah: the descriptor averages the contacts of feet 0 and 3 of
+    the robot's six tracked parts (ffoot, bfoot), a knee or thigh on the floor
+    costs the alive bonus (-1) but never ends the episode, and the fitness is
+    the sum of the base env's rewards."""
+    task = get_task("halfcheetah", simulator="reference")
+    env = make_env(task)
+    robot = env._base.robot
+    assert list(robot.foot_list) == [
+        "ffoot", "fshin", "fthigh", "bfoot", "bshin", "bthigh"
+    ]  # fmt: skip
+    obs, _ = env.reset(seed=3)
+    contacts, rewards, knocked, done = np.zeros(2), [], 0, False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(
+            rng.uniform(-1, 1, task.action_dim).astype(np.float32)
+        )
+        contacts += robot.feet_contact[[0, 3]]
+        knocked += env._base._alive < 0
+        rewards.append(reward)
+        done = terminated or truncated
+    assert not terminated and len(rewards) == task.episode_length
+    assert knocked > 0  # random actions drop it on its knees, and it goes on
+    np.testing.assert_array_equal(info["descriptor"], contacts / len(rewards))
+    assert info["fitness"] == pytest.approx(sum(rewards))
+
+
+def test_hopper_has_a_one_dimensional_descriptor_and_falls(rng):
+    task = get_task("hopper")
+    shape = policy_shape_for(task)
+    fitness, descriptor, steps, _ = run_episode(task, shape, shape.init(1, rng)[0], 0)
+    assert descriptor.shape == (1,) and 0 <= descriptor[0] <= 1
+    assert steps < task.episode_length  # a random hopper falls: terminated
+    assert descriptor[0] * steps == pytest.approx(round(descriptor[0] * steps))
 
 
 @pytest.mark.parametrize("simulator", SIMULATORS)

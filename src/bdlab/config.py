@@ -325,7 +325,8 @@ class RunConfig:
     """
 
     task: str = "ant-omni"
-    """Task name: 'walker', 'ant', 'ant-omni' or 'point-omni'."""
+    """Task name: one of bdlab.tasks.TASKS ('walker', 'ant', 'ant-omni',
+    'halfcheetah', 'hopper', 'point-omni')."""
     algo: str = "me"
     """Algorithm: one of ALGORITHMS."""
     budget: str = "demo"

@@ -44,7 +44,8 @@ def plot_archive(
     bounds: tuple[tuple[float, float], ...] | None = None,
 ):
     """Elite fitness over descriptor space: Voronoi cells for a 2-D CVT archive,
-    a heatmap for a 2-D grid, a scatter of the first two dimensions otherwise.
+    a heatmap for a 2-D grid, fitness against the descriptor for a 1-D archive
+    (hopper), a scatter of the first two dimensions otherwise.
     With ``bounds`` (the task's raw (low, high) per axis) the ticks read in the
     task's units instead of the normalised [0, 1]."""
     if ax is None:
@@ -56,6 +57,8 @@ def plot_archive(
         vmax = np.max(fit[filled]) if vmax is None else vmax
     else:
         vmin, vmax = 0.0, 1.0
+    if archive.descriptor_dim == 1:
+        return _plot_archive_1d(archive, ax, title, labels[0], bounds, (vmin, vmax))
     norm = matplotlib.colors.Normalize(vmin=vmin, vmax=vmax)
     cmap = plt.get_cmap("viridis")
     if archive.descriptor_dim == 2 and archive.kind == "grid":
@@ -99,6 +102,29 @@ def plot_archive(
     if title:
         ax.set_title(title)
     plt.colorbar(mappable, ax=ax, label="fitness")
+    return ax
+
+
+def _plot_archive_1d(archive, ax, title, label, bounds, limits):
+    """A 1-D archive: each elite's fitness over its cell's descriptor."""
+    filled = archive.filled
+    order = np.argsort(archive.centroids[:, 0])
+    x = archive.centroids[order, 0]
+    y = np.where(filled, archive.fitness, np.nan)[order]
+    ax.plot(x, y, ".", markersize=3, color="C0")
+    ax.set_xlim(0, 1)
+    if filled.any() and limits[0] < limits[1]:
+        pad = 0.05 * (limits[1] - limits[0])
+        ax.set_ylim(limits[0] - pad, limits[1] + pad)
+    ax.set_xlabel(label)
+    ax.set_ylabel("fitness")
+    if bounds is not None:
+        low, high = bounds[0]
+        raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
+        raw = raw[(raw >= low) & (raw <= high)]
+        ax.xaxis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
+    if title:
+        ax.set_title(title)
     return ax
 
 

@@ -1,4 +1,5 @@
-"""The QD tasks: ``walker``, ``ant``, ``ant-omni`` (pybullet) and ``point-omni`` (numpy).
+"""The QD tasks: ``walker``, ``ant``, ``ant-omni``, ``halfcheetah``, ``hopper``
+(pybullet) and ``point-omni`` (numpy).
 
 >>> task = get_task("ant-omni")
 >>> env = make_env(task)          # a gymnasium.Env

@@ -1,4 +1,4 @@
-"""bdlab's own pybullet simulation of ``walker``, ``ant`` and ``ant-omni``.
+"""bdlab's own pybullet simulation of the locomotion tasks (walker, ant, ant-omni, halfcheetah, hopper).
 
 The reference (``locomotion.QDLocomotionEnv``) wraps ``pybullet_envs_gymnasium``,
 whose step makes one pybullet call per joint (torques, joint states) and per
@@ -44,11 +44,14 @@ class Robot:
     mjcf: str
     body_name: str
     power: float
-    feet: tuple[str, ...]
+    feet: tuple[str, ...]  # the parts whose floor contacts are observed
     power_coefs: dict  # joint name -> coefficient other than the default 100
     random_init: bool  # joints start at U(-0.1, 0.1) (else exactly 0)
-    min_z: float  # alive while the torso is above this height ...
-    max_pitch: float | None  # ... and, for the walker, pitches less than this
+    min_z: float | None  # alive while the torso is above this height ...
+    max_pitch: float | None  # ... pitches less than this ...
+    deadly_contacts: tuple[int, ...] = ()  # ... and these parts (rows of feet)
+    # did not touch the floor on the previous step (the half cheetah's knees)
+    terminates: bool = True  # the episode ends when the alive bonus is -1
 
 
 WALKER_ROBOT = Robot(
@@ -71,10 +74,41 @@ ANT_ROBOT = Robot(
     min_z=0.26,
     max_pitch=None,
 )
+HALFCHEETAH_ROBOT = Robot(
+    mjcf="half_cheetah.xml",
+    body_name="torso",
+    power=0.90,
+    feet=("ffoot", "fshin", "fthigh", "bfoot", "bshin", "bthigh"),
+    power_coefs={
+        "bthigh": 120.0,
+        "bshin": 90.0,
+        "bfoot": 60.0,
+        "fthigh": 140.0,
+        "fshin": 60.0,
+        "ffoot": 30.0,
+    },  # fmt: skip
+    random_init=True,
+    min_z=None,
+    max_pitch=1.0,
+    deadly_contacts=(1, 2, 4, 5),  # shins and thighs
+    terminates=False,  # HalfCheetahBulletEnv._isDone is always False
+)
+HOPPER_ROBOT = Robot(
+    mjcf="hopper.xml",
+    body_name="torso",
+    power=0.75,
+    feet=("foot",),
+    power_coefs={},
+    random_init=True,
+    min_z=0.8,
+    max_pitch=1.0,
+)
 ROBOTS = {
     "walker": WALKER_ROBOT,
     "ant": ANT_ROBOT,
     "ant-omni": dataclasses.replace(ANT_ROBOT, random_init=False),  # joints at 0
+    "halfcheetah": HALFCHEETAH_ROBOT,
+    "hopper": HOPPER_ROBOT,
 }
 
 # The stadium scene of pybullet_envs_gymnasium: 4 substeps of 0.0165 / 4 s.
@@ -173,6 +207,12 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._torso_row = self._part_links.index(torso)
         self._vel = int(torso >= 0)  # the torso is a link: read its velocity there
         self._feet = [parts[f][1] for f in self.robot.feet]
+        # Rows of the observed contacts that the descriptor averages.
+        self._descriptor_feet = (
+            [self.robot.feet.index(n) for n in self.task.descriptor_names]
+            if not self.omni
+            else []
+        )
         self._bind_step_calls()
 
     def _parts_and_joints(self, bodies, floor_bodies):
@@ -255,7 +295,7 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._potential = -self._target_dist / DT
         self._t = 0
         self._fitness = 0.0
-        self._counts = [0.0] * len(self._feet)
+        self._counts = [0.0] * len(self._descriptor_feet)
         return obs, {}
 
     def _bind_step_calls(self):
@@ -386,7 +426,9 @@ class BulletLocomotionEnv(gymnasium.Env):
         )
         state = self._clip(state)
         alive = self._alive(float(state[0]) + self._initial_z, self._pitch)
-        terminated = alive < 0 or math.isnan(np.add.reduce(state))
+        terminated = (alive < 0 and self.robot.terminates) or math.isnan(
+            np.add.reduce(state)
+        )
         potential_old = self._potential
         self._potential = -self._target_dist / DT
         progress = 0.0 if self.omni else self._potential - potential_old
@@ -398,15 +440,20 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._t += 1
         self._fitness += reward
         self._counts = [
-            c + k for c, k in zip(self._counts, self._feet_contact, strict=True)
+            c + self._feet_contact[i]
+            for c, i in zip(self._counts, self._descriptor_feet, strict=True)
         ]
         truncated, info = end_of_step(self, terminated)
         return state, reward, terminated, truncated, info
 
     def _alive(self, z: float, pitch: float) -> float:
-        ok = z > self.robot.min_z
-        if self.robot.max_pitch is not None:
-            ok = ok and abs(pitch) < self.robot.max_pitch
+        """The robot's alive bonus, +1 or -1; contacts are the previous step's,
+        as in the reference, whose step updates them after this call."""
+        robot = self.robot
+        ok = robot.min_z is None or z > robot.min_z
+        if robot.max_pitch is not None:
+            ok = ok and abs(pitch) < robot.max_pitch
+        ok = ok and not any(self._feet_contact[i] for i in robot.deadly_contacts)
         return 1.0 if ok else -1.0
 
     def descriptor(self) -> np.ndarray:

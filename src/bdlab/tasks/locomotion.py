@@ -1,11 +1,15 @@
 """QDgym locomotion tasks on the robots of ``pybullet_envs_gymnasium`` (the reference simulator).
 
-Three tasks, defined as in QDgym / QDgym_extended (see docs/tasks.md):
+Five tasks, defined as in QDgym / QDgym_extended (see docs/tasks.md):
 
 * ``walker`` (QDWalker2D): stochastic joint init U(-0.1, 0.1), fitness = summed
   pybullet reward, descriptor = fraction of executed steps each foot
   (``foot``, ``foot_left``) touches the floor.
 * ``ant`` (QDAnt): the same with the ant's four feet.
+* ``halfcheetah`` (QDHalfCheetah): the same with the cheetah's front and back
+  feet (``ffoot``, ``bfoot``; the robot also tracks its shins' and thighs'
+  contacts, which cost the alive bonus); its episodes never terminate early.
+* ``hopper`` (QDHopper): the same with the hopper's one foot (1-D descriptor).
 * ``ant-omni`` (QDDeterministicAntOmnidirectional): joints start at 0, progress
   reward off (fitness = alive bonus + energy and joint-limit penalties),
   30-D observation with yaw and (x - x0, y - y0), descriptor = final part-mean
@@ -94,7 +98,38 @@ ANT_OMNI = Task(
     description="QDDeterministicAntOmni: final (x, y), energy + alive fitness",
 )
 
-TASKS = {t.name: t for t in (WALKER, ANT, ANT_OMNI)}
+HALFCHEETAH = Task(
+    name="halfcheetah",
+    gym_id="bdlab/QDHalfCheetah-v0",
+    obs_dim=26,
+    action_dim=6,
+    descriptor_dim=2,
+    descriptor_names=("ffoot", "bfoot"),
+    descriptor_low=(0.0, 0.0),
+    descriptor_high=(1.0, 1.0),
+    episode_length=1000,
+    reward_offset=9.231,  # QDax halfcheetah_uni reward offset
+    vectorised=False,
+    description="QDHalfCheetah: front and back feet-contact fractions, summed "
+    "pybullet reward, no early termination",
+)
+
+HOPPER = Task(
+    name="hopper",
+    gym_id="bdlab/QDHopper-v0",
+    obs_dim=15,
+    action_dim=3,
+    descriptor_dim=1,
+    descriptor_names=("foot",),
+    descriptor_low=(0.0,),
+    descriptor_high=(1.0,),
+    episode_length=1000,
+    reward_offset=0.9,  # QDax hopper_uni reward offset
+    vectorised=False,
+    description="QDHopper: foot-contact fraction, summed pybullet reward",
+)
+
+TASKS = {t.name: t for t in (WALKER, ANT, ANT_OMNI, HALFCHEETAH, HOPPER)}
 
 
 def _base_env(name: str):
@@ -103,10 +138,14 @@ def _base_env(name: str):
         from pybullet_envs_gymnasium import gym_locomotion_envs as envs
         from pybullet_envs_gymnasium.robot_locomotors import Ant, WalkerBase
 
-    if name == "walker":
-        return envs.Walker2DBulletEnv()
-    if name == "ant":
-        return envs.AntBulletEnv()
+    plain = {
+        "walker": envs.Walker2DBulletEnv,
+        "ant": envs.AntBulletEnv,
+        "halfcheetah": envs.HalfCheetahBulletEnv,
+        "hopper": envs.HopperBulletEnv,
+    }
+    if name in plain:
+        return plain[name]()
     if name != "ant-omni":
         raise KeyError(name)
 
@@ -169,6 +208,14 @@ class QDLocomotionEnv(gymnasium.Env):
             -1.0, 1.0, (task.action_dim,), np.float32
         )
         self._connected = False
+        # The contacts the descriptor averages (the half cheetah's robot also
+        # tracks shins and thighs; QDgym's descriptor takes feet 0 and 3).
+        feet = list(self._base.robot.foot_list)
+        self._descriptor_feet = (
+            [feet.index(n) for n in task.descriptor_names]
+            if task.name != "ant-omni"
+            else []
+        )
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -188,7 +235,7 @@ class QDLocomotionEnv(gymnasium.Env):
         base.potential = robot.calc_potential()
         self._t = 0
         self._fitness = 0.0
-        self._contacts = np.zeros(len(robot.foot_list))
+        self._contacts = np.zeros(len(self._descriptor_feet))
         return obs, {}
 
     def step(self, action):
@@ -197,7 +244,7 @@ class QDLocomotionEnv(gymnasium.Env):
         )
         self._t += 1
         self._fitness += reward
-        self._contacts += self._base.robot.feet_contact
+        self._contacts += self._base.robot.feet_contact[self._descriptor_feet]
         truncated, info = end_of_step(self, terminated)
         return obs, float(reward), bool(terminated), truncated, info
 
