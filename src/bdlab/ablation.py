@@ -7,6 +7,9 @@ An ablation file (``ablations/*.toml``)::
     tasks = ["ant-omni"]          # overridable with --task
     seeds = [0, 1, 2]
     budget = "small"              # overridable with --budget
+    baseline = "pga-me"           # the arm every other arm is tested against
+    reevaluate = 10               # optional: rollouts per elite of each final
+                                  # archive on stochastic tasks (bdlab.reevaluation)
 
     [arms.pga-me]
     algo = "pga-me"
@@ -54,7 +57,8 @@ from bdlab.config import (
 )
 
 TOP_KEYS = {"name": str, "description": str, "tasks": list, "seeds": list,
-            "budget": str, "baseline": str, "arms": dict}  # fmt: skip
+            "budget": str, "baseline": str, "arms": dict,
+            "reevaluate": int}  # fmt: skip
 """The keys of an ablation file itself; any other top-level key is a setting
 for every arm."""
 ARM_KEYS = {"label": str, "pg_settings": str}
@@ -127,6 +131,10 @@ class Ablation:
     baseline: str = ""
     """The arm every other arm is tested against."""
     path: str = ""
+    reevaluate: int = 0
+    """Rollouts per elite of each finished run's final archive on the
+    stochastic tasks (:mod:`bdlab.reevaluation`; not counted in the budget);
+    0: none."""
 
     def arm(self, name: str) -> Arm:
         return next(a for a in self.arms if a.name == name)
@@ -395,6 +403,12 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
                     where = _where(path, text, "", section)
                 raise AblationError(f"{where}: arm {name!r} on {task}: {err}") from None
         arms.append(Arm(name=name, settings=tuple(settings.items()), label=label))
+    rollouts = data.get("reevaluate", 0)
+    if isinstance(rollouts, bool) or not 0 <= rollouts <= 1000:
+        raise AblationError(
+            f"{_where(path, text, 'reevaluate')}: reevaluate = {rollouts!r} must "
+            "be an integer from 0 (no re-evaluation) to 1000 rollouts per elite"
+        )
     if data["baseline"] not in data["arms"]:
         raise AblationError(
             f"{_where(path, text, 'baseline')}: baseline {data['baseline']!r} is not "
@@ -409,10 +423,35 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         arms=tuple(arms),
         baseline=data["baseline"],
         path=str(path),
+        reevaluate=rollouts,
     )
 
 
 # ------------------------------------------------------------------ running
+
+
+def reevaluate_runs(ablation, runs_dir: Path, workers: int = 1, log=print) -> None:
+    """Re-evaluate the final archive of every run of ``ablation`` on a
+    stochastic task (``ablation.reevaluate`` rollouts per elite), skipping runs
+    that hold a current re-evaluation; nothing when ``reevaluate`` is 0."""
+    from bdlab.reevaluation import needs_reevaluation, reevaluate
+    from bdlab.tasks import get_task
+
+    if not ablation.reevaluate:
+        return
+    jobs = [
+        job
+        for job in ablation.jobs()
+        if get_task(job.task).stochastic
+        and needs_reevaluation(job.folder(runs_dir), ablation.reevaluate)
+    ]
+    for i, job in enumerate(jobs, 1):
+        summary = reevaluate(job.folder(runs_dir), ablation.reevaluate, workers)
+        log(
+            f"  re-evaluated [{i}/{len(jobs)}] {job.arm.name} {job.task} seed "
+            f"{job.seed}: {summary['elites']} elites x {ablation.reevaluate}, "
+            f"{summary['cost']['wall_s']:.0f} s"
+        )
 
 
 def job_config(job: Job):
@@ -772,6 +811,7 @@ def run_ablation(
             "writing a checkpoint, no report written; run the same command "
             "again to continue"
         )
+    reevaluate_runs(ablation, runs_dir, workers=max(1, jobs) * workers, log=log)
     if not report:
         return None
     from bdlab.report import new_report_folder

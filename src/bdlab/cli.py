@@ -483,6 +483,23 @@ def _parser() -> argparse.ArgumentParser:
     _strict_version(rerun, "SOURCE's")
     for path in RESUMABLE:
         _add_setting(rerun, _setting(path))
+    reevaluate = sub.add_parser(
+        "reevaluate",
+        help="roll a finished run's elites out again: how much of its QD-score is luck",
+        description="Roll every elite of FOLDER's final archive out ROLLOUTS more "
+        "times from fresh reset seeds (not counted in the budget) and write "
+        "reevaluation.json (recorded, expected and corrected QD-score, the "
+        "spread, the cost) and reevaluation.npz into FOLDER. Meant for the "
+        "stochastic tasks; on a deterministic one every rollout repeats the "
+        "recorded episode.",
+    )
+    reevaluate.add_argument("folder", type=_folder, help="a finished run's folder")
+    reevaluate.add_argument(
+        "--rollouts", type=int, default=10, help="rollouts per elite (default 10)"
+    )
+    reevaluate.add_argument(
+        "--workers", type=int, default=1, help="evaluation processes (default 1)"
+    )
     init = sub.add_parser(
         "init",
         help="copy the notebooks and ablation files into a working folder",
@@ -754,6 +771,28 @@ def _ablate(args, parser) -> int:
     return 0
 
 
+def _reevaluate(args, parser) -> int:
+    """Re-evaluate a finished run's final archive."""
+    from bdlab.reevaluation import ReevaluationError, reevaluate
+
+    if args.workers < 1:
+        parser.error(f"--workers {args.workers}: must be >= 1")
+    try:
+        summary = reevaluate(args.folder, args.rollouts, args.workers)
+    except (ReevaluationError, RunFolderError) as err:
+        return _fail(str(err))
+    cost = summary["cost"]
+    print(
+        f"{args.folder}: {summary['elites']} elites x {args.rollouts} rollouts "
+        f"({cost['env_steps']:,} env steps, {cost['wall_s']:.0f} s)\n"
+        f"QD-score recorded {summary['qd_score_recorded']:,.1f}, expected "
+        f"{summary['qd_score_expected']:,.1f}, corrected "
+        f"{summary['qd_score_corrected']:,.1f}; coverage "
+        f"{summary['coverage_recorded']:.3f} -> {summary['coverage_corrected']:.3f}"
+    )
+    return 0
+
+
 def _init(args, parser) -> int:
     """Copy the notebooks and ablation files into a working folder."""
     import shutil
@@ -794,6 +833,8 @@ def main(argv: list[str] | None = None) -> int:
         return _ablate(args, sub)
     if args.command == "init":
         return _init(args, sub)
+    if args.command == "reevaluate":
+        return _reevaluate(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 

@@ -586,6 +586,8 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                       "Wall time is per run, with the other runs of the ablation "
                       "beside it; CPU time is the run's main process and its ended "
                       "evaluation workers ('-' where a run predates the record).", ""]  # fmt: skip
+        if ablation is not None and runs_dir is not None:
+            lines += reevaluation_markdown(ablation, runs_dir, task)
         lines += ["### All pairs (secondary)", "",
                   "Final QD-score, two-sided Mann-Whitney U, Holm over all pairs; "
                   "A12 = P(first > second):", "",
@@ -598,6 +600,87 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
             )
         lines.append("")
     return "\n".join(lines)
+
+
+REEVALUATED = {
+    "qd_score_recorded": ("recorded QD-score", "{:,.0f}"),
+    "qd_score_expected": ("expected QD-score", "{:,.0f}"),
+    "qd_score_corrected": ("corrected QD-score", "{:,.0f}"),
+    "coverage_corrected": ("corrected coverage", "{:.3f}"),
+    "median_fitness_std": ("fitness std per elite", "{:,.1f}"),
+    "share_in_own_cell": ("rollouts in own cell", "{:.2f}"),
+}
+"""The columns of a re-evaluation table (:mod:`bdlab.reevaluation`)."""
+
+
+def reevaluation_rows(ablation, runs_dir: Path, task: str) -> list[dict]:
+    """One row per run of ``task`` with its re-evaluation summary, in the
+    shape :func:`baseline_tests` reads; empty unless every run has one with
+    the file's number of rollouts."""
+    from bdlab.reevaluation import load_summary
+
+    rows = []
+    for job in ablation.jobs():
+        if job.task != task:
+            continue
+        summary = load_summary(job.folder(runs_dir))
+        if summary is None or summary.get("rollouts") != ablation.reevaluate:
+            return []
+        cost = summary["cost"]
+        rows.append(
+            {"arm": job.arm.name, "task": task, "seed": job.seed, "evaluations": 0}
+            | {key: float(summary[key]) for key in REEVALUATED}
+            | {f"cost_{k}": float(cost[k]) for k in ("episodes", "env_steps", "wall_s")}
+        )
+    return rows
+
+
+def reevaluation_markdown(ablation, runs_dir: Path, task: str) -> list[str]:
+    """stats.md's re-evaluation section of a stochastic task (nothing when the
+    file asks for none or a run lacks its re-evaluation)."""
+    rows = reevaluation_rows(ablation, runs_dir, task) if ablation.reevaluate else []
+    if not rows:
+        return []
+    r = ablation.reevaluate
+    lines = [
+        f"### Re-evaluation of the final archives ({r} rollouts per elite)",
+        "",
+        f"Every elite of every final archive rolled out {r} more times from "
+        "fresh reset seeds, not counted in the budget. *Recorded*: the QD-score "
+        "above (one rollout per evaluation, as in the thesis). *Expected*: the "
+        "sum of each elite's mean fitness in its cell. *Corrected*: the archive "
+        "rebuilt from each elite's mean fitness and mean descriptor. Median "
+        "[Q1, Q3] over seeds:",
+        "",
+        "| arm | " + " | ".join(name for name, _ in REEVALUATED.values())
+        + " | episodes | env steps | wall time (s) |",
+        "| --- | " + " | ".join("---:" for _ in REEVALUATED) + " | ---: | ---: | ---: |",
+    ]  # fmt: skip
+    for arm in ablation.arms:
+        mine = [row for row in rows if row["arm"] == arm.name]
+        cells = []
+        for key, (_, fmt) in REEVALUATED.items():
+            q1, med, q3 = np.percentile([row[key] for row in mine], [25, 50, 75])
+            cells.append(f"{fmt.format(med)} [{fmt.format(q1)}, {fmt.format(q3)}]")
+        total = {k: sum(row[f"cost_{k}"] for row in mine)
+                 for k in ("episodes", "env_steps", "wall_s")}  # fmt: skip
+        lines.append(
+            f"| {arm.name} | " + " | ".join(cells)
+            + f" | {total['episodes']:,.0f} | {total['env_steps']:,.0f} "
+            f"| {total['wall_s']:,.0f} |"
+        )  # fmt: skip
+    lines += ["", "Cost: summed over the arm's seeds. The corrected QD-score against "
+              f"the baseline `{ablation.baseline}` (Mann-Whitney U, Holm):", "",
+              "| arm | n | U | p | p (Holm) | A12 | smallest p (Holm) |",
+              "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for t in baseline_tests(rows, task, ablation.baseline, "qd_score_corrected"):
+        mark = " *" if t["p_holm"] < 0.05 else ""
+        lines.append(
+            f"| {t['a']} | {t['n_a']} vs {t['n_b']} | {t['U']:.1f} | "
+            f"{_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])}{mark} | {t['a12']:.2f} | "
+            f"{_fmt_p(t['p_holm_min'])} |"
+        )
+    return [*lines, ""]
 
 
 def headline(rows, tasks) -> dict:

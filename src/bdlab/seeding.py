@@ -24,6 +24,7 @@ STREAMS = {
     "evaluation": 3,  # env reset seeds, one per (generation, individual)
     "torch": 4,  # network initialisation and minibatch sampling
     "centroids": 5,  # CVT samples (derived from the centroid seed, not the run seed)
+    "reevaluation": 6,  # reset seeds of re-evaluation rollouts, per (cell, rollout)
 }
 
 

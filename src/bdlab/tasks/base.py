@@ -58,6 +58,10 @@ class Task:
     vectorised: bool
     """True when a whole population is simulated at once in-process (numpy)."""
     description: str = ""
+    stochastic: bool = False
+    """True when an episode depends on its reset seed (random initial joints):
+    one rollout then measures a genome only up to luck (see
+    :mod:`bdlab.reevaluation`)."""
     simulator: str = "fast"
     """How a locomotion task is simulated: ``fast`` (bdlab's batched pybullet
     calls, :mod:`bdlab.tasks.bullet`) or ``reference`` (``pybullet_envs_gymnasium``).

@@ -60,6 +60,7 @@ WALKER = Task(
     episode_length=1000,
     reward_offset=1.413,  # QDax walker2d_uni reward offset
     vectorised=False,
+    stochastic=True,
     description="QDWalker2D: feet-contact fractions, summed pybullet reward",
 )
 
@@ -80,6 +81,7 @@ ANT = Task(
     episode_length=1000,
     reward_offset=3.24,  # QDax ant_uni reward offset
     vectorised=False,
+    stochastic=True,
     description="QDAnt: four feet-contact fractions, summed pybullet reward",
 )
 
@@ -110,6 +112,7 @@ HALFCHEETAH = Task(
     episode_length=1000,
     reward_offset=9.231,  # QDax halfcheetah_uni reward offset
     vectorised=False,
+    stochastic=True,
     description="QDHalfCheetah: front and back feet-contact fractions, summed "
     "pybullet reward, no early termination",
 )
@@ -126,6 +129,7 @@ HOPPER = Task(
     episode_length=1000,
     reward_offset=0.9,  # QDax hopper_uni reward offset
     vectorised=False,
+    stochastic=True,
     description="QDHopper: foot-contact fraction, summed pybullet reward",
 )
 

@@ -1,0 +1,179 @@
+"""How much of a stochastic task's QD-score is luck: re-evaluating an archive.
+
+On a stochastic task (``walker``, ``ant``, ``halfcheetah``, ``hopper``: the
+joints start at U(-0.1, 0.1)) each evaluation is one rollout, as in the thesis,
+and an elite keeps its cell with the best draw any genome made there. So the
+recorded QD-score is optimistic. :func:`reevaluate` rolls every elite of a
+run's final archive out ``rollouts`` more times from fresh reset seeds (the
+seed tree's ``reevaluation`` stream, addressed by cell and rollout, so the
+result depends only on the run) and measures
+
+* the **expected QD-score**: the sum of each elite's mean fitness, in the
+  cell it holds;
+* the **corrected QD-score** and coverage: the archive rebuilt from each
+  elite's mean fitness and mean descriptor (elites whose mean lands in one
+  cell compete again), the reproducibility-corrected archive of the QD
+  literature (Flageat and Cully's "uncertain QD");
+* the spread: the median over elites of the standard deviation of fitness
+  over rollouts, and the share of rollouts that land in the elite's own cell.
+
+Re-evaluation never changes the run and never counts against its budget; its
+cost (episodes, env steps, seconds) is written beside the result. On a
+deterministic task every rollout repeats the recorded episode, so expected
+and corrected equal the recorded QD-score (a test checks it).
+
+    >>> reevaluation_seeds(0, cells=[3], rollouts=2).tolist()
+    [[2818902817, 937655207]]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bdlab import seeding
+from bdlab.archive import Archive
+from bdlab.io import RunFolderError, read_json_object, save_npz, write_json
+
+SUMMARY = "reevaluation.json"
+"""The summary a re-evaluation writes into the run folder."""
+ARRAYS = "reevaluation.npz"
+"""Its per-elite results: cells, fitness and descriptors of every rollout."""
+
+
+class ReevaluationError(ValueError):
+    """A run folder or setting a re-evaluation cannot use."""
+
+
+def reevaluation_seeds(run_seed: int, cells, rollouts: int) -> np.ndarray:
+    """Reset seeds ``(len(cells), rollouts)`` of the re-evaluation rollouts."""
+    return np.array(
+        [
+            [
+                int(
+                    seeding.seed_sequence(
+                        run_seed, "reevaluation", int(c), r
+                    ).generate_state(1)[0]
+                )
+                for r in range(rollouts)
+            ]
+            for c in cells
+        ],
+        dtype=np.int64,
+    ).reshape(len(cells), rollouts)
+
+
+def _check(folder: Path, rollouts) -> None:
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise ReevaluationError(
+            f"rollouts = {rollouts!r} must be an integer >= 1 (rollouts per elite)"
+        )
+    if not (folder / "archive_final.npz").is_file():
+        raise ReevaluationError(
+            f"{folder} has no archive_final.npz: re-evaluation needs a finished "
+            "run's folder"
+        )
+
+
+def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
+    """Re-evaluate the final archive of the run in ``folder`` (see the module
+    docstring); write :data:`SUMMARY` and :data:`ARRAYS` there and return the
+    summary. ``workers`` evaluation processes (never changes the result)."""
+    from bdlab.config import RunConfig
+    from bdlab.evaluation import Evaluator
+    from bdlab.policy import policy_shape_for
+
+    folder = Path(folder)
+    _check(folder, rollouts)
+    config = RunConfig.from_dict(
+        read_json_object(folder / "config.json", "the run's config")
+    )
+    task = config.task_spec()
+    shape = policy_shape_for(task, config.policy_hidden)
+    archive = Archive.load(folder / "archive_final.npz")
+    cells = np.flatnonzero(archive.filled)
+    n, d = len(cells), task.descriptor_dim
+    seeds = reevaluation_seeds(config.seed, cells, rollouts)
+    genomes = np.repeat(archive.genomes[cells], rollouts, axis=0)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    with Evaluator(task, shape, workers=workers) as evaluate:
+        results = evaluate(genomes, seeds.reshape(-1), collect=False)
+    wall_s = time.perf_counter() - start
+    fitness = results.fitness.reshape(n, rollouts)
+    descriptors = results.descriptors.reshape(n, rollouts, d)
+    save_npz(
+        folder / ARRAYS,
+        cells=cells,
+        recorded_fitness=archive.fitness[cells],
+        fitness=fitness,
+        descriptors=descriptors,
+    )
+    summary = summarise(archive, cells, fitness, descriptors, task.qd_offset)
+    summary |= {
+        "rollouts": rollouts,
+        "task": task.name,
+        "cost": {
+            "episodes": int(n * rollouts),
+            "env_steps": results.env_steps,
+            "wall_s": round(wall_s, 2),
+            "main_cpu_s": round(time.process_time() - cpu_start, 2),
+            "workers": workers,
+            "counted_in_budget": False,
+        },
+    }
+    write_json(folder / SUMMARY, summary)
+    return summary
+
+
+def summarise(archive: Archive, cells, fitness, descriptors, qd_offset=0.0) -> dict:
+    """The summary of re-evaluation results ``fitness (n, rollouts)`` and
+    ``descriptors (n, rollouts, d)`` of the elites in ``cells`` of ``archive``."""
+    mean_fitness = fitness.mean(axis=1)
+    mean_descriptor = descriptors.mean(axis=1)
+    corrected = Archive(archive.centroids, archive.genome_dim)
+    if len(cells):
+        corrected.add(archive.genomes[cells], mean_descriptor, mean_fitness)
+    own = archive.index_of(descriptors.reshape(-1, archive.descriptor_dim))
+    own = own.reshape(fitness.shape) == np.asarray(cells)[:, None]
+    n = len(cells)
+
+    def median(x):
+        return float(np.median(x)) if len(x) else math.nan
+
+    return {
+        "elites": n,
+        "qd_score_recorded": float(archive.fitness[cells].sum()),
+        "qd_score_expected": float(mean_fitness.sum()),
+        "qd_score_corrected": float(corrected.fitness[corrected.filled].sum()),
+        "qd_offset_per_cell": float(qd_offset),
+        "coverage_recorded": archive.coverage,
+        "coverage_corrected": corrected.coverage,
+        "median_fitness_std": median(fitness.std(axis=1)),
+        "median_recorded_minus_mean": median(archive.fitness[cells] - mean_fitness),
+        "share_in_own_cell": float(own.mean()) if n else math.nan,
+    }
+
+
+def load_summary(folder) -> dict | None:
+    """A run's re-evaluation summary, or None when it has none."""
+    path = Path(folder) / SUMMARY
+    if not path.exists():
+        return None
+    try:
+        return read_json_object(path, "the run's re-evaluation")
+    except RunFolderError:
+        return None
+
+
+def needs_reevaluation(folder, rollouts: int) -> bool:
+    """True unless ``folder`` holds a re-evaluation with ``rollouts`` rollouts
+    that is newer than its final archive."""
+    summary = load_summary(folder)
+    if summary is None or summary.get("rollouts") != rollouts:
+        return True
+    final = Path(folder) / "archive_final.npz"
+    return os.path.getmtime(final) > os.path.getmtime(Path(folder) / SUMMARY)
