@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bdlab.ablation import AblationError, load_ablation, reevaluate_runs
-from bdlab.archive import CVTArchive
+from bdlab.archive import CVTArchive, GridArchive
 from bdlab.cli import main
 from bdlab.config import make_config
 from bdlab.policy import policy_shape_for
@@ -48,12 +48,40 @@ def test_the_corrected_archive_by_hand():
     archive.add(np.array([[1.0], [2.0]]), [[0.2], [0.8]], [10.0, 8.0])
     fitness = np.array([[6.0, 8.0], [7.0, 9.0]])  # means 7 and 8
     descriptors = np.array([[[0.2], [0.3]], [[0.3], [0.4]]])  # both -> cell 0
-    s = summarise(archive, np.array([0, 1]), fitness, descriptors)
+    s = summarise(archive, np.array([0, 1]), fitness, descriptors, qd_offset=100)
     assert s["qd_score_recorded"] == 18.0 and s["qd_score_expected"] == 15.0
     assert s["qd_score_corrected"] == 8.0 and s["coverage_corrected"] == 0.5
+    assert s["qd_score_offset_recorded"] == 218.0
+    assert s["qd_score_offset_expected"] == 215.0
+    assert s["qd_score_offset_corrected"] == 108.0
     assert s["share_in_own_cell"] == 0.5  # elite 0's two rollouts, none of 1's
-    assert s["median_fitness_std"] == 1.0
+    assert s["median_fitness_std"] == pytest.approx(2**0.5)  # sample std
     assert s["median_recorded_minus_mean"] == 1.5  # 3 and 0
+
+
+def test_a_lost_cell_lowers_the_offset_score_even_with_negative_fitness():
+    archive = CVTArchive(np.array([[0.25], [0.75]]), 1)
+    archive.add(np.array([[1.0], [2.0]]), [[0.2], [0.8]], [-10.0, -20.0])
+    fitness = np.array([[-10.0, -10.0], [-20.0, -20.0]])
+    descriptors = np.full((2, 2, 1), 0.2)  # both elites now land in cell 0
+    s = summarise(archive, [0, 1], fitness, descriptors, qd_offset=100)
+    assert s["qd_score_corrected"] > s["qd_score_recorded"]  # raw: -10 > -30
+    assert s["qd_score_offset_corrected"] == 90 < s["qd_score_offset_recorded"]
+
+
+def test_a_grid_archive_is_corrected_with_its_own_cells():
+    """Contact fractions k / T fall on grid borders, where the nearest centre
+    and the grid's floor disagree: the corrected archive uses the grid's."""
+    archive = GridArchive(4, 1, 1)
+    border = [[0.25], [0.5], [0.75]]  # each on a border between two cells
+    archive.add(np.zeros((3, 1)), border, [1.0, 2.0, 3.0])
+    cells = np.flatnonzero(archive.filled)
+    fitness = archive.fitness[cells][:, None].repeat(2, axis=1)
+    descriptors = np.asarray(border)[:, None, :].repeat(2, axis=1)
+    s = summarise(archive, cells, fitness, descriptors)
+    assert s["qd_score_corrected"] == s["qd_score_recorded"] == 6.0
+    assert s["coverage_corrected"] == s["coverage_recorded"]
+    assert s["share_in_own_cell"] == 1.0
 
 
 def test_a_deterministic_task_reevaluates_to_its_recorded_archive(tmp_path):
@@ -65,6 +93,48 @@ def test_a_deterministic_task_reevaluates_to_its_recorded_archive(tmp_path):
     assert s["cost"]["episodes"] == 3 * s["elites"]
     assert s["cost"]["counted_in_budget"] is False
     assert json.loads((folder / SUMMARY).read_text())["elites"] == s["elites"]
+
+
+@pytest.mark.slow
+def test_the_deterministic_ant_reevaluates_to_its_recorded_archive(tmp_path):
+    """ant-omni on pybullet: every reset seed gives the recorded episode."""
+    config = make_config(
+        "smoke", task="ant-omni", algo="me", evaluations=20,
+        initial_population=20, batch_size=10, workers=2, progress=False,
+    )  # fmt: skip
+    folder = tmp_path / "run"
+    Runner(config, folder).run()
+    s = reevaluate(folder, rollouts=2, workers=2)
+    assert s["qd_score_expected"] == s["qd_score_recorded"] == s["qd_score_corrected"]
+    assert s["share_in_own_cell"] == 1.0 and s["median_fitness_std"] == 0.0
+
+
+def test_a_reevaluation_of_an_older_archive_is_redone(tmp_path):
+    folder = _run(tmp_path / "run", "walker")
+    reevaluate(folder, rollouts=2)
+    assert not needs_reevaluation(folder, 2)
+    from bdlab.archive import Archive
+
+    archive = Archive.load(folder / "archive_final.npz")
+    archive.fitness[archive.filled] += 1.0  # the run's archive changed
+    archive.save(folder / "archive_final.npz")
+    assert needs_reevaluation(folder, 2)
+    reevaluate(folder, rollouts=2)
+    assert not needs_reevaluation(folder, 2)
+    (folder / ARRAYS).unlink()
+    assert needs_reevaluation(folder, 2)
+
+
+def test_a_damaged_run_folder_gets_one_clear_message(tmp_path, capsys):
+    folder = _run(tmp_path / "run", "walker")
+    (folder / "archive_final.npz").write_bytes(b"not a zip")
+    assert main(["reevaluate", str(folder)]) == 1
+    err = capsys.readouterr().err
+    assert "archive_final.npz cannot be read as an archive" in err
+    assert "Traceback" not in err
+    (folder / "config.json").write_text('{"task": "mars"}')
+    assert main(["reevaluate", str(folder)]) == 1
+    assert "task = 'mars' is not known" in capsys.readouterr().err
 
 
 def test_walker_reevaluation_is_reproducible_and_shows_the_luck(tmp_path):
@@ -157,6 +227,6 @@ def test_the_cli_reevaluates_a_run_and_refuses_bad_input(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "x 2 rollouts" in out and "corrected" in out
     assert main(["reevaluate", str(folder), "--rollouts", "0"]) == 1
-    assert "rollouts = 0 must be an integer >= 1" in capsys.readouterr().err
+    assert "rollouts = 0 must be an integer from 1 to 1000" in capsys.readouterr().err
     assert main(["reevaluate", str(tmp_path / "none")]) == 1
     assert "no archive_final.npz" in capsys.readouterr().err

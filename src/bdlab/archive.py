@@ -117,6 +117,10 @@ class Archive:
     def elite_fitness(self) -> np.ndarray:
         return self.fitness[self.filled]
 
+    def empty_like(self) -> Archive:
+        """An empty archive with the same cells (and cell lookup)."""
+        return Archive(self.centroids, self.genome_dim)
+
     def save(self, path: str | os.PathLike) -> None:
         """Snapshot as ``.npz``: centroids, fitness, descriptors, genomes, filled."""
         save_npz(
@@ -152,6 +156,9 @@ class CVTArchive(Archive):
 
     kind = "cvt"
 
+    def empty_like(self) -> CVTArchive:
+        return CVTArchive(self.centroids, self.genome_dim)
+
 
 class GridArchive(Archive):
     """A regular grid of ``resolution`` cells per dimension over [0, 1]^d."""
@@ -165,6 +172,9 @@ class GridArchive(Archive):
             -1, descriptor_dim
         )
         super().__init__(centres, genome_dim)
+
+    def empty_like(self) -> GridArchive:
+        return GridArchive(self.resolution, self.descriptor_dim, self.genome_dim)
 
     def index_of(self, descriptors: np.ndarray) -> np.ndarray:
         d = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.descriptor_dim)

@@ -779,7 +779,7 @@ def _reevaluate(args, parser) -> int:
         parser.error(f"--workers {args.workers}: must be >= 1")
     try:
         summary = reevaluate(args.folder, args.rollouts, args.workers)
-    except (ReevaluationError, RunFolderError) as err:
+    except ReevaluationError as err:
         return _fail(str(err))
     cost = summary["cost"]
     print(

@@ -14,8 +14,13 @@ result depends only on the run) and measures
   elite's mean fitness and mean descriptor (elites whose mean lands in one
   cell compete again), the reproducibility-corrected archive of the QD
   literature (Flageat and Cully's "uncertain QD");
-* the spread: the median over elites of the standard deviation of fitness
-  over rollouts, and the share of rollouts that land in the elite's own cell.
+* the spread: the median over elites of the (sample) standard deviation of
+  fitness over rollouts, and the share of rollouts that land in the elite's
+  own cell.
+
+Each QD-score comes raw (the sum of fitness) and offset (QDax's: each elite's
+fitness plus the task's ``qd_offset``), which is the one to compare when
+fitness can be negative: there, losing a cell raises a raw sum.
 
 Re-evaluation never changes the run and never counts against its budget; its
 cost (episodes, env steps, seconds) is written beside the result. On a
@@ -29,7 +34,6 @@ and corrected equal the recorded QD-score (a test checks it).
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -67,10 +71,19 @@ def reevaluation_seeds(run_seed: int, cells, rollouts: int) -> np.ndarray:
     ).reshape(len(cells), rollouts)
 
 
+MAX_ROLLOUTS = 1000
+"""The most rollouts per elite a re-evaluation takes."""
+
+
 def _check(folder: Path, rollouts) -> None:
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+    if (
+        isinstance(rollouts, bool)
+        or not isinstance(rollouts, int)
+        or not 1 <= rollouts <= MAX_ROLLOUTS
+    ):
         raise ReevaluationError(
-            f"rollouts = {rollouts!r} must be an integer >= 1 (rollouts per elite)"
+            f"rollouts = {rollouts!r} must be an integer from 1 to {MAX_ROLLOUTS} "
+            "(rollouts per elite)"
         )
     if not (folder / "archive_final.npz").is_file():
         raise ReevaluationError(
@@ -79,32 +92,74 @@ def _check(folder: Path, rollouts) -> None:
         )
 
 
+def archive_digest(folder) -> str:
+    """sha256 of a run's ``archive_final.npz`` (what a re-evaluation measured)."""
+    import hashlib
+
+    return hashlib.sha256((Path(folder) / "archive_final.npz").read_bytes()).hexdigest()
+
+
+def _load(folder: Path):
+    """The run's config, task, policy shape and final archive, or a
+    :class:`ReevaluationError` saying what is wrong with the folder."""
+    import zipfile
+
+    from bdlab.config import ConfigError, RunConfig
+    from bdlab.policy import policy_shape_for
+    from bdlab.tasks import TaskError
+
+    try:
+        config = RunConfig.from_dict(
+            read_json_object(folder / "config.json", "the run's config")
+        )
+        task = config.task_spec()
+    except (RunFolderError, ConfigError, TaskError, TypeError) as err:
+        raise ReevaluationError(f"{folder}: {err}") from None
+    try:
+        archive = Archive.load(folder / "archive_final.npz")
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise ReevaluationError(
+            f"{folder / 'archive_final.npz'} cannot be read as an archive: {err}"
+        ) from None
+    if archive.descriptor_dim != task.descriptor_dim:
+        raise ReevaluationError(
+            f"{folder}: the archive has {archive.descriptor_dim}-D cells but task "
+            f"{task.name!r} has {task.descriptor_dim}-D descriptors"
+        )
+    return config, task, policy_shape_for(task, config.policy_hidden), archive
+
+
 def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
     """Re-evaluate the final archive of the run in ``folder`` (see the module
     docstring); write :data:`SUMMARY` and :data:`ARRAYS` there and return the
     summary. ``workers`` evaluation processes (never changes the result)."""
-    from bdlab.config import RunConfig
-    from bdlab.evaluation import Evaluator
-    from bdlab.policy import policy_shape_for
+    from bdlab.evaluation import EvaluationError, Evaluator
 
     folder = Path(folder)
     _check(folder, rollouts)
-    config = RunConfig.from_dict(
-        read_json_object(folder / "config.json", "the run's config")
-    )
-    task = config.task_spec()
-    shape = policy_shape_for(task, config.policy_hidden)
-    archive = Archive.load(folder / "archive_final.npz")
+    digest = archive_digest(folder)
+    config, task, shape, archive = _load(folder)
     cells = np.flatnonzero(archive.filled)
     n, d = len(cells), task.descriptor_dim
     seeds = reevaluation_seeds(config.seed, cells, rollouts)
     genomes = np.repeat(archive.genomes[cells], rollouts, axis=0)
     start, cpu_start = time.perf_counter(), time.process_time()
-    with Evaluator(task, shape, workers=workers) as evaluate:
-        results = evaluate(genomes, seeds.reshape(-1), collect=False)
+    try:
+        with Evaluator(task, shape, workers=workers) as evaluate:
+            results = evaluate(genomes, seeds.reshape(-1), collect=False)
+    except EvaluationError as err:
+        raise ReevaluationError(f"{folder}: re-evaluation failed: {err}") from None
     wall_s = time.perf_counter() - start
     fitness = results.fitness.reshape(n, rollouts)
     descriptors = results.descriptors.reshape(n, rollouts, d)
+    bad = ~(
+        np.isfinite(fitness).all(axis=1) & np.isfinite(descriptors).all(axis=(1, 2))
+    )
+    if bad.any():
+        raise ReevaluationError(
+            f"{folder}: non-finite fitness or descriptors in the rollouts of "
+            f"cells {cells[bad][:10].tolist()}; nothing written"
+        )
     save_npz(
         folder / ARRAYS,
         cells=cells,
@@ -116,6 +171,7 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
     summary |= {
         "rollouts": rollouts,
         "task": task.name,
+        "archive_sha256": digest,
         "cost": {
             "episodes": int(n * rollouts),
             "env_steps": results.env_steps,
@@ -132,28 +188,35 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
 def summarise(archive: Archive, cells, fitness, descriptors, qd_offset=0.0) -> dict:
     """The summary of re-evaluation results ``fitness (n, rollouts)`` and
     ``descriptors (n, rollouts, d)`` of the elites in ``cells`` of ``archive``."""
+    cells = np.asarray(cells, dtype=np.int64)
     mean_fitness = fitness.mean(axis=1)
     mean_descriptor = descriptors.mean(axis=1)
-    corrected = Archive(archive.centroids, archive.genome_dim)
+    corrected = archive.empty_like()
     if len(cells):
         corrected.add(archive.genomes[cells], mean_descriptor, mean_fitness)
     own = archive.index_of(descriptors.reshape(-1, archive.descriptor_dim))
-    own = own.reshape(fitness.shape) == np.asarray(cells)[:, None]
-    n = len(cells)
+    own = own.reshape(fitness.shape) == cells[:, None]
+    n, rollouts = fitness.shape
+    recorded = archive.fitness[cells]
+    kept = corrected.fitness[corrected.filled]
 
     def median(x):
         return float(np.median(x)) if len(x) else math.nan
 
+    spread = fitness.std(axis=1, ddof=1) if rollouts > 1 else np.zeros(n)
     return {
         "elites": n,
-        "qd_score_recorded": float(archive.fitness[cells].sum()),
+        "qd_score_recorded": float(recorded.sum()),
         "qd_score_expected": float(mean_fitness.sum()),
-        "qd_score_corrected": float(corrected.fitness[corrected.filled].sum()),
+        "qd_score_corrected": float(kept.sum()),
+        "qd_score_offset_recorded": float((recorded + qd_offset).sum()),
+        "qd_score_offset_expected": float((mean_fitness + qd_offset).sum()),
+        "qd_score_offset_corrected": float((kept + qd_offset).sum()),
         "qd_offset_per_cell": float(qd_offset),
         "coverage_recorded": archive.coverage,
         "coverage_corrected": corrected.coverage,
-        "median_fitness_std": median(fitness.std(axis=1)),
-        "median_recorded_minus_mean": median(archive.fitness[cells] - mean_fitness),
+        "median_fitness_std": median(spread),
+        "median_recorded_minus_mean": median(recorded - mean_fitness),
         "share_in_own_cell": float(own.mean()) if n else math.nan,
     }
 
@@ -171,9 +234,10 @@ def load_summary(folder) -> dict | None:
 
 def needs_reevaluation(folder, rollouts: int) -> bool:
     """True unless ``folder`` holds a re-evaluation with ``rollouts`` rollouts
-    that is newer than its final archive."""
+    of its current final archive (the digest it recorded) and its arrays."""
     summary = load_summary(folder)
     if summary is None or summary.get("rollouts") != rollouts:
         return True
-    final = Path(folder) / "archive_final.npz"
-    return os.path.getmtime(final) > os.path.getmtime(Path(folder) / SUMMARY)
+    if not (Path(folder) / ARRAYS).is_file():
+        return True
+    return summary.get("archive_sha256") != archive_digest(folder)

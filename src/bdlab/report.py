@@ -606,6 +606,7 @@ REEVALUATED = {
     "qd_score_recorded": ("recorded QD-score", "{:,.0f}"),
     "qd_score_expected": ("expected QD-score", "{:,.0f}"),
     "qd_score_corrected": ("corrected QD-score", "{:,.0f}"),
+    "qd_score_offset_corrected": ("corrected QD-score, offset", "{:,.0f}"),
     "coverage_corrected": ("corrected coverage", "{:.3f}"),
     "median_fitness_std": ("fitness std per elite", "{:,.1f}"),
     "share_in_own_cell": ("rollouts in own cell", "{:.2f}"),
@@ -617,15 +618,15 @@ def reevaluation_rows(ablation, runs_dir: Path, task: str) -> list[dict]:
     """One row per run of ``task`` with its re-evaluation summary, in the
     shape :func:`baseline_tests` reads; empty unless every run has one with
     the file's number of rollouts."""
-    from bdlab.reevaluation import load_summary
+    from bdlab.reevaluation import load_summary, needs_reevaluation
 
     rows = []
     for job in ablation.jobs():
         if job.task != task:
             continue
-        summary = load_summary(job.folder(runs_dir))
-        if summary is None or summary.get("rollouts") != ablation.reevaluate:
+        if needs_reevaluation(job.folder(runs_dir), ablation.reevaluate):
             return []
+        summary = load_summary(job.folder(runs_dir))
         cost = summary["cost"]
         rows.append(
             {"arm": job.arm.name, "task": task, "seed": job.seed, "evaluations": 0}
@@ -649,8 +650,9 @@ def reevaluation_markdown(ablation, runs_dir: Path, task: str) -> list[str]:
         "fresh reset seeds, not counted in the budget. *Recorded*: the QD-score "
         "above (one rollout per evaluation, as in the thesis). *Expected*: the "
         "sum of each elite's mean fitness in its cell. *Corrected*: the archive "
-        "rebuilt from each elite's mean fitness and mean descriptor. Median "
-        "[Q1, Q3] over seeds:",
+        "rebuilt from each elite's mean fitness and mean descriptor; *offset*: "
+        "each elite's fitness plus the task's QD offset, so that a lost cell "
+        "never raises the score. Median [Q1, Q3] over seeds:",
         "",
         "| arm | " + " | ".join(name for name, _ in REEVALUATED.values())
         + " | episodes | env steps | wall time (s) |",
@@ -669,11 +671,11 @@ def reevaluation_markdown(ablation, runs_dir: Path, task: str) -> list[str]:
             + f" | {total['episodes']:,.0f} | {total['env_steps']:,.0f} "
             f"| {total['wall_s']:,.0f} |"
         )  # fmt: skip
-    lines += ["", "Cost: summed over the arm's seeds. The corrected QD-score against "
-              f"the baseline `{ablation.baseline}` (Mann-Whitney U, Holm):", "",
+    lines += ["", "Cost: summed over the arm's seeds. The corrected offset QD-score "
+              f"against the baseline `{ablation.baseline}` (Mann-Whitney U, Holm):", "",
               "| arm | n | U | p | p (Holm) | A12 | smallest p (Holm) |",
               "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
-    for t in baseline_tests(rows, task, ablation.baseline, "qd_score_corrected"):
+    for t in baseline_tests(rows, task, ablation.baseline, "qd_score_offset_corrected"):
         mark = " *" if t["p_holm"] < 0.05 else ""
         lines.append(
             f"| {t['a']} | {t['n_a']} vs {t['n_b']} | {t['U']:.1f} | "

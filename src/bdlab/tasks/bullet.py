@@ -240,7 +240,7 @@ class BulletLocomotionEnv(gymnasium.Env):
                     torso = parts[part_name]
                 if i == 0 and j == 0 and torso is None:
                     parts[self.robot.body_name] = torso = (body, -1)
-                if joint_name.startswith("ignore"):  # pragma: no cover
+                if joint_name.startswith("ignore"):  # the planar robots' root
                     self._disable_motor(body, j)
                     continue
                 if not joint_name.startswith("jointfix"):
