@@ -12,6 +12,7 @@ from bdlab.config import ConfigError, make_config
 from bdlab.io import read_metrics
 from bdlab.metrics import OPERATORS
 from bdlab.runner import run
+from bdlab.tasks import get_task
 
 
 def test_map_elites_on_point_omni_raises_qd_score_and_coverage():
@@ -300,6 +301,23 @@ def test_every_critic_algorithm_runs_on_walker(algo, tmp_path):
     assert driver.buffer.added == m["env_steps"][-1]
     assert np.isfinite(m["critic_loss"][1:]).all()
     assert (tmp_path / algo / "archive_final.npz").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["halfcheetah", "hopper"])
+@pytest.mark.parametrize("algo", ["bd-pga", "dcg-me", "dcrl-me"])
+def test_descriptor_aware_algorithms_run_on_the_new_tasks(algo, task, tmp_path):
+    """halfcheetah (2-D, never terminates) and hopper (a 1-D descriptor: the
+    critic's goal, the greedy actors' targets and the conditioned actor's input
+    are one number)."""
+    config = _algorithm_config(algo, task=task, workers=2)
+    driver = run(config, tmp_path / algo).algorithm
+    m = read_metrics(tmp_path / algo / "metrics.csv")
+    assert m["evaluations"][-1] == config.evaluations
+    assert np.isfinite(m["critic_loss"][1:]).all()
+    assert np.isfinite(m["pg_descriptor_error"][1:]).all()
+    assert driver.archive.descriptor_dim == get_task(task).descriptor_dim
+    assert (tmp_path / algo / "archive.png").exists()
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
