@@ -623,3 +623,27 @@ def test_bdlabs_kernel_managers_send_no_interrupt_at_shutdown(monkeypatch):
             manager.shutting_down = shutting_down
             asyncio.run(manager._async_interrupt_kernel())
     assert calls == [False, False]
+
+
+def test_a_run_notebook_killed_mid_write_is_never_left_truncated(tmp_path):
+    """papermill rewrites its output after every cell; an ablate killed while
+    it writes must leave the executed notebook whole (the report step reads
+    every run's notebook, so a truncated one would fail every later report)."""
+    output = tmp_path / "s0.run_experiment.ipynb"
+    output.write_text('{"old": "complete"}')
+    code = textwrap.dedent("""\
+        import os, signal, sys
+        from pathlib import Path
+        import papermill
+        from bdlab import ablation
+
+        def killed_mid_write(source, out, **kwargs):
+            Path(out).write_text('{"cells": [')
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        papermill.execute_notebook = killed_mid_write
+        ablation.execute_notebook("run_experiment", Path(sys.argv[1]), {})
+        """)
+    done = subprocess.run([sys.executable, "-c", code, str(output)])
+    assert done.returncode == -signal.SIGKILL
+    assert output.read_text() == '{"old": "complete"}'

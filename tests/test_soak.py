@@ -67,20 +67,21 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
     rng = random.Random(0)
     kills = {"ablate": 0, "run": 0, "worker": 0}
     deadline = time.time() + 900
-    proc, done, failed_alone = None, False, 0
+    proc, done, failed_alone, logs = None, False, 0, []
     while not done and time.time() < deadline:
         if proc is None:
-            proc = subprocess.Popen(args, stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.DEVNULL)  # fmt: skip
+            logs.append(tmp_path / f"ablate_{len(logs)}.log")
+            with open(logs[-1], "w") as log:  # the child keeps its own handle
+                proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
         time.sleep(rng.uniform(1.0, 5.0))
         if proc.poll() is not None:
             done, proc = proc.returncode == 0, None
             failed_alone = 0 if done else failed_alone + 1
-            assert failed_alone < 3, "bdlab ablate fails by itself, without kills"
+            assert failed_alone < 3, _tails(logs)
             continue
         if sum(kills.values()) >= 12:  # enough: let it finish undisturbed
             done = proc.wait(timeout=600) == 0
-            proc = None
+            proc = None  # a failure here is retried until the deadline
             continue
         kernels = [c for c in children(proc.pid) if b"ipykernel" in _cmdline(c)]
         workers = [w for k in kernels for w in children(k)]
@@ -103,7 +104,7 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
                 except ProcessLookupError:
                     pass
             proc = None
-    assert done, f"the ablation did not finish after {kills}"
+    assert done, f"the ablation did not finish after {kills}\n{_tails(logs)}"
     assert sum(kills.values()) >= 5 and min(kills.values()) >= 1, kills
     print(f"kills survived: {kills}")
     undisturbed = tmp_path / "undisturbed"
@@ -120,6 +121,15 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
     from bdlab.report import headline as make_headline
 
     assert headline == json.loads(json.dumps(make_headline(rows, ablation.tasks)))
+
+
+def _tails(logs, lines: int = 15) -> str:
+    """The last lines of each ablate process's output: why it failed."""
+    text = ["bdlab ablate fails by itself, without kills; its last outputs:"]
+    for path in logs[-3:]:
+        tail = path.read_text(errors="replace").splitlines()[-lines:]
+        text += [f"--- {path.name}", *tail]
+    return "\n".join(text)
 
 
 def _cmdline(pid: int) -> bytes:

@@ -562,26 +562,38 @@ def execute_notebook(
     name: str, output: Path, parameters: dict, attempts: int = 3, stop=None
 ) -> None:
     """Execute ``notebooks/<name>.py`` with papermill into ``output`` (its own
-    kernel process), retrying when the kernel fails to start."""
+    kernel process), retrying when the kernel fails to start.
+
+    papermill rewrites its output file after every cell, so it writes to a
+    hidden partial file beside ``output``, moved into place once papermill is
+    done (also when the notebook raised: that notebook shows the error). A
+    process killed mid-write leaves ``output`` as it was, never truncated."""
     import nbformat
     import papermill
 
     output.parent.mkdir(parents=True, exist_ok=True)
     source = output.with_name(f".{output.stem}.input.ipynb")
+    partial = output.with_name(f".{output.stem}.partial.ipynb")
     nbformat.write(notebook(name), source)
     try:
         for attempt in range(1, attempts + 1):
             try:
-                papermill.execute_notebook(
-                    str(source),
-                    str(output),
-                    parameters=parameters,
-                    kernel_name="python3",
-                    progress_bar=False,
-                    # the kernel's start-up warnings are noise in a batch run
-                    extra_arguments=["--IPKernelApp.log_level=ERROR"],
-                    kernel_manager_class=_quiet() if stop is None else _tracked(stop),
-                )  # no cwd=: papermill's chdir is process-wide, and jobs run in threads
+                try:
+                    papermill.execute_notebook(
+                        str(source),
+                        str(partial),
+                        parameters=parameters,
+                        kernel_name="python3",
+                        progress_bar=False,
+                        # the kernel's start-up warnings are noise in a batch run
+                        extra_arguments=["--IPKernelApp.log_level=ERROR"],
+                        kernel_manager_class=_quiet()
+                        if stop is None
+                        else _tracked(stop),
+                    )  # no cwd=: papermill's chdir is process-wide; jobs run in threads
+                finally:  # papermill saved the whole notebook, failed or not
+                    if partial.exists():
+                        os.replace(partial, output)
                 return
             except (RuntimeError, TimeoutError) as err:
                 if "kernel" not in str(err).lower() or attempt == attempts:
@@ -593,6 +605,7 @@ def execute_notebook(
                 time.sleep(2 * attempt)
     finally:
         source.unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
 
 
 class AblationInterrupted(RuntimeError):
