@@ -647,3 +647,22 @@ def test_a_run_notebook_killed_mid_write_is_never_left_truncated(tmp_path):
     done = subprocess.run([sys.executable, "-c", code, str(output)])
     assert done.returncode == -signal.SIGKILL
     assert output.read_text() == '{"old": "complete"}'
+
+
+def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(tmp_path):
+    """The report step fills a hidden partial folder that becomes the report
+    only when whole; one left by a stopped step is not a report (index.md
+    skips it) and the next step of that name starts it afresh."""
+    ablation = load_ablation(write(tmp_path, GOOD))
+    reports = tmp_path / "reports"
+    final, partial = report.new_report_folder(reports, ablation)
+    assert partial.is_dir() and not final.exists()
+    assert partial.name == f".{final.name}.partial" and partial.parent == final.parent
+    (partial / "manifest.json").write_text("{half a report")  # stopped mid-step
+    report.update_index(reports)
+    assert final.name not in (reports / "index.md").read_text()
+    again, fresh = report.new_report_folder(reports, ablation)
+    assert (again, fresh) == (final, partial) and list(fresh.iterdir()) == []
+    fresh.rename(final)  # a finished report keeps its name: the next one is -2
+    third, _ = report.new_report_folder(reports, ablation)
+    assert third.name == f"{final.name}-2"

@@ -85,6 +85,9 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
             continue
         kernels = [c for c in children(proc.pid) if b"ipykernel" in _cmdline(c)]
         workers = [w for k in kernels for w in children(k)]
+        if not kernels and kills["ablate"] > min(kills["run"], kills["worker"]):
+            continue  # let it start its runs first (on a loaded machine that
+            # takes longer than one sleep): every kind of process gets killed
         pools = {"ablate": [proc.pid], "run": kernels, "worker": workers}
         kinds = [k for k, pool in pools.items() if pool]
         fewest = min(kills[k] for k in kinds)  # spread the kills over the kinds

@@ -829,7 +829,7 @@ def run_ablation(
         return None
     from bdlab.report import new_report_folder
 
-    folder = new_report_folder(Path(reports_dir), ablation)
+    final, folder = new_report_folder(Path(reports_dir), ablation)
     execute_notebook(
         "ablation_report",
         folder / "ablation_report.ipynb",
@@ -850,6 +850,6 @@ def run_ablation(
     ]
     run_notebooks = [nb for nb in run_notebooks if nb.exists()]
     paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
-    finalise_report(folder, paths, run_notebooks)
+    folder = finalise_report(folder, paths, run_notebooks, final=final)
     log(f"report: {folder}")
     return folder

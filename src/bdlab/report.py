@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import re
 from datetime import UTC, datetime
 from pathlib import Path
@@ -69,22 +70,30 @@ UNITS = {"x": "m", "y": "m"}
 # ------------------------------------------------------------------ folders
 
 
-def new_report_folder(reports_dir: Path, ablation) -> Path:
-    """A new, empty ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>``
-    folder; an existing report is never reused (a ``-2``, ``-3`` ... suffix)."""
+def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:
+    """``(final, partial)``: the name of a new report,
+    ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>`` (an existing
+    report is never reused: a ``-2``, ``-3`` ... suffix), and the hidden, empty
+    folder ``.<name>.partial`` beside it in which the report is built.
+    :func:`finalise_report` renames it to ``final`` once the report is whole,
+    so a stopped report step leaves no half-made report (its partial folder
+    is removed by the next report step of that name)."""
+    import shutil
+
     state = git_state(project_root())
     sha = (state["git_sha"] or "nogit")[:7] + ("-dirty" if state["git_dirty"] else "")
     date = datetime.now().strftime("%Y-%m-%d")
     tasks = "+".join(ablation.tasks)
     base = Path(reports_dir) / ablation.name / f"{date}_{sha}_{tasks}_{ablation.budget}"
     folder, k = base, 1
-    while True:
-        try:
-            folder.mkdir(parents=True, exist_ok=False)
-            return folder
-        except FileExistsError:
-            k += 1
-            folder = base.with_name(f"{base.name}-{k}")
+    while folder.exists():
+        k += 1
+        folder = base.with_name(f"{base.name}-{k}")
+    partial = folder.with_name(f".{folder.name}.partial")
+    if partial.exists():  # left by a report step that was stopped
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    return folder, partial
 
 
 # ------------------------------------------------------------------ data
@@ -797,11 +806,13 @@ def _without_images(notebook):
     return notebook
 
 
-def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
+def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     """Copy the runs' executed notebooks in (without their images), remove
     machine paths from every notebook, export the report to HTML without code
     (its figures are the report's PNG files, linked, so each is stored once),
-    and list the report in ``<reports>/index.md``."""
+    rename the folder to ``final`` (a report built aside, see
+    :func:`new_report_folder`), and list the report in ``<reports>/index.md``.
+    Returns the report's folder."""
     import nbformat
     from nbconvert import HTMLExporter
 
@@ -820,7 +831,11 @@ def finalise_report(folder: Path, paths, run_notebooks=()) -> None:
                             exclude_output_prompt=True)  # fmt: skip
     html, _ = exporter.from_notebook_node(nbformat.reads(text, as_version=4))
     write_bytes(folder / "index.html", html.encode())
+    if final is not None:
+        os.rename(folder, final)
+        folder = Path(final)
     update_index(folder.parents[1])
+    return folder
 
 
 def _headline_text(head) -> str:
@@ -844,8 +859,10 @@ def update_index(reports_dir: Path) -> None:
     reports_dir = Path(reports_dir)
     entries = []
     for manifest_path in sorted(reports_dir.glob("*/*/manifest.json")):
-        m = json.loads(manifest_path.read_text())
         folder = manifest_path.parent
+        if folder.name.startswith("."):  # a report being built (or stopped)
+            continue
+        m = json.loads(manifest_path.read_text())
         head_path = folder / "headline.json"
         head = json.loads(head_path.read_text()) if head_path.exists() else {}
         arms = tuple(a.get("name", "") for a in m.get("arms", []))
