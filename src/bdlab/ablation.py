@@ -403,11 +403,14 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
                     where = _where(path, text, "", section)
                 raise AblationError(f"{where}: arm {name!r} on {task}: {err}") from None
         arms.append(Arm(name=name, settings=tuple(settings.items()), label=label))
+    from bdlab.reevaluation import MAX_ROLLOUTS
+
     rollouts = data.get("reevaluate", 0)
-    if isinstance(rollouts, bool) or not 0 <= rollouts <= 1000:
+    if isinstance(rollouts, bool) or not 0 <= rollouts <= MAX_ROLLOUTS:
         raise AblationError(
             f"{_where(path, text, 'reevaluate')}: reevaluate = {rollouts!r} must "
-            "be an integer from 0 (no re-evaluation) to 1000 rollouts per elite"
+            f"be an integer from 0 (no re-evaluation) to {MAX_ROLLOUTS} rollouts "
+            "per elite"
         )
     if data["baseline"] not in data["arms"]:
         raise AblationError(
