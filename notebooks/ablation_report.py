@@ -84,6 +84,18 @@ for task in ablation.tasks:
     show(task, "operators", "new cells and improvements per operator")
 
 # %% [markdown]
+# ## Descriptor error: how close offspring land to the descriptor they aimed at
+#
+# $e = \lVert d_{target} - d_{achieved} \rVert$ on the $[0, 1]$ descriptor scale,
+# for the offspring that had a target: PG offspring under a BD-aware critic
+# (their parent's descriptor), greedy actors, DCRL-ME's injected actors and
+# DCG-ME's conditioned-actor rollouts. The table is in the stats below.
+
+# %%
+for task in ablation.tasks:
+    show(task, "descriptor_error", "descriptor error per operator")
+
+# %% [markdown]
 # ## Final metrics, tests against the baseline, compute
 
 # %%

@@ -666,3 +666,62 @@ def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(tmp_path):
     fresh.rename(final)  # a finished report keeps its name: the next one is -2
     third, _ = report.new_report_folder(reports, ablation)
     assert third.name == f"{final.name}-2"
+
+
+# ------------------------------------------------------------ descriptor error
+
+
+def _error_rows():
+    """Two arms, two seeds, ten generations: 'aim' has PG errors 0.1 * seed +
+    generation / 100 (generation 0 has none, as the random population) and an
+    injected-actor error only in its last generation; 'plain' has none."""
+    nan = float("nan")
+    rows = []
+    for arm in ("plain", "aim"):
+        for seed in (0, 1):
+            for g in range(10):
+                pg = nan if arm == "plain" or g == 0 else 0.1 * seed + g / 100
+                ai = 0.5 if arm == "aim" and g == 9 else nan
+                rows.append({
+                    "arm": arm, "task": "t", "seed": seed, "generation": float(g),
+                    "evaluations": 10.0 * g, "ga_candidates": 5.0,
+                    "ai_candidates": 1.0 if arm == "aim" else 0.0,
+                    "ga_new_cells": 1.0, "ga_improvements": 2.0,
+                    "ai_new_cells": 0.0, "ai_improvements": 1.0,
+                    "pg_descriptor_error": pg, "greedy_descriptor_error": nan,
+                    "ai_descriptor_error": ai, "dc_descriptor_error": nan,
+                })  # fmt: skip
+    return rows
+
+
+def test_descriptor_error_table_averages_each_seed_then_takes_the_median():
+    table = report.descriptor_error_table(_error_rows(), "t")
+    assert [(e["arm"], e["operator"]) for e in table] == [("aim", "pg"), ("aim", "ai")]
+    pg, ai = table
+    # seed s: mean of 0.1 s + g / 100 over g = 1..9 is 0.1 s + 0.05; tail g = 9
+    assert pg["run_seeds"] == 2
+    np.testing.assert_allclose(pg["run"], [0.1, 0.075, 0.125])
+    np.testing.assert_allclose(pg["last_tenth"], [0.14, 0.115, 0.165])
+    assert ai["run"] == (0.5, 0.5, 0.5) and ai["last_tenth_seeds"] == 2
+    text = "\n".join(report.descriptor_error_markdown(_error_rows(), "t"))
+    assert (
+        "| aim | PG offspring (target: the parent's descriptor) | 2 | 0.100 [0.075, 0.125]"
+        in text
+    )
+    assert "plain" not in text
+
+
+def test_no_descriptor_error_section_without_targets_or_for_old_runs():
+    rows = [r for r in _error_rows() if r["arm"] == "plain"]
+    assert report.descriptor_error_markdown(rows, "t") == []
+    old = [{k: v for k, v in r.items() if "descriptor_error" not in k}
+           for r in _error_rows()]  # fmt: skip
+    assert report.descriptor_error_table(old, "t") == []
+    fig = report.plot_descriptor_errors(old, "t")  # says so instead of failing
+    assert "no arm" in fig.axes[0].texts[0].get_text()
+
+
+def test_operator_figure_shows_injected_actors_only_where_there_are_some():
+    fig = report.plot_operators(_error_rows(), "t")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["ga", "ai"]

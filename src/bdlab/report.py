@@ -23,6 +23,7 @@ import json
 import math
 import os
 import re
+import warnings
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -43,7 +44,18 @@ CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
 FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
 TESTED = ("qd_score", "coverage_frac", "median_fitness")
 """Final metrics tested against the baseline."""
-OPERATORS = ("ga", "pg", "greedy")
+OPERATORS = ("ga", "pg", "greedy", "ai")
+"""Operators whose offspring enter the archive after the initial population
+(``ai``: DCRL-ME's injected actors); the operator figure shows those that made
+any offspring."""
+TARGETED = ("pg", "greedy", "ai", "dc")
+"""Operators whose offspring had a target descriptor (``metrics.TARGETED``)."""
+TARGET_NAMES = {
+    "pg": "PG offspring (target: the parent's descriptor)",
+    "greedy": "greedy actors (target: their own)",
+    "ai": "injected actors (target: the injected descriptor)",
+    "dc": "conditioned-actor rollouts (target: a filled cell's descriptor)",
+}
 NAMES = {
     "qd_score": "QD-score",
     "coverage_frac": "coverage",
@@ -324,20 +336,101 @@ def plot_operators(rows, task: str):
     """New cells and improvements per operator, summed over generations
     (median over seeds): which operator grows the archive (thesis Fig. 4.3)."""
     arms = arms_of(rows, task)
+    operators = [
+        op for op in OPERATORS
+        if any(r.get(f"{op}_candidates", 0) for r in rows if r["task"] == task)
+    ] or list(OPERATORS[:1])  # fmt: skip
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    width = 0.8 / len(OPERATORS)
+    width = 0.8 / len(operators)
     for ax, kind in zip(axes, ("new_cells", "improvements"), strict=True):
-        for k, op in enumerate(OPERATORS):
+        for k, op in enumerate(operators):
             medians = [
                 np.median(series(rows, task, arm, f"{op}_{kind}")[1].sum(axis=1))
                 for arm in arms
             ]
             ax.bar(np.arange(len(arms)) + k * width, medians, width, label=op)
-        ax.set_xticks(np.arange(len(arms)) + width, arms, rotation=20)
+        ax.set_xticks(
+            np.arange(len(arms)) + width * (len(operators) - 1) / 2, arms, rotation=20
+        )
         ax.set_ylabel(f"{kind.replace('_', ' ')} (sum over the run)")
         ax.set_title(kind.replace("_", " ") + " per operator (median over seeds)")
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend()
+    fig.tight_layout()
+    return fig
+
+
+def _errors(rows, task, arm, op) -> np.ndarray | None:
+    """``(seeds, G)`` descriptor errors of ``op`` in one arm (NaN where a
+    generation had no such offspring); None when no generation of any seed has
+    one (or the runs predate the column)."""
+    metric = f"{op}_descriptor_error"
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    if not mine or any(metric not in r for r in mine):
+        return None
+    values = series(rows, task, arm, metric)[1]
+    return values if np.isfinite(values).any() else None
+
+
+def descriptor_error_table(rows, task: str) -> list[dict]:
+    """Per arm and targeted operator that had a target: each seed's mean
+    descriptor error ||target - achieved|| over the whole run and over its last
+    tenth of generations, as median [Q1, Q3] over the seeds that had one."""
+    table = []
+    for arm in arms_of(rows, task):
+        for op in TARGETED:
+            values = _errors(rows, task, arm, op)
+            if values is None:
+                continue
+            tail = values[:, int(0.9 * values.shape[1]) :]
+            entry = {"arm": arm, "operator": op}
+            for key, part in (("run", values), ("last_tenth", tail)):
+                per_seed = [
+                    np.mean(v[np.isfinite(v)]) for v in part if np.isfinite(v).any()
+                ]
+                entry[key] = (
+                    tuple(float(q) for q in np.percentile(per_seed, [50, 25, 75]))
+                    if per_seed else None
+                )  # fmt: skip
+                entry[f"{key}_seeds"] = len(per_seed)
+            table.append(entry)
+    return table
+
+
+def plot_descriptor_errors(rows, task: str):
+    """Descriptor error against evaluations, one panel per targeted operator
+    that had a target in some arm: median and interquartile band over seeds of
+    each generation's mean ||target - achieved|| (thesis section 5.2's greedy
+    actors, DCG-ME's and DCRL-ME's "distance to target")."""
+    arms = arms_of(rows, task)
+    colour = colours(arms)
+    found = {
+        op: {arm: v for arm in arms if (v := _errors(rows, task, arm, op)) is not None}
+        for op in TARGETED
+    }
+    found = {op: by_arm for op, by_arm in found.items() if by_arm}
+    fig, axes = plt.subplots(
+        1, max(1, len(found)), figsize=(4.2 * max(1, len(found)), 3.5), squeeze=False
+    )
+    if not found:
+        axes[0, 0].text(0.5, 0.5, "no arm's offspring had a target descriptor",
+                        transform=axes[0, 0].transAxes, ha="center", va="center")  # fmt: skip
+        axes[0, 0].set_axis_off()
+    for ax, (op, by_arm) in zip(axes[0], found.items(), strict=False):
+        for arm, values in by_arm.items():
+            evals = series(rows, task, arm, "evaluations")[0]
+            with warnings.catch_warnings():  # generations without a target
+                warnings.simplefilter("ignore", RuntimeWarning)
+                q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
+            ax.plot(evals, med, ".-", ms=3, color=colour[arm],
+                    label=f"{arm} (n={len(values)})")  # fmt: skip
+            ax.fill_between(evals, q1, q3, color=colour[arm], alpha=0.25, linewidth=0)
+        ax.set_xlabel("evaluations")
+        ax.set_ylabel("||target - achieved|| (descriptors in [0, 1])")
+        ax.set_title(TARGET_NAMES[op].replace(" (", "\n("), fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{task}: descriptor error, median and interquartile range over seeds")
     fig.tight_layout()
     return fig
 
@@ -595,6 +688,7 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                       "Wall time is per run, with the other runs of the ablation "
                       "beside it; CPU time is the run's main process and its ended "
                       "evaluation workers ('-' where a run predates the record).", ""]  # fmt: skip
+        lines += descriptor_error_markdown(rows, task)
         if ablation is not None and runs_dir is not None:
             lines += reevaluation_markdown(ablation, runs_dir, task)
         lines += ["### All pairs (secondary)", "",
@@ -609,6 +703,32 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
             )
         lines.append("")
     return "\n".join(lines)
+
+
+def descriptor_error_markdown(rows, task: str) -> list[str]:
+    """stats.md's descriptor-error table (nothing when no offspring had a target)."""
+    table = descriptor_error_table(rows, task)
+    if not table:
+        return []
+    lines = [
+        "### Descriptor error (median over seeds)", "",
+        "||target - achieved descriptor|| of the offspring that had a target, "
+        "in the archive's descriptor range scaled to [0, 1] per dimension: each "
+        "seed's mean over the run's generations, and over its last tenth. "
+        "Not tested: arms differ in which offspring have targets.", "",
+        "| arm | offspring | seeds | whole run | last tenth |",
+        "| --- | --- | ---: | ---: | ---: |",
+    ]  # fmt: skip
+
+    def cell(q):
+        return "-" if q is None else f"{q[0]:.3f} [{q[1]:.3f}, {q[2]:.3f}]"
+
+    for e in table:
+        lines.append(
+            f"| {e['arm']} | {TARGET_NAMES[e['operator']]} | {e['run_seeds']} | "
+            f"{cell(e['run'])} | {cell(e['last_tenth'])} |"
+        )
+    return lines + [""]
 
 
 REEVALUATED = {
@@ -897,7 +1017,7 @@ def update_index(reports_dir: Path) -> None:
 
 
 FIGURES = ("curves", "compute", "compute_time", "archives", "operators",
-           "final_archives")  # fmt: skip
+           "descriptor_error", "final_archives")  # fmt: skip
 """The report's figures per task: ``figures/<task>_<name>.png``."""
 
 
@@ -918,6 +1038,7 @@ def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Pat
             ),
             "archives": lambda t=task: plot_archives(ablation, runs_dir, t, rows),
             "operators": lambda t=task: plot_operators(rows, t),
+            "descriptor_error": lambda t=task: plot_descriptor_errors(rows, t),
             "final_archives": lambda t=task: plot_final_archives(ablation, runs_dir, t),
         }
         for name in FIGURES:
