@@ -154,6 +154,10 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(tmp_
         assert run["status"] == "finished" and run["duration_s"] > 0
         assert len(run["config_sha256"]) == 64 and "git_sha" in run
     assert manifest["runs_from_several_commits"] is False
+    command = "bdlab ablate ablation.toml --task point-omni --budget smoke --seeds 2"
+    assert (
+        manifest["command"] == command and command in (folder / "stats.md").read_text()
+    )
     for notebook in [
         folder / "ablation_report.ipynb",
         *(folder / "notebooks").iterdir(),
@@ -725,3 +729,24 @@ def test_operator_figure_shows_injected_actors_only_where_there_are_some():
     fig = report.plot_operators(_error_rows(), "t")
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["ga", "ai"]
+
+
+def test_the_reproduce_command_names_the_shipped_file_and_every_override(tmp_path):
+    from pathlib import Path
+
+    shipped = Path(__file__).parents[1] / "ablations" / "successors.toml"
+    ablation = load_ablation(shipped).with_overrides(
+        budget="demo", tasks=["ant-omni"], seeds=[0, 1, 2, 3, 4]
+    )
+    assert report.reproduce_command(ablation) == (
+        "bdlab ablate ablations/successors.toml --task ant-omni --budget demo --seeds 5"
+    )
+    # seeds that are not 0..N-1 are the file's own: no --seeds
+    odd = load_ablation(write(tmp_path, GOOD.replace("[0, 1]", "[3, 7]")))
+    assert report.reproduce_command(odd) == (
+        "bdlab ablate ablation.toml --task point-omni --budget smoke"
+    )
+    from bdlab.cli import _parser
+
+    args = _parser().parse_args(report.reproduce_command(ablation).split()[1:])
+    assert (args.task, args.budget, args.seeds) == (["ant-omni"], "demo", 5)

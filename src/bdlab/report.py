@@ -875,6 +875,7 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
         "seeds": list(ablation.seeds),
         "budget": ablation.budget,
         "parameters": parameters,
+        "command": reproduce_command(ablation),
         **git_state(root),
         "lock_sha256": lock_hash(root),
         "packages": package_versions(),
@@ -888,6 +889,24 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
         "runs_dirty": any(r["git_dirty"] for r in runs),
         "runs_duration_s": round(sum(r["duration_s"] or 0 for r in runs), 1),
     }
+
+
+def reproduce_command(ablation) -> str:
+    """The ``bdlab ablate`` command that makes this ablation's runs and report
+    again (a shipped file is named by its path in the checkout)."""
+    path = Path(ablation.path)
+    root = project_root()
+    shipped = (
+        root is not None and path.resolve().parent == (root / "ablations").resolve()
+    )
+    words = ["bdlab", "ablate", f"ablations/{path.name}" if shipped else path.name]
+    for task in ablation.tasks:
+        words += ["--task", task]
+    words += ["--budget", ablation.budget]
+    seeds = list(ablation.seeds)
+    if seeds == list(range(len(seeds))):
+        words += ["--seeds", str(len(seeds))]
+    return " ".join(words)
 
 
 def provenance_markdown(runs) -> str:
@@ -1060,8 +1079,10 @@ def write_report_files(
     text = (
         f"# {ablation.name}\n\n{ablation.description}\n\n"
         f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
-        f"`{ablation.baseline}`. {provenance_markdown(runs)}\n\n"
-        + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
+        f"`{ablation.baseline}`. {provenance_markdown(runs)} Made again (runs "
+        f"that exist are skipped) with `{reproduce_command(ablation)}` at the "
+        "runs' commit; on the same CPU type and lock the runs come out "
+        "bit-identical.\n\n" + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
     )
     write_bytes(folder / "stats.md", text.encode())
     write_json(folder / "headline.json", headline(rows, ablation.tasks))
