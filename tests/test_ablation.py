@@ -750,3 +750,16 @@ def test_the_reproduce_command_names_the_shipped_file_and_every_override(tmp_pat
 
     args = _parser().parse_args(report.reproduce_command(ablation).split()[1:])
     assert (args.task, args.budget, args.seeds) == (["ant-omni"], "demo", 5)
+
+
+def test_report_texts_name_no_machine_path_not_even_another_checkouts_venv():
+    text = (
+        '"/tmp/x/wt/.venv/lib/python3.11/site-packages/tqdm/auto.py:21: Warning", '
+        "/work/main/.venv/lib/python3.11/site-packages/a.py /work/main/runs/r "
+        "/home/ann/notes"
+    )
+    out = report.strip_paths(text, ["/work/main"])
+    assert out == (
+        '"<env>/lib/python3.11/site-packages/tqdm/auto.py:21: Warning", '
+        "<env>/lib/python3.11/site-packages/a.py <here>/runs/r <home>/notes"
+    )

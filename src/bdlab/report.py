@@ -928,7 +928,12 @@ def provenance_markdown(runs) -> str:
 
 
 def strip_paths(text: str, paths) -> str:
-    """Replace machine paths (and the home folder) with neutral placeholders."""
+    """Replace machine paths (and the home folder) with neutral placeholders.
+    A Python environment's folder (in warnings' file names) is ``<env>``
+    wherever it lies: runs may come from another checkout's venv."""
+    text = re.sub(
+        r"(?:/[^\s\"'/<>]+)+(?=/lib/python3\.\d+/site-packages/)", "<env>", text
+    )
     for path in sorted({str(p) for p in paths}, key=len, reverse=True):
         text = text.replace(path, "<here>")
     return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
