@@ -721,7 +721,10 @@ def test_no_descriptor_error_section_without_targets_or_for_old_runs():
     old = [{k: v for k, v in r.items() if "descriptor_error" not in k}
            for r in _error_rows()]  # fmt: skip
     assert report.descriptor_error_table(old, "t") == []
+    assert "predate" in "\n".join(report.descriptor_error_markdown(old, "t"))
     fig = report.plot_descriptor_errors(old, "t")  # says so instead of failing
+    assert "predate" in fig.axes[0].texts[0].get_text()
+    fig = report.plot_descriptor_errors(rows, "t")
     assert "no arm" in fig.axes[0].texts[0].get_text()
 
 

@@ -410,11 +410,16 @@ def plot_descriptor_errors(rows, task: str):
     }
     found = {op: by_arm for op, by_arm in found.items() if by_arm}
     fig, axes = plt.subplots(
-        1, max(1, len(found)), figsize=(4.2 * max(1, len(found)), 3.5), squeeze=False
+        1, max(1, len(found)), figsize=(max(8.4, 4.2 * len(found)), 3.5), squeeze=False
     )
     if not found:
-        axes[0, 0].text(0.5, 0.5, "no arm's offspring had a target descriptor",
-                        transform=axes[0, 0].transAxes, ha="center", va="center")  # fmt: skip
+        recorded = all("pg_descriptor_error" in r for r in rows if r["task"] == task)
+        why = (
+            "no arm's offspring had a target descriptor" if recorded
+            else "these runs predate the descriptor-error columns of metrics.csv"
+        )  # fmt: skip
+        axes[0, 0].text(0.5, 0.5, why, transform=axes[0, 0].transAxes,
+                        ha="center", va="center")  # fmt: skip
         axes[0, 0].set_axis_off()
     for ax, (op, by_arm) in zip(axes[0], found.items(), strict=False):
         for arm, values in by_arm.items():
@@ -709,6 +714,10 @@ def descriptor_error_markdown(rows, task: str) -> list[str]:
     """stats.md's descriptor-error table (nothing when no offspring had a target)."""
     table = descriptor_error_table(rows, task)
     if not table:
+        if any("pg_descriptor_error" not in r for r in rows if r["task"] == task):
+            return ["### Descriptor error", "",
+                    "Not recorded: these runs predate the descriptor-error columns "
+                    "of metrics.csv.", ""]  # fmt: skip
         return []
     lines = [
         "### Descriptor error (median over seeds)", "",
