@@ -766,3 +766,20 @@ def test_report_texts_name_no_machine_path_not_even_another_checkouts_venv():
         '"<env>/lib/python3.11/site-packages/tqdm/auto.py:21: Warning", '
         "<env>/lib/python3.11/site-packages/a.py <here>/runs/r <home>/notes"
     )
+
+
+def test_provenance_names_run_time_cpu_hours_and_every_commit():
+    runs = [
+        {
+            "git_sha": "a" * 40,
+            "git_dirty": False,
+            "duration_s": 5400.0,
+            "cpu_s": 1800.0,
+        },
+        {"git_sha": "b" * 40, "git_dirty": True, "duration_s": 1800.0, "cpu_s": 1800.0},
+    ]
+    text = report.provenance_markdown(runs)
+    assert text.startswith("2 runs, 2.00 h of run time in all (1.00 CPU-hours")
+    assert "2 commits (aaaaaaa, bbbbbbb)" in text and "1 of them" in text
+    runs[0]["cpu_s"] = None  # a run that predates the record: no CPU total
+    assert "CPU-hours" not in report.provenance_markdown(runs)

@@ -859,6 +859,7 @@ def run_provenance(ablation, runs_dir: Path) -> list[dict]:
                 json.dumps(json.loads(config), sort_keys=True).encode()
             ).hexdigest(),
             "status": m.get("status"), "duration_s": m.get("duration_s"),
+            "cpu_s": m.get("cpu_s"),
             "started": m.get("started"), "finished": m.get("finished"),
             "resumed": len(m.get("resumed", [])),
         })  # fmt: skip
@@ -923,8 +924,14 @@ def provenance_markdown(runs) -> str:
     commits = sorted({(r["git_sha"] or "unknown")[:7] for r in runs})
     dirty = sum(bool(r["git_dirty"]) for r in runs)
     total = sum(r["duration_s"] or 0 for r in runs)
+    cpu = [r.get("cpu_s") for r in runs]
+    cpu_text = (
+        f" ({sum(cpu) / 3600:.2f} CPU-hours: run time also counts waits for a "
+        "busy core and pauses)"
+        if runs and all(c is not None for c in cpu) else ""
+    )  # fmt: skip
     text = (
-        f"{len(runs)} runs, {total / 3600:.2f} h of run time in all, made at "
+        f"{len(runs)} runs, {total / 3600:.2f} h of run time in all{cpu_text}, made at "
         + (f"commit {commits[0]}" if len(commits) == 1
            else f"{len(commits)} commits ({', '.join(commits)}): the runs came from several commits")
     )  # fmt: skip
