@@ -146,7 +146,7 @@ def offspring_split(config: RunConfig, n: int) -> Split:
     gives int(PG * injection_share) to actor injection (PGA-ME: 100 = 1 + 49
     + 50; dcrl-me: 50 GA + 25 PG + 25 AI). A full generation has
     ``config.generation_size()`` evaluations, so with ``greedy_slots =
-    'extra'`` the GA and PG counts are those of M = 1 (116 = 16 + 49 + 50)
+    'extra'`` the GA and PG counts are those of M = 1 (115 = 16 + 49 + 50)
     and dcg-me's 125 are 25 rollouts + 50 + 50."""
     if config.spec.critic is None:
         return Split(0, n, 0)
