@@ -39,6 +39,7 @@ from bdlab.io import (
     write_json,
 )
 from bdlab.manifest import git_state, lock_hash, package_versions, project_root
+from bdlab.metrics import TARGETED
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
 FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
@@ -48,8 +49,6 @@ OPERATORS = ("ga", "pg", "greedy", "ai")
 """Operators whose offspring enter the archive after the initial population
 (``ai``: DCRL-ME's injected actors); the operator figure shows those that made
 any offspring."""
-TARGETED = ("pg", "greedy", "ai", "dc")
-"""Operators whose offspring had a target descriptor (``metrics.TARGETED``)."""
 TARGET_NAMES = {
     "pg": "PG offspring (target: the parent's descriptor)",
     "greedy": "greedy actors (target: their own)",
@@ -360,6 +359,12 @@ def plot_operators(rows, task: str):
     return fig
 
 
+def _errors_recorded(rows, task) -> bool:
+    """Whether the task's runs have metrics.csv's descriptor-error columns
+    (runs made before they existed have not)."""
+    return all("pg_descriptor_error" in r for r in rows if r["task"] == task)
+
+
 def _errors(rows, task, arm, op) -> np.ndarray | None:
     """``(seeds, G)`` descriptor errors of ``op`` in one arm (NaN where a
     generation had no such offspring); None when no generation of any seed has
@@ -413,9 +418,8 @@ def plot_descriptor_errors(rows, task: str):
         1, max(1, len(found)), figsize=(max(8.4, 4.2 * len(found)), 3.5), squeeze=False
     )
     if not found:
-        recorded = all("pg_descriptor_error" in r for r in rows if r["task"] == task)
         why = (
-            "no arm's offspring had a target descriptor" if recorded
+            "no arm's offspring had a target descriptor" if _errors_recorded(rows, task)
             else "these runs predate the descriptor-error columns of metrics.csv"
         )  # fmt: skip
         axes[0, 0].text(0.5, 0.5, why, transform=axes[0, 0].transAxes,
@@ -714,7 +718,7 @@ def descriptor_error_markdown(rows, task: str) -> list[str]:
     """stats.md's descriptor-error table (nothing when no offspring had a target)."""
     table = descriptor_error_table(rows, task)
     if not table:
-        if any("pg_descriptor_error" not in r for r in rows if r["task"] == task):
+        if not _errors_recorded(rows, task):
             return ["### Descriptor error", "",
                     "Not recorded: these runs predate the descriptor-error columns "
                     "of metrics.csv.", ""]  # fmt: skip
