@@ -79,3 +79,49 @@ def test_an_unreachable_scheduler_is_one_clear_message(capsys, tmp_path):
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and "cannot reach the Dask scheduler" in err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_a_run_resumed_on_dask_equals_the_uninterrupted_run(client, tmp_path, monkeypatch):
+    """``--resume`` with ``--executor dask`` sends the rest of the run's
+    evaluations to the cluster (it was once silently ignored)."""
+    import bdlab.executors
+    from bdlab.runner import Runner
+
+    config = make_config(
+        "smoke", task="walker", algo="bd-pga", evaluations=240, checkpoint_every=2,
+        workers=2, progress=False,
+    )  # fmt: skip
+    driver = Runner(config, tmp_path / "run")
+    for _ in range(3):
+        driver.step()
+    driver.close()
+    submitted = []
+
+    class Counting:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def submit(self, *args, **kwargs):
+            submitted.append(args[0])
+            return self.inner.submit(*args, **kwargs)
+
+        def map(self, *args, **kwargs):
+            submitted.append(args[0])
+            return self.inner.map(*args, **kwargs)
+
+        def shutdown(self, *args, **kwargs):
+            return self.inner.shutdown(*args, **kwargs)
+
+    monkeypatch.setattr(
+        bdlab.executors, "executor_for", lambda c: Counting(c.get_executor())
+    )
+    address = client.scheduler.address
+    assert main(["run", "--resume", str(tmp_path / "run"), "--no-progress",
+                 "--executor", "dask", "--scheduler", address]) == 0  # fmt: skip
+    assert submitted, "no evaluation went to the Dask cluster"
+    from bdlab.io import read_metrics
+
+    reference = run(config, tmp_path / "reference").algorithm
+    resumed = read_metrics(tmp_path / "run" / "metrics.csv")
+    assert list(resumed["qd_score"]) == [r["qd_score"] for r in reference.rows]

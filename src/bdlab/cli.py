@@ -402,7 +402,7 @@ def _parser() -> argparse.ArgumentParser:
         help="run one algorithm on one task into a run folder",
         usage="bdlab run [SETTING FLAGS] [--out FOLDER] [--executor dask ...]\n"
         "       bdlab run --resume FOLDER [--workers N] [--no-progress] "
-        "[--strict-version]",
+        "[--strict-version] [--executor dask ...]",
         description="Run one (config, seed) into a run folder: config.json, "
         "manifest.json, metrics.csv, archive_<evals>.npz snapshots, archive.png. "
         "Every field of the run config is a flag (the config dataclasses' "
@@ -422,7 +422,8 @@ def _parser() -> argparse.ArgumentParser:
         type=_folder,
         metavar="FOLDER",
         help="continue the run in FOLDER from its newest checkpoint (only "
-        "--workers, --no-progress and --strict-version may be given with it); "
+        "--workers, --no-progress, --strict-version, --executor and --scheduler "
+        "may be given with it); "
         "warns when the code (commit, dirty tree, lock file) or the machine "
         "(CPU model, torch's CPU capability) differ from the run's",
     )
@@ -640,18 +641,26 @@ def _run(args, parser, argv: list[str]) -> int:
         if refused:
             parser.error(
                 f"--resume continues a run as it was configured; {', '.join(refused)} "
-                "cannot be given with it (only --workers, --no-progress and "
-                "--strict-version)"
+                "cannot be given with it (only --workers, --no-progress, "
+                "--strict-version, --executor and --scheduler)"
             )
-        return _execute(
-            lambda: Runner.resume(
+        client = _client(args, parser)  # where evaluations run never changes results
+
+        def resume(executor=None):
+            return Runner.resume(
                 args.resume,
+                executor=executor,
                 workers=given.get("workers"),
                 progress=given.get("progress", True),
                 strict_version=args.strict_version,
-            ),
-            parser,
-        )
+            )
+
+        if client is None:
+            return _execute(resume, parser)
+        from bdlab.executors import executor_for
+
+        with client:
+            return _execute(lambda: resume(executor_for(client)), parser)
     if args.strict_version:
         parser.error("--strict-version applies to --resume only")
     config = _config(args, given, parser, argv)
