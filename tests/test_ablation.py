@@ -101,6 +101,33 @@ def test_the_cli_refuses_a_bad_file_before_running(tmp_path, capsys):
     assert not (tmp_path / "runs").exists()
 
 
+def test_a_shipped_ablation_is_named_by_its_name(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from bdlab.ablation import ablation_path, shipped
+
+    monkeypatch.chdir(tmp_path)  # no ablations/ folder here
+    assert ablation_path("greedy_actors") == shipped("ablations") / "greedy_actors.toml"
+    assert load_ablation(ablation_path("greedy_actors")).name == "greedy_actors"
+    # a file in the working folder wins over a shipped name; a path is a path
+    Path("greedy_actors").write_text(GOOD)
+    assert ablation_path("greedy_actors") == Path("greedy_actors")
+    for bad in ("greedy_actorz", "ablations/greedy_actors", "greedy_actors.tom"):
+        with pytest.raises(AblationError) as err:
+            ablation_path(bad)
+        assert f"{bad!r} does not exist" in str(err.value)
+        assert "contrastive_only" in str(err.value)  # the shipped names
+
+
+def test_the_cli_refuses_an_unknown_ablation_name_before_running(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["ablate", "greedy", "--runs-dir", str(tmp_path / "runs")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "'greedy' does not exist" in err
+    assert "greedy_actors, greedy_slots" in err
+    assert not (tmp_path / "runs").exists()
+
+
 def test_holm_and_a12_by_hand():
     np.testing.assert_allclose(holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
     assert a12([3, 4, 5], [1, 2, 3]) == pytest.approx((8 + 0.5) / 9)
@@ -734,7 +761,9 @@ def test_operator_figure_shows_injected_actors_only_where_there_are_some():
     assert labels == ["ga", "ai"]
 
 
-def test_the_reproduce_command_names_the_shipped_file_and_every_override(tmp_path):
+def test_the_reproduce_command_names_the_shipped_file_and_every_override(
+    tmp_path, monkeypatch
+):
     from pathlib import Path
 
     shipped = Path(__file__).parents[1] / "ablations" / "successors.toml"
@@ -753,6 +782,11 @@ def test_the_reproduce_command_names_the_shipped_file_and_every_override(tmp_pat
 
     args = _parser().parse_args(report.reproduce_command(ablation).split()[1:])
     assert (args.task, args.budget, args.seeds) == (["ant-omni"], "demo", 5)
+    # from an installed package (no checkout) a shipped file goes by its name
+    monkeypatch.setattr(report, "project_root", lambda: None)
+    assert report.reproduce_command(ablation).startswith(
+        "bdlab ablate successors --task"
+    )
 
 
 def test_report_texts_name_no_machine_path_not_even_another_checkouts_venv():

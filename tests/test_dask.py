@@ -82,7 +82,9 @@ def test_an_unreachable_scheduler_is_one_clear_message(capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_run_resumed_on_dask_equals_the_uninterrupted_run(client, tmp_path, monkeypatch):
+def test_a_run_resumed_on_dask_equals_the_uninterrupted_run(
+    client, tmp_path, monkeypatch
+):
     """``--resume`` with ``--executor dask`` sends the rest of the run's
     evaluations to the cluster (it was once silently ignored)."""
     import bdlab.executors

@@ -310,6 +310,23 @@ def _check_name(name, where, what: str) -> None:
         )
 
 
+def ablation_path(value: str | os.PathLike) -> Path:
+    """The ablation file ``value`` names: a path to a file, or the bare name
+    of one that bdlab ships (``greedy_actors`` for its
+    ``ablations/greedy_actors.toml``). A path that holds no file and a name that
+    bdlab does not ship are refused, naming the shipped ones."""
+    path = Path(value)
+    if path.is_file():
+        return path
+    names = sorted(p.stem for p in shipped("ablations").glob("*.toml"))
+    if path.name == str(value) and path.suffix == "" and str(value) in names:
+        return shipped("ablations") / f"{value}.toml"
+    raise AblationError(
+        f"ablation file {str(value)!r} does not exist; give a path to a file or "
+        f"the name of a shipped ablation: {', '.join(names)}"
+    )
+
+
 def load_ablation(path: str | os.PathLike) -> Ablation:
     """Parse and check an ablation file (see the module docstring)."""
     from bdlab.tasks import TASKS

@@ -440,7 +440,9 @@ def _parser() -> argparse.ArgumentParser:
         "reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/ folder.",
     )
     ablate.add_argument(
-        "file", type=Path, help="an ablation file, e.g. ablations/greedy_actors.toml"
+        "file",
+        help="an ablation file, e.g. ablations/greedy_actors.toml, or a shipped "
+        "one's name, e.g. greedy_actors",
     )
     ablate.add_argument(
         "--budget", choices=list(BUDGETS), help="override the file's budget"
@@ -726,6 +728,7 @@ def _ablate(args, parser) -> int:
     from bdlab.ablation import (
         AblationError,
         AblationInterrupted,
+        ablation_path,
         load_ablation,
         run_ablation,
     )
@@ -737,7 +740,7 @@ def _ablate(args, parser) -> int:
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds {args.seeds} must be >= 1")
     try:
-        ablation = load_ablation(args.file).with_overrides(
+        ablation = load_ablation(ablation_path(args.file)).with_overrides(
             budget=args.budget,
             tasks=args.task,
             seeds=None if args.seeds is None else range(args.seeds),

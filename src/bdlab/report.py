@@ -907,13 +907,20 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
 
 def reproduce_command(ablation) -> str:
     """The ``bdlab ablate`` command that makes this ablation's runs and report
-    again (a shipped file is named by its path in the checkout)."""
+    again: a shipped file by its path in the checkout (or, from an installed
+    package, by its name), any other by its file name."""
+    from bdlab.ablation import shipped
+
     path = Path(ablation.path)
     root = project_root()
-    shipped = (
-        root is not None and path.resolve().parent == (root / "ablations").resolve()
-    )
-    words = ["bdlab", "ablate", f"ablations/{path.name}" if shipped else path.name]
+    folder = path.resolve().parent
+    if root is not None and folder == (root / "ablations").resolve():
+        name = f"ablations/{path.name}"
+    elif folder == shipped("ablations").resolve():
+        name = path.stem
+    else:
+        name = path.name
+    words = ["bdlab", "ablate", name]
     for task in ablation.tasks:
         words += ["--task", task]
     words += ["--budget", ablation.budget]
