@@ -106,6 +106,9 @@ def test_smoke_map_elites_on_walker_writes_a_well_formed_run_folder(tmp_path):
     assert sorted(p.name for p in out.glob("archive_*.npz")) == sorted(
         ["archive_final.npz", "archive_20.npz", "archive_40.npz", "archive_60.npz"]
     )
+    # the final archive is the last snapshot, stored once (a hard link)
+    assert (out / "archive_final.npz").samefile(out / "archive_60.npz")
+    assert not (out / "archive_final.npz").samefile(out / "archive_40.npz")
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "finished" and manifest["workers"] == 2
     assert json.loads((out / "config.json").read_text())["task"] == "walker"

@@ -538,3 +538,27 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
     assert total > first
     assert resumed.algorithm.rows[-1]["evaluations"] == 100
+
+
+def test_the_final_archive_is_saved_anew_where_no_snapshot_or_no_hard_link(
+    tmp_path, monkeypatch
+):
+    import os
+
+    from bdlab.archive import Archive
+    from bdlab.runner import save_final_archive
+
+    from bdlab.archive import GridArchive
+
+    archive = GridArchive(resolution=4, descriptor_dim=2, genome_dim=3)
+    save_final_archive(archive, tmp_path, 100)  # no archive_100.npz: saved anew
+    assert Archive.load(tmp_path / "archive_final.npz").n_cells == 16
+    archive.save(tmp_path / "archive_100.npz")
+
+    def no_links(*args):
+        raise OSError("this file system has no hard links")
+
+    monkeypatch.setattr(os, "link", no_links)
+    save_final_archive(archive, tmp_path, 100)
+    assert not (tmp_path / "archive_final.npz").samefile(tmp_path / "archive_100.npz")
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import shutil
 import signal
 import sys
@@ -56,6 +57,25 @@ class RunInterrupted(RuntimeError):
 def _warn(message: str | None) -> None:
     if message:
         print(f"bdlab: warning: {message}", file=sys.stderr)
+
+
+def save_final_archive(archive, folder: Path, evaluations: int) -> None:
+    """Write ``archive_final.npz``: a hard link to the snapshot of the same
+    evaluation count where there is one (it holds the same archive, so the
+    folder stores it once), else the archive saved anew (also where the file
+    system has no hard links)."""
+    final = folder / "archive_final.npz"
+    snapshot = folder / f"archive_{evaluations}.npz"
+    if snapshot.is_file():
+        tmp = folder / ".archive_final.npz.link.tmp"  # debris if a kill cuts in
+        try:
+            tmp.unlink(missing_ok=True)
+            os.link(snapshot, tmp)
+            os.replace(tmp, final)  # atomic, as every whole file of the folder
+            return
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    archive.save(final)
 
 
 class Runner:
@@ -335,7 +355,7 @@ class Runner:
         from bdlab.plotting import save_archive_figure
 
         algorithm = self.algorithm
-        algorithm.archive.save(self.folder / "archive_final.npz")
+        save_final_archive(algorithm.archive, self.folder, algorithm.evaluations)
         save_archive_figure(
             algorithm.archive,
             self.folder / "archive.png",
