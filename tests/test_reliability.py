@@ -545,10 +545,8 @@ def test_the_final_archive_is_saved_anew_where_no_snapshot_or_no_hard_link(
 ):
     import os
 
-    from bdlab.archive import Archive
+    from bdlab.archive import Archive, GridArchive
     from bdlab.runner import save_final_archive
-
-    from bdlab.archive import GridArchive
 
     archive = GridArchive(resolution=4, descriptor_dim=2, genome_dim=3)
     save_final_archive(archive, tmp_path, 100)  # no archive_100.npz: saved anew
