@@ -282,7 +282,8 @@ class RLConfig:
         if not 1e-4 <= self.length_scale <= 1e4:  # float32 kernel: 0 or 1 outside
             raise ConfigError(
                 f"rl.length_scale = {self.length_scale!r} must lie in [1e-4, 1e4] "
-                "(descriptors lie in [-1, 1]; the thesis's range is 0.02 to 1)"
+                "(descriptors lie in [-1, 1]; the thesis gives no value, the "
+                "length_scale ablation tries 0.02 to 1)"
             )
         for name in ("gamma", "tau", "pg_share", "explore_share", "injection_share"):
             _fraction(f"rl.{name}", getattr(self, name))
