@@ -147,7 +147,7 @@ class ReplayBuffer:
         """The stored transitions and counters (for checkpoints).
 
         The arrays are views of the buffer, not copies (a full ant-omni buffer
-        is 288 MB): write them out before the buffer takes more transitions."""
+        is 296 MB): write them out before the buffer takes more transitions."""
         state = {f: getattr(self, f)[: self.size] for f in FIELDS}
         return {**state, "size": self.size, "added": self.added}
 
