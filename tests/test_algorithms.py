@@ -364,14 +364,27 @@ def test_walker_runs_are_identical_with_one_or_two_workers(algo):
 
 
 @pytest.mark.parametrize("schedule", ["sync", "pipelined"])
-def test_point_omni_runs_are_identical_on_one_or_two_cores(schedule):
+def test_point_omni_runs_are_identical_on_one_or_two_cores(schedule, monkeypatch):
     """Two cores split the PG offspring over two threads (and, pipelined, train
     the next critic on a third): not one number changes."""
+    import bdlab.algorithms
+
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
-    runs = [
-        run(_algorithm_config("bd-pga", workers=w, schedule=schedule)).algorithm
-        for w in (1, 2)
-    ]
+    splits = []
+    pg_variation = bdlab.algorithms.pg_variation
+
+    def recording(*args):
+        splits.append((args[6] is not None, args[7]))  # (a pool, threads)
+        return pg_variation(*args)
+
+    monkeypatch.setattr(bdlab.algorithms, "pg_variation", recording)
+    runs = []
+    for w in (1, 2):
+        splits.clear()
+        runs.append(
+            run(_algorithm_config("bd-pga", workers=w, schedule=schedule)).algorithm
+        )
+        assert splits and set(splits) == {(w > 1, w)}  # 2 cores: 2 threads
     a, b = (
         [{k: v for k, v in r.items() if k not in drop} for r in d.rows] for d in runs
     )

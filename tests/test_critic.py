@@ -314,3 +314,17 @@ def test_the_conditioned_actor_climbs_the_critic_at_the_minibatch_goals():
     for _ in range(20):
         learner.greedy.update(learner.critic, batch.obs, batch.intended)
     assert value() > before
+    # and the learner's own step gives the actor the intended goals, not the
+    # achieved descriptors
+    goals = []
+    update = actor.update
+
+    def spy(critic, obs, goal):
+        goals.append(goal)
+        return update(critic, obs, goal)
+
+    actor.update = spy
+    batch.descriptor = 1 - batch.intended  # far from every intended goal
+    learner.step(batch)
+    assert len(goals) == 1
+    torch.testing.assert_close(goals[0], batch.intended, rtol=0, atol=0)

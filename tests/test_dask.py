@@ -22,6 +22,27 @@ def client():
     cluster.close()
 
 
+class Counting:
+    """An executor that passes everything on to ``inner`` and records what was
+    submitted: a run that quietly ignored its executor gives the same numbers
+    (bdlab is deterministic), so equal results alone do not show it was used."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.submitted = []
+
+    def submit(self, fn, *args, **kwargs):
+        self.submitted.append(fn)
+        return self.inner.submit(fn, *args, **kwargs)
+
+    def map(self, fn, *args, **kwargs):
+        self.submitted.append(fn)
+        return self.inner.map(fn, *args, **kwargs)
+
+    def shutdown(self, *args, **kwargs):
+        return self.inner.shutdown(*args, **kwargs)
+
+
 def rows(driver):
     return [{k: v for k, v in r.items() if k not in DROP} for r in driver.rows]
 
@@ -31,7 +52,9 @@ def rows(driver):
 def test_evaluations_on_dask_equal_the_local_pool(algo, client):
     config = make_config("smoke", task="walker", algo=algo, workers=2, progress=False)
     local = run(config).algorithm
-    on_dask = run(config, executor=client.get_executor()).algorithm
+    executor = Counting(client.get_executor())
+    on_dask = run(config, executor=executor).algorithm
+    assert len(executor.submitted) >= len(on_dask.rows)  # every batch went there
     np.testing.assert_equal(rows(on_dask), rows(local))
     np.testing.assert_array_equal(on_dask.archive.genomes, local.archive.genomes)
 
@@ -45,13 +68,15 @@ def test_ablation_jobs_run_on_dask(client, tmp_path):
         'name = "d"\ntasks = ["point-omni"]\nseeds = [0]\nbudget = "smoke"\n'
         'baseline = "me"\n[arms.me]\nalgo = "me"\n[arms.bd]\nalgo = "bd-pga"\n'
     )
+    executor = Counting(client.get_executor())
     folder = run_ablation(
         load_ablation(path),
         tmp_path / "runs",
         tmp_path / "reports",
-        executor=client.get_executor(),
+        executor=executor,
         log=lambda *a: None,
     )
+    assert len(executor.submitted) == 2  # each run is a job on the cluster
     assert (folder / "stats.md").exists() and (folder / "index.html").exists()
     local = run(
         make_config("smoke", task="point-omni", algo="bd-pga", progress=False)
@@ -98,30 +123,17 @@ def test_a_run_resumed_on_dask_equals_the_uninterrupted_run(
     for _ in range(3):
         driver.step()
     driver.close()
-    submitted = []
+    executors = []
 
-    class Counting:
-        def __init__(self, inner):
-            self.inner = inner
+    def counting(c):
+        executors.append(Counting(c.get_executor()))
+        return executors[-1]
 
-        def submit(self, *args, **kwargs):
-            submitted.append(args[0])
-            return self.inner.submit(*args, **kwargs)
-
-        def map(self, *args, **kwargs):
-            submitted.append(args[0])
-            return self.inner.map(*args, **kwargs)
-
-        def shutdown(self, *args, **kwargs):
-            return self.inner.shutdown(*args, **kwargs)
-
-    monkeypatch.setattr(
-        bdlab.executors, "executor_for", lambda c: Counting(c.get_executor())
-    )
+    monkeypatch.setattr(bdlab.executors, "executor_for", counting)
     address = client.scheduler.address
     assert main(["run", "--resume", str(tmp_path / "run"), "--no-progress",
                  "--executor", "dask", "--scheduler", address]) == 0  # fmt: skip
-    assert submitted, "no evaluation went to the Dask cluster"
+    assert executors[0].submitted, "no evaluation went to the Dask cluster"
     from bdlab.io import read_metrics
 
     reference = run(config, tmp_path / "reference").algorithm

@@ -67,15 +67,29 @@ def _rises(pair) -> bool:
 RESULTS = {
     # MAP-Elites fills cells and raises the QD-score over the run
     "01_map_elites": lambda s: _rises(s["coverage"]) and _rises(s["qd_score"]),
-    # TD3's critic loss is finite from the first step to the last
-    "02_td3_critic": lambda s: all(math.isfinite(v) for v in s["critic_loss"]),
-    # both algorithms it compares ran and scored
-    "03_pga_map_elites": lambda s: (
-        set(s["qd_score"]) == {"me", "pga-me"} and min(s["qd_score"].values()) > 0
+    # TD3's critic learns: its loss falls well below the first step's
+    # (measured: 1.88 -> 0.006)
+    "02_td3_critic": lambda s: (
+        all(math.isfinite(v) for v in s["critic_loss"])
+        and s["critic_loss"][1] < 0.5 * s["critic_loss"][0]
     ),
-    "04_bd_aware_critic": lambda s: s["qd_score"]["bd-pga"] > 0,
+    # what the notebook says: at this budget PGA-ME ends slightly ahead of
+    # MAP-Elites (measured: 9 423 against 9 144)
+    "03_pga_map_elites": lambda s: (
+        set(s["qd_score"]) == {"me", "pga-me"}
+        and s["qd_score"]["pga-me"] > s["qd_score"]["me"]
+    ),
+    # the BD-aware critic's best action heads for the goal's side, and BD-aware
+    # PGA beats PGA-ME (measured: x = -0.6 / +0.6; 18 070 against 9 423)
+    "04_bd_aware_critic": lambda s: (
+        s["best_action_x"]["left"] < 0 < s["best_action_x"]["right"]
+        and s["qd_score"]["bd-pga"] > 1.5 * s["qd_score"]["pga-me"]
+    ),
+    # 16 greedy actors reach spread-out descriptors, one actor a single point
+    # (measured: spread 0.28 against 0)
     "05_many_greedy_actors": lambda s: (
-        len(s["qd_score"]) >= 2 and min(s["qd_score"].values()) > 0
+        set(s["qd_score"]) == {"M=1", "M=16"}
+        and s["greedy_spread"]["M=16"] > 0.1 > s["greedy_spread"]["M=1"]
     ),
     # the injected offspring land near their targets (a fraction of a cell)
     "06_descriptor_conditioned_actor": lambda s: (

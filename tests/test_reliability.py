@@ -534,9 +534,14 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     driver.close()
     first = json.loads((folder / "manifest.json").read_text())["cpu_s"]
     assert first > 0
+    from bdlab.manifest import process_cpu_s
+
+    start = process_cpu_s()
     resumed = Runner.resume(folder).run()
+    spent = process_cpu_s() - start  # this session's CPU, set-up included
     total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
-    assert total > first
+    # the first session's CPU plus this one's (not this one's alone)
+    assert abs(total - (first + spent)) < 0.5 * first
     assert resumed.algorithm.rows[-1]["evaluations"] == 100
 
 
@@ -550,13 +555,16 @@ def test_the_final_archive_is_saved_anew_where_no_snapshot_or_no_hard_link(
 
     archive = GridArchive(resolution=4, descriptor_dim=2, genome_dim=3)
     save_final_archive(archive, tmp_path, 100)  # no archive_100.npz: saved anew
-    assert Archive.load(tmp_path / "archive_final.npz").n_cells == 16
+    assert Archive.load(tmp_path / "archive_final.npz").filled_cells == 0
     archive.save(tmp_path / "archive_100.npz")
+    (tmp_path / "archive_final.npz").unlink()
 
     def no_links(*args):
         raise OSError("this file system has no hard links")
 
     monkeypatch.setattr(os, "link", no_links)
     save_final_archive(archive, tmp_path, 100)
-    assert not (tmp_path / "archive_final.npz").samefile(tmp_path / "archive_100.npz")
+    final = tmp_path / "archive_final.npz"
+    assert final.is_file() and not final.samefile(tmp_path / "archive_100.npz")
+    assert Archive.load(final).n_cells == 16
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -76,6 +76,7 @@ def test_sigkill_at_a_random_generation_then_resume_gives_the_same_run(algo, tmp
     reference = tmp_path / "reference"
     assert main(["run", *args, "--no-progress", "--out", str(reference)]) == 0
     kill_at = int(np.random.default_rng().integers(2, 10))
+    print(f"SIGKILL after {kill_at} rows")  # shown with a failure, to rerun it
     out = tmp_path / "killed"
     process = start(args, out)
     wait_for_rows(out, kill_at, process)

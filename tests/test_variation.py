@@ -96,12 +96,21 @@ def test_pg_variation_split_over_threads_changes_no_number(descriptor_dim, threa
 
     shape, parents, critic, states, goals = _pg_setup(descriptor_dim)
     alone = pg_variation(parents, shape, critic, states, 0.005, goals)
-    with ThreadPoolExecutor(threads) as pool:
+    shares = []
+
+    class Counting(ThreadPoolExecutor):
+        def submit(self, fn, *args, **kwargs):
+            shares.append(len(args[0]))  # the parents of one share
+            return super().submit(fn, *args, **kwargs)
+
+    with Counting(threads) as pool:
         split = pg_variation(
             parents, shape, critic, states, 0.005, goals, pool, threads
         )
     assert np.abs(alone - parents).max() > 1e-3
     np.testing.assert_array_equal(split, alone)
+    # the parents really went out in min(threads, parents) shares
+    assert len(shares) == min(threads, len(parents)) and sum(shares) == len(parents)
 
 
 @pytest.mark.parametrize("descriptor_dim", [0, 2])
