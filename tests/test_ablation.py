@@ -456,6 +456,10 @@ def test_a_signal_stops_an_ablation_and_a_rerun_finishes_it_exactly(signum, tmp_
         not first.exists() or len(first.read_text().splitlines()) < 4
     ):
         time.sleep(0.2)
+    if not first.exists() or len(first.read_text().splitlines()) < 4:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"the first run wrote no 3 generations in 120 s:\n{out}\n{err}")
     proc.send_signal(signum)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (out, err)
