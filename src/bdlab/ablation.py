@@ -315,12 +315,12 @@ def ablation_path(value: str | os.PathLike) -> Path:
     of one that bdlab ships (``greedy_actors`` for its
     ``ablations/greedy_actors.toml``). A path that holds no file and a name that
     bdlab does not ship are refused, naming the shipped ones."""
-    path = Path(value)
+    path, folder = Path(value), shipped("ablations")
     if path.is_file():
         return path
-    names = sorted(p.stem for p in shipped("ablations").glob("*.toml"))
-    if path.name == str(value) and path.suffix == "" and str(value) in names:
-        return shipped("ablations") / f"{value}.toml"
+    names = sorted(p.stem for p in folder.glob("*.toml"))
+    if str(value) in names:  # a bare name: no folder, no suffix
+        return folder / f"{value}.toml"
     raise AblationError(
         f"ablation file {str(value)!r} does not exist; give a path to a file or "
         f"the name of a shipped ablation: {', '.join(names)}"

@@ -646,23 +646,17 @@ def _run(args, parser, argv: list[str]) -> int:
                 "cannot be given with it (only --workers, --no-progress, "
                 "--strict-version, --executor and --scheduler)"
             )
-        client = _client(args, parser)  # where evaluations run never changes results
-
-        def resume(executor=None):
-            return Runner.resume(
+        return _execute_on(  # where evaluations run never changes results
+            lambda executor: Runner.resume(
                 args.resume,
                 executor=executor,
                 workers=given.get("workers"),
                 progress=given.get("progress", True),
                 strict_version=args.strict_version,
-            )
-
-        if client is None:
-            return _execute(resume, parser)
-        from bdlab.executors import executor_for
-
-        with client:
-            return _execute(lambda: resume(executor_for(client)), parser)
+            ),
+            args,
+            parser,
+        )
     if args.strict_version:
         parser.error("--strict-version applies to --resume only")
     config = _config(args, given, parser, argv)
@@ -671,13 +665,19 @@ def _run(args, parser, argv: list[str]) -> int:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         name = f"{config.task}_{config.algo}_{config.budget}_s{config.seed}_{stamp}"
         out = Path("runs") / name
+    return _execute_on(lambda executor: Runner(config, out, executor), args, parser)
+
+
+def _execute_on(make_runner, args, parser) -> int:
+    """:func:`_execute` of ``make_runner(executor)`` with the executor the
+    flags ask for (None: the run's own local workers)."""
     client = _client(args, parser)
     if client is None:
-        return _execute(lambda: Runner(config, out), parser)
+        return _execute(lambda: make_runner(None), parser)
     from bdlab.executors import executor_for
 
     with client:
-        return _execute(lambda: Runner(config, out, executor_for(client)), parser)
+        return _execute(lambda: make_runner(executor_for(client)), parser)
 
 
 def _rerun(args, parser, argv: list[str]) -> int:
