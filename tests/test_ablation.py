@@ -819,5 +819,8 @@ def test_provenance_names_run_time_cpu_hours_and_every_commit():
     text = report.provenance_markdown(runs)
     assert text.startswith("2 runs, 2.00 h of run time in all (1.00 CPU-hours")
     assert "2 commits (aaaaaaa, bbbbbbb)" in text and "1 of them" in text
-    runs[0]["cpu_s"] = None  # a run that predates the record: no CPU total
+    runs[0]["cpu_s"] = None  # a run that predates the record: the others' total
+    text = report.provenance_markdown(runs)
+    assert "(0.50 CPU-hours in the 1 of 2 runs that recorded it" in text
+    runs[1]["cpu_s"] = None
     assert "CPU-hours" not in report.provenance_markdown(runs)

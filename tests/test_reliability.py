@@ -545,6 +545,51 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     assert resumed.algorithm.rows[-1]["evaluations"] == 100
 
 
+def test_cpu_seconds_survive_a_kill_through_the_checkpoint(tmp_path):
+    """A run killed without a word (SIGKILL, a session's end) wrote no cpu_s to
+    its manifest; its checkpoint carries the CPU spent to reach it, so the
+    resumed run counts that work too (and the work redone after it once)."""
+    import torch
+
+    from bdlab.manifest import process_cpu_s, recorded_cpu_s
+
+    folder = tmp_path / "run"
+    driver = Runner(smoke(algo="pga-me", evaluations=100), folder)
+    for _ in range(2):
+        driver.step()
+    saved = torch.load(driver.checkpoint(), weights_only=True)["cpu_s"]
+    driver.close()  # no interrupt: the manifest still says "running", no cpu_s
+    assert json.loads((folder / "manifest.json").read_text())["status"] == "running"
+    assert saved > 0
+    start = process_cpu_s()
+    Runner.resume(folder).run()
+    spent = process_cpu_s() - start
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["resumed"][0]["cpu_s_before"] == saved
+    assert abs(manifest["cpu_s"] - (saved + spent)) < 0.5 * saved
+    assert recorded_cpu_s(manifest) == manifest["cpu_s"]
+
+
+def test_recorded_cpu_seconds_are_none_where_a_resume_lost_them():
+    from bdlab.manifest import recorded_cpu_s
+
+    def resumed(*records):
+        return {"cpu_s": 100.0, "resumed": list(records)}
+
+    assert recorded_cpu_s({"cpu_s": 100.0}) == 100.0  # never resumed
+    assert recorded_cpu_s({}) is None  # predates the record
+    assert recorded_cpu_s(resumed({"cpu_s_before": 40.0})) == 100.0
+    assert recorded_cpu_s(resumed({"cpu_s_before": None})) is None
+    # an older bdlab's resumes: a clean stop had counted the session before
+    assert recorded_cpu_s(resumed({"previous_status": "interrupted"})) == 100.0
+    for status in ("running", "failed"):  # after a kill or a failure: lost
+        assert recorded_cpu_s(resumed({"previous_status": status})) is None
+    assert (
+        recorded_cpu_s(resumed({"cpu_s_before": 40.0}, {"previous_status": "running"}))
+        is None
+    )
+
+
 def test_the_final_archive_is_saved_anew_where_no_snapshot_or_no_hard_link(
     tmp_path, monkeypatch
 ):

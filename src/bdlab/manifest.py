@@ -111,6 +111,23 @@ def process_cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def recorded_cpu_s(run_manifest: dict) -> float | None:
+    """A run manifest's ``cpu_s``, or None where it is missing or known to be
+    short. Since checkpoints carry the CPU spent to reach them, each resume
+    records it as ``cpu_s_before`` (None: unknown, and so is the total).
+    Resumes by an older bdlab lack that key and counted the sessions before
+    only when they stopped cleanly (status "interrupted"); after a kill or a
+    failure they started again from 0."""
+    cpu = run_manifest.get("cpu_s")
+    for record in run_manifest.get("resumed") or []:
+        if "cpu_s_before" in record:
+            if record["cpu_s_before"] is None:
+                return None
+        elif record.get("previous_status") != "interrupted":
+            return None
+    return None if cpu is None else float(cpu)
+
+
 def peak_memory_mb(largest_worker: float | None) -> dict:
     """``{"main", "largest_worker"}``: peak resident MB of this process and of
     the largest evaluation worker (None without workers)."""

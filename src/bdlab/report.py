@@ -38,7 +38,13 @@ from bdlab.io import (
     write_bytes,
     write_json,
 )
-from bdlab.manifest import git_state, lock_hash, package_versions, project_root
+from bdlab.manifest import (
+    git_state,
+    lock_hash,
+    package_versions,
+    project_root,
+    recorded_cpu_s,
+)
 from bdlab.metrics import TARGETED
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
@@ -558,7 +564,7 @@ def compute_table(ablation, rows, task: str, runs_dir=None) -> list[dict]:
         for seed in ablation.seeds if runs_dir is not None else ():
             folder = _job(ablation, arm, task, seed).folder(runs_dir)
             manifest = read_json_object(folder / "manifest.json", "the run's manifest")
-            cpu.append(manifest.get("cpu_s"))
+            cpu.append(recorded_cpu_s(manifest))
         config = _job(ablation, arm, task, ablation.seeds[0]).config()
         gens = series(rows, task, arm.name, "generation")[1]
         pg = series(rows, task, arm.name, "pg_candidates")[1].sum(axis=1)
@@ -572,8 +578,9 @@ def compute_table(ablation, rows, task: str, runs_dir=None) -> list[dict]:
         )
         entry["pg_steps"] = float(np.median(pg)) * config.rl.pg_steps
         entry["reward_offset"] = config.critic_reward_offset() if learns else None
-        complete = cpu and all(c is not None for c in cpu)
-        entry["cpu_s"] = float(np.median(cpu)) if complete else None
+        known = [c for c in cpu if c is not None]
+        entry["cpu_s"] = float(np.median(known)) if known else None
+        entry["cpu_runs"] = (len(known), len(cpu))
         table.append(entry)
     return table
 
@@ -685,6 +692,8 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                       "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
             for e in compute_table(ablation, rows, task, runs_dir):
                 cpu = "-" if e["cpu_s"] is None else f"{e['cpu_s']:,.0f}"
+                if e["cpu_s"] is not None and e["cpu_runs"][0] < e["cpu_runs"][1]:
+                    cpu += " ({} of {} runs)".format(*e["cpu_runs"])
                 offset = (
                     "-" if e["reward_offset"] is None else f"{e['reward_offset']:g}"
                 )
@@ -696,7 +705,10 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
             lines += ["", "The tests compare arms at equal evaluations (the budget). "
                       "Wall time is per run, with the other runs of the ablation "
                       "beside it; CPU time is the run's main process and its ended "
-                      "evaluation workers ('-' where a run predates the record).", ""]  # fmt: skip
+                      "evaluation workers, median over the runs that recorded it "
+                      "('-' where none did: runs that predate the record, or were "
+                      "resumed by an older bdlab after a kill, which lost the "
+                      "CPU seconds before it).", ""]  # fmt: skip
         lines += descriptor_error_markdown(rows, task)
         if ablation is not None and runs_dir is not None:
             lines += reevaluation_markdown(ablation, runs_dir, task)
@@ -863,7 +875,7 @@ def run_provenance(ablation, runs_dir: Path) -> list[dict]:
                 json.dumps(json.loads(config), sort_keys=True).encode()
             ).hexdigest(),
             "status": m.get("status"), "duration_s": m.get("duration_s"),
-            "cpu_s": m.get("cpu_s"),
+            "cpu_s": recorded_cpu_s(m),
             "started": m.get("started"), "finished": m.get("finished"),
             "resumed": len(m.get("resumed", [])),
         })  # fmt: skip
@@ -935,11 +947,15 @@ def provenance_markdown(runs) -> str:
     commits = sorted({(r["git_sha"] or "unknown")[:7] for r in runs})
     dirty = sum(bool(r["git_dirty"]) for r in runs)
     total = sum(r["duration_s"] or 0 for r in runs)
-    cpu = [r.get("cpu_s") for r in runs]
+    cpu = [r.get("cpu_s") for r in runs if r.get("cpu_s") is not None]
+    some = (
+        "" if len(cpu) == len(runs)
+        else f" in the {len(cpu)} of {len(runs)} runs that recorded it"
+    )  # fmt: skip
     cpu_text = (
-        f" ({sum(cpu) / 3600:.2f} CPU-hours: run time also counts waits for a "
-        "busy core and pauses)"
-        if runs and all(c is not None for c in cpu) else ""
+        f" ({sum(cpu) / 3600:.2f} CPU-hours{some}: run time also counts waits "
+        "for a busy core and pauses)"
+        if cpu else ""
     )  # fmt: skip
     text = (
         f"{len(runs)} runs, {total / 3600:.2f} h of run time in all{cpu_text}, made at "

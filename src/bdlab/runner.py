@@ -254,10 +254,13 @@ class Runner:
 
     # ------------------------------------------------------------ files
     def state_dict(self) -> dict:
-        """The algorithm's state and which archive snapshots are still due."""
+        """The algorithm's state, which archive snapshots are still due, and
+        the CPU seconds the run has spent to reach it (a resume starts its
+        count there, however the run stopped)."""
         return {
             **self.algorithm.state_dict(),
             "snapshot_due": list(self._snapshot_due),
+            "cpu_s": self._cpu_spent(),
         }
 
     def checkpoint(self) -> Path:
@@ -343,11 +346,15 @@ class Runner:
         if self._lock is not None:
             self._lock.release()
 
-    def _cpu_spent(self) -> float:
+    def _cpu_spent(self) -> float | None:
         """CPU seconds of this run (main process and ended workers): those of
-        earlier sessions that stopped cleanly, plus this one's so far."""
-        before = float(self._manifest.get("cpu_s_before_resume", 0.0) or 0.0)
-        return round(before + process_cpu_s() - self._cpu_start, 1)
+        the work the checkpoint it resumed from holds, plus this session's so
+        far. Work redone after a kill counts once. None where unknown: resumed
+        from a checkpoint of an older bdlab that did not record its CPU."""
+        before = self._manifest.get("cpu_s_before_resume", 0.0)
+        if before is None:
+            return None
+        return round(float(before) + process_cpu_s() - self._cpu_start, 1)
 
     def _finish(self) -> None:
         if self.folder is None:
@@ -461,8 +468,13 @@ class Runner:
             run_manifest["resumed"] = []
         run_manifest["resumed"].append(record)
         run_manifest["status"] = "running"
-        # CPU seconds of the sessions before (those that stopped cleanly)
-        run_manifest["cpu_s_before_resume"] = run_manifest.get("cpu_s", 0.0)
+        # CPU seconds of the work the checkpoint holds; a checkpoint of an
+        # older bdlab lacks them, and only a clean stop wrote them down then
+        before = state.get("cpu_s")
+        if before is None and status == "interrupted":
+            before = run_manifest.get("cpu_s")
+        record["cpu_s_before"] = before
+        run_manifest["cpu_s_before_resume"] = before
         runner = cls.__new__(cls)
         runner._open(config, lock, executor, state, run_manifest)
         return runner
