@@ -368,15 +368,19 @@ def test_the_median_seed_is_the_middle_final_qd_score():
 
 
 def test_a_flat_metric_says_so_instead_of_drawing_noise():
-    rows = [
-        {"arm": arm, "task": "t", "seed": s, "evaluations": float(g),
-         "max_fitness": 100.0 + 1e-9 * (s + g)}
-        for arm in ("a", "b") for s in range(3) for g in range(10)
-    ]  # fmt: skip
-    fig = report.plot_curves(rows, "t", metrics=("max_fitness",))
-    texts = [t.get_text() for t in fig.axes[0].texts]
-    assert texts and texts[0].startswith("all arms at 100")
-    assert fig.axes[0].get_ylabel() == "max fitness"
+    def texts(step):  # point-omni's max fitness: 99.996 to 100 in every arm
+        rows = [
+            {"arm": arm, "task": "t", "seed": s, "evaluations": float(g),
+             "max_fitness": 100.0 - step * (s + g + i)}
+            for i, arm in enumerate(("a", "b")) for s in range(3) for g in range(10)
+        ]  # fmt: skip
+        fig = report.plot_curves(rows, "t", metrics=("max_fitness",))
+        assert fig.axes[0].get_ylabel() == "max fitness"
+        return [t.get_text() for t in fig.axes[0].texts]
+
+    flat = texts(4e-3 / 13)  # a spread of 0.004
+    assert flat and flat[0].startswith("all arms at 100, to 1e-04 of it")
+    assert texts(0.5 / 13) == []  # a spread of 0.5 is drawn
 
 
 def test_differences_from_the_baseline_and_an_offset_mismatch_are_reported(tmp_path):

@@ -182,13 +182,19 @@ def colours(arms) -> dict[str, tuple]:
     return {arm: cmap(i % 10) for i, arm in enumerate(arms)}
 
 
+FLAT = 1e-4
+"""A metric whose values all lie within this fraction of their size is drawn
+as flat: point-omni's max fitness sits within 0.004 of its optimum 100 for
+every arm, and a plot scaled to that spread shows arms 'differing'."""
+
+
 def _flat(values: np.ndarray) -> bool:
-    """True when every value is the same up to float noise (a flat metric)."""
+    """True when every value is the same to within :data:`FLAT` (a flat metric)."""
     values = values[np.isfinite(values)]
     if not len(values):
         return False
     spread = values.max() - values.min()
-    return bool(spread <= 1e-6 * max(1.0, abs(values).max()))
+    return bool(spread <= FLAT * max(1.0, abs(values).max()))
 
 
 def plot_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
@@ -216,7 +222,8 @@ def plot_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
         if _flat(tail):
             value = float(np.nanmedian(tail))
             ax.set_ylim(value - 1, value + 1)
-            ax.text(0.5, 0.5, f"all arms at {value:,.4g}\n(after the first tenth)",
+            ax.text(0.5, 0.5, f"all arms at {value:,.4g}, to {FLAT:.0e} of it\n"
+                    "(after the first tenth)",
                     transform=ax.transAxes, ha="center", va="center")  # fmt: skip
         ax.set_xlabel(NAMES.get(x, x))
         ax.set_ylabel(NAMES.get(metric, metric))
