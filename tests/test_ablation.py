@@ -367,6 +367,27 @@ def test_the_median_seed_is_the_middle_final_qd_score():
     assert report.median_seed(rows, "t", "a") == 3
 
 
+def test_the_operator_table_gives_what_each_operators_evaluations_bought():
+    rows = [
+        {"arm": arm, "task": "t", "seed": s, "evaluations": 10 * g,
+         "ga_candidates": 10, "ga_new_cells": 2 + s, "ga_improvements": 1,
+         "pg_candidates": 5 if arm == "a" else 0, "pg_new_cells": 1,
+         "pg_improvements": 0, "greedy_candidates": 0, "greedy_new_cells": 0,
+         "greedy_improvements": 0, "dc_candidates": 4 if arm == "b" else 0,
+         "dc_new_cells": 0, "dc_improvements": 0}
+        for arm in ("a", "b") for s in range(3) for g in range(2)
+    ]  # fmt: skip
+    table = {(e["arm"], e["operator"]): e for e in report.operator_table(rows, "t")}
+    assert sorted(table) == [("a", "ga"), ("a", "pg"), ("b", "dc"), ("b", "ga")]
+    ga = table[("a", "ga")]  # seeds: 4, 6, 8 new cells of 20 evaluations
+    assert ga["candidates"] == 20 and ga["new_rate"] == 0.3
+    assert ga["improved_rate"] == 0.1
+    assert table[("a", "pg")]["new_rate"] == 0.2
+    assert table[("b", "dc")]["candidates"] == 8 and table[("b", "dc")]["new_rate"] == 0
+    text = "\n".join(report.operator_markdown(rows, "t"))
+    assert "| a | ga | 20 | 0.300 | 0.100 |" in text
+
+
 def test_a_flat_metric_says_so_instead_of_drawing_noise():
     def texts(step):  # point-omni's max fitness: 99.996 to 100 in every arm
         rows = [

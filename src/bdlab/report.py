@@ -344,14 +344,60 @@ def _job(ablation, arm, task, seed):
     )
 
 
+def _operators(rows, task: str, operators=OPERATORS) -> list[str]:
+    """Those of ``operators`` that made offspring in some run of ``task``."""
+    return [
+        op for op in operators
+        if any(r.get(f"{op}_candidates", 0) for r in rows if r["task"] == task)
+    ]  # fmt: skip
+
+
+def operator_table(rows, task: str) -> list[dict]:
+    """Per arm and operator with offspring: the evaluations it spent (summed
+    over the run) and the share of them that filled an empty cell or replaced
+    a worse elite, each the median over seeds. It says what an evaluation of
+    each operator was worth, which the final metrics alone do not."""
+    table = []
+    for arm in arms_of(rows, task):
+        for op in _operators(rows, task, OPERATORS + ("dc",)):
+            candidates, new, improved = (
+                series(rows, task, arm, f"{op}_{kind}")[1].sum(axis=1)
+                for kind in ("candidates", "new_cells", "improvements")
+            )
+            if not candidates.any():
+                continue
+            made = candidates > 0
+            table.append({
+                "arm": arm, "operator": op,
+                "candidates": float(np.median(candidates)),
+                "new_rate": float(np.median(new[made] / candidates[made])),
+                "improved_rate": float(np.median(improved[made] / candidates[made])),
+            })  # fmt: skip
+    return table
+
+
+def operator_markdown(rows, task: str) -> list[str]:
+    """stats.md's table of :func:`operator_table`."""
+    lines = ["### Operators (median over seeds)", "",
+             "What each operator's evaluations bought: offspring evaluated over "
+             "the run, and the share of them that filled an empty cell or "
+             "replaced a worse elite. `dc` rollouts never enter the archive.", "",
+             "| arm | operator | evaluations | new cells / evaluation "
+             "| improvements / evaluation |",
+             "| --- | --- | ---: | ---: | ---: |"]  # fmt: skip
+    for e in operator_table(rows, task):
+        lines.append(
+            f"| {e['arm']} | {e['operator']} | {e['candidates']:,.0f} | "
+            f"{e['new_rate']:.3f} | {e['improved_rate']:.3f} |"
+        )
+    return lines + [""]
+
+
 def plot_operators(rows, task: str):
     """New cells and improvements per operator, summed over generations
     (median over seeds): which operator grows the archive (thesis Fig. 4.3)."""
     arms = arms_of(rows, task)
-    operators = [
-        op for op in OPERATORS
-        if any(r.get(f"{op}_candidates", 0) for r in rows if r["task"] == task)
-    ] or list(OPERATORS[:1])  # fmt: skip
+    operators = _operators(rows, task) or list(OPERATORS[:1])
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     width = 0.8 / len(operators)
     for ax, kind in zip(axes, ("new_cells", "improvements"), strict=True):
@@ -716,6 +762,7 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                       "('-' where none did: runs that predate the record, or were "
                       "resumed by an older bdlab after a kill, which lost the "
                       "CPU seconds before it).", ""]  # fmt: skip
+        lines += operator_markdown(rows, task)
         lines += descriptor_error_markdown(rows, task)
         if ablation is not None and runs_dir is not None:
             lines += reevaluation_markdown(ablation, runs_dir, task)
