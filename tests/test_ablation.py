@@ -371,21 +371,27 @@ def test_the_operator_table_gives_what_each_operators_evaluations_bought():
     rows = [
         {"arm": arm, "task": "t", "seed": s, "evaluations": 10 * g,
          "ga_candidates": 10, "ga_new_cells": 2 + s, "ga_improvements": 1,
-         "pg_candidates": 5 if arm == "a" else 0, "pg_new_cells": 1,
+         "pg_candidates": 5 if arm == "a" else 5 * (s == 0), "pg_new_cells": 1,
          "pg_improvements": 0, "greedy_candidates": 0, "greedy_new_cells": 0,
          "greedy_improvements": 0, "dc_candidates": 4 if arm == "b" else 0,
          "dc_new_cells": 0, "dc_improvements": 0}
         for arm in ("a", "b") for s in range(3) for g in range(2)
     ]  # fmt: skip
     table = {(e["arm"], e["operator"]): e for e in report.operator_table(rows, "t")}
-    assert sorted(table) == [("a", "ga"), ("a", "pg"), ("b", "dc"), ("b", "ga")]
+    assert sorted(table) == [
+        ("a", "ga"), ("a", "pg"), ("b", "dc"), ("b", "ga"), ("b", "pg")
+    ]  # fmt: skip
     ga = table[("a", "ga")]  # seeds: 4, 6, 8 new cells of 20 evaluations
     assert ga["candidates"] == 20 and ga["new_rate"] == 0.3
-    assert ga["improved_rate"] == 0.1
+    assert ga["improved_rate"] == 0.1 and ga["seeds"] == 3
     assert table[("a", "pg")]["new_rate"] == 0.2
+    # b made PG offspring in seed 0 only: both numbers are that seed's
+    assert table[("b", "pg")] == {"arm": "b", "operator": "pg", "seeds": 1,
+                                  "candidates": 10, "new_rate": 0.2,
+                                  "improved_rate": 0.0}  # fmt: skip
     assert table[("b", "dc")]["candidates"] == 8 and table[("b", "dc")]["new_rate"] == 0
     text = "\n".join(report.operator_markdown(rows, "t"))
-    assert "| a | ga | 20 | 0.300 | 0.100 |" in text
+    assert "| a | ga | 3 | 20 | 0.300 | 0.100 |" in text
 
 
 def test_a_flat_metric_says_so_instead_of_drawing_noise():
@@ -400,7 +406,7 @@ def test_a_flat_metric_says_so_instead_of_drawing_noise():
         return [t.get_text() for t in fig.axes[0].texts]
 
     flat = texts(4e-3 / 13)  # a spread of 0.004
-    assert flat and flat[0].startswith("all arms at 100, to 1e-04 of it")
+    assert flat and flat[0].startswith("all arms at 100 (within 0.01)")
     assert texts(0.5 / 13) == []  # a spread of 0.5 is drawn
 
 
@@ -531,6 +537,42 @@ def test_a_report_refuses_an_unfinished_run(tmp_path):
     driver.close()
     with pytest.raises(ValueError, match="'running', not finished"):
         report.collect(ablation, tmp_path / "runs")
+
+
+def test_a_report_takes_runs_of_an_older_bdlab_beside_new_ones(tmp_path):
+    """An ablation copies finished runs of other ablations, some made before
+    metrics.csv had the conditioned actor's columns: the report reads both."""
+    import csv
+
+    from bdlab.runner import Runner
+
+    ablation = load_ablation(write(tmp_path, GOOD.replace("[0, 1]", "[0]")))
+    runs = tmp_path / "runs"
+    for job in ablation.jobs():
+        Runner(job.config(workers=1), job.folder(runs)).run()
+    old = ablation.jobs()[0].folder(runs) / "metrics.csv"  # arm me: made "before"
+    with open(old) as f:
+        table = list(csv.DictReader(f))
+    keep = [k for k in table[0] if not k.startswith(("ai_", "dc_"))
+            and not k.endswith("_descriptor_error")]  # fmt: skip
+    with open(old, "w", newline="") as f:
+        writer = csv.DictWriter(f, keep, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(table)
+    rows = report.collect(ablation, runs)
+    assert rows[0]["arm"] == "me" and rows[0]["dc_candidates"] == 0
+    assert "greedy_descriptor_error" not in rows[0]
+    report.write_table(tmp_path / "metrics.csv", rows)
+    with open(tmp_path / "metrics.csv") as f:
+        written = list(csv.DictReader(f))
+    assert written[0]["greedy_descriptor_error"] == ""  # not recorded
+    assert written[-1]["greedy_descriptor_error"] != ""
+    stats = report.stats_markdown(rows, ["point-omni"], ablation, runs)
+    assert "| bd | greedy actors (target: their own) | 1 |" in stats
+    assert "Not recorded for me: runs made before" in stats
+    assert "| bd | greedy | 1 |" in stats  # the operator table
+    for plot in (report.plot_operators, report.plot_descriptor_errors):
+        plot(rows, "point-omni")
 
 
 @pytest.mark.parametrize(

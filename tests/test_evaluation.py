@@ -31,12 +31,23 @@ def test_one_and_two_workers_give_identical_results(rng):
     shape = policy_shape_for(task)
     genomes = shape.init(6, rng) * 0.5
     seeds = episode_seeds(7, 1, 6)
-    serial = Evaluator(task, shape, workers=1)(genomes, seeds)
+    import time
+
+    in_process = Evaluator(task, shape, workers=1)
+    start = time.process_time()
+    serial = in_process(genomes, seeds)
+    serial_cpu = time.process_time() - start
     with Evaluator(task, shape, workers=2) as pool:
         parallel = pool(genomes, seeds)
+        once = pool.worker_cpu_s
         again = pool(genomes[::-1], seeds[::-1])  # other worker assignment
     _assert_same(serial, parallel)
     np.testing.assert_array_equal(again.fitness[::-1], serial.fitness)
+    # the workers report their episodes' CPU (the OS counts a child's only
+    # once it has ended); in-process episodes are this process's own
+    assert in_process.worker_cpu_s == 0.0
+    assert 0.3 * serial_cpu < once < 3 * serial_cpu
+    assert pool.worker_cpu_s > 1.5 * once
 
 
 def test_transitions_are_consistent_with_episodes(rng):

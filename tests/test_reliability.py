@@ -537,11 +537,14 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     from bdlab.manifest import process_cpu_s
 
     start = process_cpu_s()
-    resumed = Runner.resume(folder).run()
-    spent = process_cpu_s() - start  # this session's CPU, set-up included
+    resumed = Runner.resume(folder)
+    opened = process_cpu_s()
+    resumed.run()
+    end = process_cpu_s()
     total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
-    # the first session's CPU plus this one's (not this one's alone)
-    assert abs(total - (first + spent)) < 0.5 * first
+    # the first session's CPU plus this one's (not this one's alone); the
+    # resume counts from the end of its set-up, so between these two
+    assert first + (end - opened) - 0.1 <= total <= first + (end - start) + 0.1
     assert resumed.algorithm.rows[-1]["evaluations"] == 100
 
 
@@ -562,12 +565,34 @@ def test_cpu_seconds_survive_a_kill_through_the_checkpoint(tmp_path):
     assert json.loads((folder / "manifest.json").read_text())["status"] == "running"
     assert saved > 0
     start = process_cpu_s()
-    Runner.resume(folder).run()
-    spent = process_cpu_s() - start
+    resumed = Runner.resume(folder)
+    opened = process_cpu_s()
+    resumed.run()
+    end = process_cpu_s()
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["resumed"][0]["cpu_s_before"] == saved
-    assert abs(manifest["cpu_s"] - (saved + spent)) < 0.5 * saved
-    assert recorded_cpu_s(manifest) == manifest["cpu_s"]
+    total = manifest["cpu_s"]
+    assert saved + (end - opened) - 0.1 <= total <= saved + (end - start) + 0.1
+    assert recorded_cpu_s(manifest) == total
+
+
+@pytest.mark.slow
+def test_a_checkpoint_counts_the_cpu_of_live_evaluation_workers(tmp_path):
+    """A pool's workers live until the run ends, and the OS counts a child's
+    CPU only once it has ended: the checkpoint (all a kill leaves) must count
+    the episodes the workers ran from their own reports."""
+    import torch
+
+    config = make_config("smoke", task="walker", progress=False, workers=2)
+    driver = Runner(config, tmp_path / "run")
+    try:
+        driver.step()
+        workers = driver.algorithm.evaluator.worker_cpu_s
+        saved = torch.load(driver.checkpoint(), weights_only=True)["cpu_s"]
+    finally:
+        driver.close()
+    assert workers > 0.1  # walker episodes of the initial population
+    assert saved >= workers
 
 
 def test_recorded_cpu_seconds_are_none_where_a_resume_lost_them():

@@ -123,10 +123,13 @@ def run_episode(
     return float(info["fitness"]), np.asarray(info["descriptor"]), t, arrays
 
 
-def run_episodes(task: Task, shape: PolicyShape, calls: list) -> list:
-    """Several episodes ``[(genome, seed, collect), ...]`` in one worker call:
-    one message each way for the lot."""
-    return [run_episode(task, shape, g, s, c) for g, s, c in calls]
+def run_episodes(task: Task, shape: PolicyShape, calls: list) -> tuple[list, float]:
+    """Several episodes ``[(genome, seed, collect), ...]`` in one worker call
+    (one message each way for the lot): their results, and the CPU seconds
+    the worker spent on them."""
+    start = time.process_time()
+    results = [run_episode(task, shape, g, s, c) for g, s, c in calls]
+    return results, time.process_time() - start
 
 
 def guided_chunks(n: int, workers: int) -> list[slice]:
@@ -216,6 +219,7 @@ class Evaluator:
         self.episode_timeout_s = episode_timeout_s
         self.max_attempts = max_attempts
         self.replacements = 0  # pools replaced after a fault
+        self.worker_cpu_s = 0.0  # CPU seconds of episodes run in other processes
         self.worker_peak_mb = None  # largest worker's peak memory, once closed
         self._own_pool = False
         self.executor = executor
@@ -244,10 +248,18 @@ class Evaluator:
         if self._own_pool:
             calls = list(zip(genomes, seeds, [collect] * n, strict=True))
             results = self._run_on_pool(calls)
+        elif self.executor is None:  # in this process: its own CPU counts it
+            results = [
+                run_episode(self.task, self.shape, g, s, collect)
+                for g, s in zip(genomes, seeds, strict=True)
+            ]
         else:  # finite argument lists: Dask's map wants lengths
-            args = ([self.task] * n, [self.shape] * n, list(genomes), list(seeds))
-            mapper = map if self.executor is None else self.executor.map
-            results = list(mapper(run_episode, *args, [collect] * n))
+            calls = [[(g, s, collect)] for g, s in zip(genomes, seeds, strict=True)]
+            chunks = list(self.executor.map(
+                run_episodes, [self.task] * n, [self.shape] * n, calls
+            ))  # fmt: skip
+            self.worker_cpu_s += sum(cpu for _, cpu in chunks)
+            results = [r for chunk, _ in chunks for r in chunk]
         return _gather(results, self.task.descriptor_dim, collect)
 
     def _run_on_pool(self, calls: list) -> list:
@@ -265,7 +277,9 @@ class Evaluator:
                     )
                     if not done:
                         raise _Hung
-                return [r for f in futures for r in f.result()]
+                chunks = [f.result() for f in futures]
+                self.worker_cpu_s += sum(cpu for _, cpu in chunks)
+                return [r for chunk, _ in chunks for r in chunk]
             except (BrokenProcessPool, _Hung) as err:
                 what = (
                     f"finished no chunk of episodes for {self.episode_timeout_s:g} s (hung)"

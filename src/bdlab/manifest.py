@@ -102,13 +102,14 @@ def peak_rss_mb(pid: int | str = "self") -> float | None:
 
 
 def process_cpu_s() -> float:
-    """CPU seconds (user + system) of this process and of its children that
-    have ended (the evaluation workers, once their pool is closed)."""
+    """CPU seconds (user + system) of this process, all its threads. The
+    evaluation workers report their episodes' CPU themselves
+    (:attr:`bdlab.evaluation.Evaluator.worker_cpu_s`): the operating system
+    counts a child's only once it has ended, which a kill never lets happen."""
     import resource
 
     own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+    return own.ru_utime + own.ru_stime
 
 
 def recorded_cpu_s(run_manifest: dict) -> float | None:

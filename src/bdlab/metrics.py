@@ -108,12 +108,14 @@ def descriptor_errors(
     return out
 
 
-def complete_row(row: dict) -> dict:
+def complete_row(row: dict, errors: bool = True) -> dict:
     """A row written before the conditioned actor's columns existed, with them
-    appended (no candidates, no error): it then has today's columns in order."""
+    appended (no candidates, no error): it then has today's columns in order.
+    ``errors=False`` leaves the descriptor errors absent, so that a report can
+    tell "not recorded" from "no offspring had a target" (NaN)."""
     for op in CONDITIONED_OPERATORS:
         for what in ("candidates", "new_cells", "improvements"):
             row.setdefault(f"{op}_{what}", 0)
-    for op in TARGETED:
+    for op in TARGETED if errors else ():
         row.setdefault(f"{op}_descriptor_error", float("nan"))
     return row

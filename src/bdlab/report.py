@@ -45,7 +45,7 @@ from bdlab.manifest import (
     project_root,
     recorded_cpu_s,
 )
-from bdlab.metrics import TARGETED
+from bdlab.metrics import TARGETED, complete_row
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
 FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
@@ -118,7 +118,9 @@ def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:
 
 def collect(ablation, runs_dir: Path) -> list[dict]:
     """The tidy table: one row per (arm, task, seed, generation), every
-    metrics.csv column plus ``arm``, ``task``, ``seed``."""
+    metrics.csv column plus ``arm``, ``task``, ``seed``. Runs made before the
+    conditioned actor's operators existed get their counts (0); their
+    descriptor errors stay absent (not recorded), per run."""
     rows = []
     for job in ablation.jobs():
         path = job.folder(runs_dir) / "metrics.csv"
@@ -136,10 +138,11 @@ def collect(ablation, runs_dir: Path) -> list[dict]:
             )
         m = read_metrics(path)
         for i in range(len(m["generation"])):
-            rows.append(
+            rows.append(complete_row(
                 {"arm": job.arm.name, "task": job.task, "seed": job.seed}
-                | {k: float(v[i]) for k, v in m.items()}
-            )
+                | {k: float(v[i]) for k, v in m.items()},
+                errors=False,
+            ))  # fmt: skip
     return rows
 
 
@@ -148,7 +151,9 @@ def write_table(path: Path, rows: list[dict]) -> None:
     import io
 
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    columns = list(dict.fromkeys(key for row in rows for key in row))  # runs of
+    # several bdlab versions: every column, empty where a run did not record it
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
     write_bytes(path, buf.getvalue().encode())
@@ -201,8 +206,8 @@ def plot_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
     """``metrics`` against ``x`` (a metrics.csv column: evaluations, env_steps,
     wall_time_s): median line and interquartile band over seeds, one colour
     per arm. For time-like ``x`` each generation sits at its median over seeds.
-    A metric that every arm holds at one value says so instead of drawing its
-    float noise."""
+    A metric that every arm holds at one value (within :data:`FLAT` of its
+    size) says so instead of drawing a spread nobody could read off."""
     arms = arms_of(rows, task)
     colour = colours(arms)
     fig, axes = plt.subplots(
@@ -221,8 +226,9 @@ def plot_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
         tail = np.concatenate(everything)
         if _flat(tail):
             value = float(np.nanmedian(tail))
-            ax.set_ylim(value - 1, value + 1)
-            ax.text(0.5, 0.5, f"all arms at {value:,.4g}, to {FLAT:.0e} of it\n"
+            within = FLAT * max(1.0, abs(value))  # as _flat measures it
+            ax.set_ylim(value - max(1.0, within), value + max(1.0, within))
+            ax.text(0.5, 0.5, f"all arms at {value:,.4g} (within {within:.2g})\n"
                     "(after the first tenth)",
                     transform=ax.transAxes, ha="center", va="center")  # fmt: skip
         ax.set_xlabel(NAMES.get(x, x))
@@ -355,8 +361,9 @@ def _operators(rows, task: str, operators=OPERATORS) -> list[str]:
 def operator_table(rows, task: str) -> list[dict]:
     """Per arm and operator with offspring: the evaluations it spent (summed
     over the run) and the share of them that filled an empty cell or replaced
-    a worse elite, each the median over seeds. It says what an evaluation of
-    each operator was worth, which the final metrics alone do not."""
+    a worse elite, each the median over the seeds where it made any. It says
+    what an evaluation of each operator was worth, which the final metrics
+    alone do not."""
     table = []
     for arm in arms_of(rows, task):
         for op in _operators(rows, task, OPERATORS + ("dc",)):
@@ -368,8 +375,8 @@ def operator_table(rows, task: str) -> list[dict]:
                 continue
             made = candidates > 0
             table.append({
-                "arm": arm, "operator": op,
-                "candidates": float(np.median(candidates)),
+                "arm": arm, "operator": op, "seeds": int(made.sum()),
+                "candidates": float(np.median(candidates[made])),
                 "new_rate": float(np.median(new[made] / candidates[made])),
                 "improved_rate": float(np.median(improved[made] / candidates[made])),
             })  # fmt: skip
@@ -381,13 +388,14 @@ def operator_markdown(rows, task: str) -> list[str]:
     lines = ["### Operators (median over seeds)", "",
              "What each operator's evaluations bought: offspring evaluated over "
              "the run, and the share of them that filled an empty cell or "
-             "replaced a worse elite. `dc` rollouts never enter the archive.", "",
-             "| arm | operator | evaluations | new cells / evaluation "
+             "replaced a worse elite, over the seeds where the operator made "
+             "any. `dc` rollouts never enter the archive.", "",
+             "| arm | operator | seeds | evaluations | new cells / evaluation "
              "| improvements / evaluation |",
-             "| --- | --- | ---: | ---: | ---: |"]  # fmt: skip
+             "| --- | --- | ---: | ---: | ---: | ---: |"]  # fmt: skip
     for e in operator_table(rows, task):
         lines.append(
-            f"| {e['arm']} | {e['operator']} | {e['candidates']:,.0f} | "
+            f"| {e['arm']} | {e['operator']} | {e['seeds']} | {e['candidates']:,.0f} | "
             f"{e['new_rate']:.3f} | {e['improved_rate']:.3f} |"
         )
     return lines + [""]
@@ -757,8 +765,9 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                 )
             lines += ["", "The tests compare arms at equal evaluations (the budget). "
                       "Wall time is per run, with the other runs of the ablation "
-                      "beside it; CPU time is the run's main process and its ended "
-                      "evaluation workers, median over the runs that recorded it "
+                      "beside it; CPU time is the run's main process and the "
+                      "episodes its evaluation workers ran, summed over its "
+                      "sessions, median over the runs that recorded it "
                       "('-' where none did: runs that predate the record, or were "
                       "resumed by an older bdlab after a kill, which lost the "
                       "CPU seconds before it).", ""]  # fmt: skip
@@ -789,6 +798,11 @@ def descriptor_error_markdown(rows, task: str) -> list[str]:
                     "Not recorded: these runs predate the descriptor-error columns "
                     "of metrics.csv.", ""]  # fmt: skip
         return []
+    unrecorded = [
+        arm for arm in arms_of(rows, task)
+        if any("pg_descriptor_error" not in r for r in rows
+               if r["task"] == task and r["arm"] == arm)
+    ]  # fmt: skip
     lines = [
         "### Descriptor error (median over seeds)", "",
         "||target - achieved descriptor|| of the offspring that had a target, "
@@ -807,6 +821,9 @@ def descriptor_error_markdown(rows, task: str) -> list[str]:
             f"| {e['arm']} | {TARGET_NAMES[e['operator']]} | {e['run_seeds']} | "
             f"{cell(e['run'])} | {cell(e['last_tenth'])} |"
         )
+    if unrecorded:
+        lines += ["", "Not recorded for " + ", ".join(unrecorded) + ": runs made "
+                  "before the descriptor-error columns of metrics.csv."]  # fmt: skip
     return lines + [""]
 
 

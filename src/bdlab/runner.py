@@ -347,14 +347,17 @@ class Runner:
             self._lock.release()
 
     def _cpu_spent(self) -> float | None:
-        """CPU seconds of this run (main process and ended workers): those of
-        the work the checkpoint it resumed from holds, plus this session's so
-        far. Work redone after a kill counts once. None where unknown: resumed
-        from a checkpoint of an older bdlab that did not record its CPU."""
+        """CPU seconds of this run (the main process, and the episodes its
+        evaluation workers ran): those of the work the checkpoint it resumed
+        from holds, plus this session's so far. Work redone after a kill
+        counts once. None where unknown: resumed from a checkpoint of an older
+        bdlab that did not record its CPU."""
         before = self._manifest.get("cpu_s_before_resume", 0.0)
         if before is None:
             return None
-        return round(float(before) + process_cpu_s() - self._cpu_start, 1)
+        evaluator = getattr(self.algorithm, "evaluator", None)
+        workers = getattr(evaluator, "worker_cpu_s", 0.0)  # stand-ins: none
+        return round(float(before) + process_cpu_s() - self._cpu_start + workers, 1)
 
     def _finish(self) -> None:
         if self.folder is None:
