@@ -523,6 +523,26 @@ def test_another_machine_is_a_warning(command, template, tmp_path, capsys):
     assert err.count(MACHINE_WARNING) == 2
 
 
+def resume_and_check_cpu(folder, before: float) -> dict:
+    """Resume ``folder`` to the end and check its manifest's cpu_s: the
+    ``before`` seconds plus this session's. The resume counts from the end of
+    its set-up, so the total lies between the session with and without it
+    (give or take 0.2 s: ``before`` and the total are each rounded to 0.1 s,
+    and the clock ticks in 0.01 s)."""
+    from bdlab.manifest import process_cpu_s
+
+    start = process_cpu_s()
+    resumed = Runner.resume(folder)
+    opened = process_cpu_s()
+    resumed.run()
+    end = process_cpu_s()
+    manifest = json.loads((folder / "manifest.json").read_text())
+    total = manifest["cpu_s"]
+    assert before + (end - opened) - 0.2 <= total <= before + (end - start) + 0.2
+    assert resumed.algorithm.rows[-1]["evaluations"] == 100
+    return manifest
+
+
 def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     """cpu_s: the run's CPU time, summed over the sessions of a resumed run."""
     folder = tmp_path / "run"
@@ -534,18 +554,7 @@ def test_the_manifest_records_cpu_seconds_across_a_resume(tmp_path):
     driver.close()
     first = json.loads((folder / "manifest.json").read_text())["cpu_s"]
     assert first > 0
-    from bdlab.manifest import process_cpu_s
-
-    start = process_cpu_s()
-    resumed = Runner.resume(folder)
-    opened = process_cpu_s()
-    resumed.run()
-    end = process_cpu_s()
-    total = json.loads((folder / "manifest.json").read_text())["cpu_s"]
-    # the first session's CPU plus this one's (not this one's alone); the
-    # resume counts from the end of its set-up, so between these two
-    assert first + (end - opened) - 0.1 <= total <= first + (end - start) + 0.1
-    assert resumed.algorithm.rows[-1]["evaluations"] == 100
+    resume_and_check_cpu(folder, first)  # the first session's CPU plus this one's
 
 
 def test_cpu_seconds_survive_a_kill_through_the_checkpoint(tmp_path):
@@ -554,7 +563,7 @@ def test_cpu_seconds_survive_a_kill_through_the_checkpoint(tmp_path):
     resumed run counts that work too (and the work redone after it once)."""
     import torch
 
-    from bdlab.manifest import process_cpu_s, recorded_cpu_s
+    from bdlab.manifest import recorded_cpu_s
 
     folder = tmp_path / "run"
     driver = Runner(smoke(algo="pga-me", evaluations=100), folder)
@@ -564,16 +573,9 @@ def test_cpu_seconds_survive_a_kill_through_the_checkpoint(tmp_path):
     driver.close()  # no interrupt: the manifest still says "running", no cpu_s
     assert json.loads((folder / "manifest.json").read_text())["status"] == "running"
     assert saved > 0
-    start = process_cpu_s()
-    resumed = Runner.resume(folder)
-    opened = process_cpu_s()
-    resumed.run()
-    end = process_cpu_s()
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = resume_and_check_cpu(folder, saved)
     assert manifest["resumed"][0]["cpu_s_before"] == saved
-    total = manifest["cpu_s"]
-    assert saved + (end - opened) - 0.1 <= total <= saved + (end - start) + 0.1
-    assert recorded_cpu_s(manifest) == total
+    assert recorded_cpu_s(manifest) == manifest["cpu_s"]
 
 
 @pytest.mark.slow

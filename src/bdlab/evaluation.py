@@ -255,12 +255,17 @@ class Evaluator:
             ]
         else:  # finite argument lists: Dask's map wants lengths
             calls = [[(g, s, collect)] for g, s in zip(genomes, seeds, strict=True)]
-            chunks = list(self.executor.map(
+            results = self._from_workers(self.executor.map(
                 run_episodes, [self.task] * n, [self.shape] * n, calls
             ))  # fmt: skip
-            self.worker_cpu_s += sum(cpu for _, cpu in chunks)
-            results = [r for chunk, _ in chunks for r in chunk]
         return _gather(results, self.task.descriptor_dim, collect)
+
+    def _from_workers(self, chunks) -> list:
+        """The episodes of :func:`run_episodes` chunks, in order; their CPU
+        seconds are added to :attr:`worker_cpu_s`."""
+        chunks = list(chunks)
+        self.worker_cpu_s += sum(cpu for _, cpu in chunks)
+        return [r for chunk, _ in chunks for r in chunk]
 
     def _run_on_pool(self, calls: list) -> list:
         chunks = [calls[c] for c in guided_chunks(len(calls), self.workers)]
@@ -277,9 +282,7 @@ class Evaluator:
                     )
                     if not done:
                         raise _Hung
-                chunks = [f.result() for f in futures]
-                self.worker_cpu_s += sum(cpu for _, cpu in chunks)
-                return [r for chunk, _ in chunks for r in chunk]
+                return self._from_workers(f.result() for f in futures)
             except (BrokenProcessPool, _Hung) as err:
                 what = (
                     f"finished no chunk of episodes for {self.episode_timeout_s:g} s (hung)"

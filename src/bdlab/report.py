@@ -426,10 +426,19 @@ def plot_operators(rows, task: str):
     return fig
 
 
+def _arms_without_errors(rows, task) -> list[str]:
+    """The arms of ``task`` with a run that lacks metrics.csv's
+    descriptor-error columns (made before they existed)."""
+    return [
+        arm for arm in arms_of(rows, task)
+        if any("pg_descriptor_error" not in r for r in rows
+               if r["task"] == task and r["arm"] == arm)
+    ]  # fmt: skip
+
+
 def _errors_recorded(rows, task) -> bool:
-    """Whether the task's runs have metrics.csv's descriptor-error columns
-    (runs made before they existed have not)."""
-    return all("pg_descriptor_error" in r for r in rows if r["task"] == task)
+    """Whether every run of the task has the descriptor-error columns."""
+    return not _arms_without_errors(rows, task)
 
 
 def _errors(rows, task, arm, op) -> np.ndarray | None:
@@ -798,11 +807,7 @@ def descriptor_error_markdown(rows, task: str) -> list[str]:
                     "Not recorded: these runs predate the descriptor-error columns "
                     "of metrics.csv.", ""]  # fmt: skip
         return []
-    unrecorded = [
-        arm for arm in arms_of(rows, task)
-        if any("pg_descriptor_error" not in r for r in rows
-               if r["task"] == task and r["arm"] == arm)
-    ]  # fmt: skip
+    unrecorded = _arms_without_errors(rows, task)
     lines = [
         "### Descriptor error (median over seeds)", "",
         "||target - achieved descriptor|| of the offspring that had a target, "
