@@ -121,34 +121,51 @@ class Archive:
         """An empty archive with the same cells (and cell lookup)."""
         return Archive(self.centroids, self.genome_dim)
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Snapshot as ``.npz``: centroids, fitness, descriptors, genomes, filled."""
-        save_npz(
-            path,
+    def save(self, path: str | os.PathLike, genomes: bool = True) -> None:
+        """Snapshot as ``.npz``: centroids, fitness, descriptors, genomes, filled.
+        ``genomes=False`` leaves the policies out and records only their size
+        (``genome_dim``): a results-only snapshot (:mod:`bdlab.slim`), a few
+        tens of kB where the policies take tens of MB."""
+        arrays = dict(
             kind=np.array(self.kind),
             centroids=self.centroids,
             fitness=self.fitness,
             descriptors=self.descriptors,
-            genomes=self.genomes,
             filled=self.filled,
         )
+        if genomes:
+            arrays["genomes"] = self.genomes
+        else:
+            arrays["genome_dim"] = np.array(self.genome_dim)
+        save_npz(path, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Archive:
+        """A snapshot written by :meth:`save`; a results-only one comes back
+        with ``genomes = None`` (see :attr:`results_only`)."""
         with np.load(path) as data:
             kind = str(data["kind"])
             archive_cls = GridArchive if kind == "grid" else CVTArchive
             archive = archive_cls.__new__(archive_cls)
-            Archive.__init__(archive, data["centroids"], data["genomes"].shape[1])
+            stored = "genomes" in data.files
+            genome_dim = data["genomes"].shape[1] if stored else data["genome_dim"]
+            Archive.__init__(archive, data["centroids"], 0)
+            archive.genome_dim = int(genome_dim)
             if kind == "grid":
                 archive.resolution = round(
                     archive.n_cells ** (1 / archive.descriptor_dim)
                 )
             archive.fitness = data["fitness"].copy()
             archive.descriptors = data["descriptors"].copy()
-            archive.genomes = data["genomes"].copy()
+            archive.genomes = data["genomes"].copy() if stored else None
             archive.filled = data["filled"].copy()
         return archive
+
+    @property
+    def results_only(self) -> bool:
+        """True for a snapshot loaded without its genomes (its cells, fitness
+        and descriptors only): it can be plotted and scored, not evaluated."""
+        return self.genomes is None
 
 
 class CVTArchive(Archive):

@@ -503,6 +503,22 @@ def _parser() -> argparse.ArgumentParser:
     reevaluate.add_argument(
         "--workers", type=int, default=1, help="evaluation processes (default 1)"
     )
+    slim = sub.add_parser(
+        "slim",
+        help="copy finished runs without their policies: results only, ~1/1000 "
+        "of the size",
+        description="Copy every finished run under SRC to the same place under "
+        "DST without the genomes of its archive snapshots (config, manifest, "
+        "metrics and each snapshot's cells, fitness and descriptors): about "
+        "100 kB where a run takes ~150 MB. bdlab ablate --runs-dir DST counts "
+        "them as finished and makes its report from them; they cannot be "
+        "re-evaluated or resumed. Unfinished runs are skipped; a run already "
+        "in DST is kept as it is.",
+    )
+    slim.add_argument(
+        "src", type=_folder, help="a folder of runs (e.g. runs/ablations)"
+    )
+    slim.add_argument("dst", type=_folder, help="where the copies go")
     init = sub.add_parser(
         "init",
         help="copy the notebooks and ablation files into a working folder",
@@ -832,6 +848,17 @@ def _init(args, parser) -> int:
     return 0
 
 
+def _slim(args, parser) -> int:
+    """Results-only copies of the finished runs under a folder."""
+    from bdlab.slim import SlimError, slim_runs
+
+    try:
+        slim_runs(args.src, args.dst)
+    except (SlimError, OSError) as err:
+        return _fail(str(err))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser()
@@ -847,6 +874,8 @@ def main(argv: list[str] | None = None) -> int:
         return _init(args, sub)
     if args.command == "reevaluate":
         return _reevaluate(args, sub)
+    if args.command == "slim":
+        return _slim(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 

@@ -93,10 +93,21 @@ def _check(folder: Path, rollouts) -> None:
 
 
 def archive_digest(folder) -> str:
-    """sha256 of a run's ``archive_final.npz`` (what a re-evaluation measured)."""
+    """sha256 of a run's ``archive_final.npz`` (what a re-evaluation measured);
+    for a results-only copy (:mod:`bdlab.slim`), that of the run it was made
+    from, which its manifest records."""
     import hashlib
 
-    return hashlib.sha256((Path(folder) / "archive_final.npz").read_bytes()).hexdigest()
+    folder = Path(folder)
+    manifest = folder / "manifest.json"
+    if manifest.is_file():
+        try:
+            slimmed = read_json_object(manifest, "the run's manifest").get("slimmed")
+        except RunFolderError:
+            slimmed = None
+        if isinstance(slimmed, dict) and slimmed.get("archive_final_sha256"):
+            return slimmed["archive_final_sha256"]
+    return hashlib.sha256((folder / "archive_final.npz").read_bytes()).hexdigest()
 
 
 def _load(folder: Path):
@@ -121,6 +132,11 @@ def _load(folder: Path):
         raise ReevaluationError(
             f"{folder / 'archive_final.npz'} cannot be read as an archive: {err}"
         ) from None
+    if archive.results_only:
+        raise ReevaluationError(
+            f"{folder} is a results-only copy (bdlab slim): its archive has no "
+            "policies to roll out; re-evaluate the run it was made from"
+        )
     if archive.descriptor_dim != task.descriptor_dim:
         raise ReevaluationError(
             f"{folder}: the archive has {archive.descriptor_dim}-D cells but task "

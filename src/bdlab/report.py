@@ -1058,17 +1058,6 @@ def strip_paths(text: str, paths) -> str:
     return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
 
 
-def _without_images(notebook):
-    """The notebook with image outputs dropped (its figures are files already)."""
-    for cell in notebook.cells:
-        for output in cell.get("outputs", []):
-            data = output.get("data")
-            if data:
-                for key in [k for k in data if k.startswith("image/")]:
-                    del data[key]
-    return notebook
-
-
 def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     """Copy the runs' executed notebooks in (without their images), remove
     machine paths from every notebook, export the report to HTML without code
@@ -1079,12 +1068,14 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     import nbformat
     from nbconvert import HTMLExporter
 
+    from bdlab.slim import without_images
+
     for source in run_notebooks:
         # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
         arm, task = source.parent.name, source.parents[2].name
         target = folder / "notebooks" / f"{task}_{arm}_{source.name}"
         target.parent.mkdir(exist_ok=True)
-        nb = _without_images(nbformat.reads(source.read_text(), as_version=4))
+        nb = without_images(nbformat.reads(source.read_text(), as_version=4))
         text = strip_paths(nbformat.writes(nb), [*paths, folder.resolve()])
         write_bytes(target, text.encode())
     nb_path = folder / "ablation_report.ipynb"

@@ -1,0 +1,178 @@
+"""Results-only copies of finished runs (``bdlab slim``): a report made from
+them is the report made from the full runs."""
+
+import hashlib
+import json
+import textwrap
+
+import numpy as np
+import pytest
+
+from bdlab import report
+from bdlab.ablation import load_ablation, run_ablation
+from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
+from bdlab.cli import main
+from bdlab.reevaluation import ReevaluationError, needs_reevaluation, reevaluate
+from bdlab.runner import Runner
+from bdlab.slim import SlimError, slim_runs
+
+TINY = """\
+name = "tiny"
+description = "two arms"
+tasks = ["point-omni"]
+seeds = [0]
+budget = "smoke"
+baseline = "me"
+
+[arms.me]
+algo = "me"
+
+[arms.bd]
+algo = "bd-pga"
+"""
+
+
+def _snapshot_bytes(folder):
+    return sum(p.stat().st_size for p in folder.rglob("archive_*.npz"))
+
+
+@pytest.mark.parametrize("kind", ["cvt", "grid"])
+def test_a_results_only_snapshot_keeps_everything_but_the_genomes(kind, tmp_path):
+    rng = np.random.default_rng(0)
+    if kind == "cvt":
+        archive = CVTArchive(cvt_centroids(16, 2, 2_000, seed=0), genome_dim=5)
+    else:
+        archive = GridArchive(resolution=4, descriptor_dim=2, genome_dim=5)
+    archive.add(
+        rng.normal(size=(30, 5)), rng.uniform(size=(30, 2)), rng.normal(size=30)
+    )
+    archive.save(tmp_path / "full.npz")
+    archive.save(tmp_path / "slim.npz", genomes=False)
+    full, slim = (
+        Archive.load(tmp_path / "full.npz"),
+        Archive.load(tmp_path / "slim.npz"),
+    )
+    assert type(slim) is type(archive) and slim.genome_dim == 5
+    assert not full.results_only and slim.results_only and slim.genomes is None
+    np.testing.assert_array_equal(full.genomes, archive.genomes)
+    for name in ("centroids", "fitness", "descriptors", "filled"):
+        np.testing.assert_array_equal(getattr(slim, name), getattr(archive, name))
+    if kind == "grid":
+        assert slim.resolution == 4
+    np.testing.assert_array_equal(
+        slim.index_of([[0.3, 0.9]]), archive.index_of([[0.3, 0.9]])
+    )
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """An ablation's finished full runs, and one unfinished run beside them."""
+    root = tmp_path_factory.mktemp("slim")
+    path = root / "tiny.toml"
+    path.write_text(textwrap.dedent(TINY))
+    ablation = load_ablation(path)
+    runs = root / "runs"
+    run_ablation(ablation, runs, report=False, log=lambda m: None)
+    job = ablation.with_overrides(seeds=[7]).jobs()[0]
+    driver = Runner(job.config(workers=1), job.folder(runs))
+    driver.step()
+    driver.close()
+    return ablation, runs
+
+
+def test_a_report_from_slimmed_runs_has_the_full_runs_numbers(finished, tmp_path):
+    ablation, runs = finished
+    slim = tmp_path / "slim"
+    written = slim_runs(runs, slim, log=lambda m: None)
+    assert sorted(p.relative_to(slim) for p in written) == sorted(
+        job.folder(runs).relative_to(runs) for job in ablation.jobs()
+    )  # the unfinished seed-7 run is not copied
+    assert _snapshot_bytes(slim) < 0.05 * _snapshot_bytes(runs)
+    for job in ablation.jobs():
+        full, copy = job.folder(runs), job.folder(slim)
+        assert not (copy / "checkpoint").exists()
+        assert copy.with_suffix(".run_experiment.ipynb").is_file()
+        manifest = json.loads((copy / "manifest.json").read_text())
+        assert (
+            manifest["slimmed"]["archive_final_sha256"]
+            == hashlib.sha256((full / "archive_final.npz").read_bytes()).hexdigest()
+        )
+        notebook = copy.with_suffix(".run_experiment.ipynb").read_text()
+        assert "image/png" not in notebook and str(runs) not in notebook
+        assert manifest["status"] == "finished"
+        for fraction in (0.1, 0.5, 1.0):
+            a, b = (
+                report.snapshot_at(full, fraction),
+                report.snapshot_at(copy, fraction),
+            )
+            assert b.results_only
+            np.testing.assert_array_equal(a.fitness, b.fitness)
+            np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    rows_full, rows_slim = (
+        report.collect(ablation, runs),
+        report.collect(ablation, slim),
+    )
+    report.write_table(tmp_path / "full.csv", rows_full)
+    report.write_table(tmp_path / "slim.csv", rows_slim)
+    assert (tmp_path / "full.csv").read_text() == (tmp_path / "slim.csv").read_text()
+    assert report.stats_markdown(rows_slim, ["point-omni"], ablation, slim) == (
+        report.stats_markdown(rows_full, ["point-omni"], ablation, runs)
+    )
+    report.plot_archives(ablation, slim, "point-omni")
+    logs = []
+    run_ablation(ablation, slim, report=False, log=logs.append)
+    assert "2 runs (2 finished already)" in logs[0]  # nothing is run again
+
+
+def test_slimming_again_keeps_what_is_there_and_skips_unfinished_runs(
+    finished, tmp_path
+):
+    _, runs = finished
+    slim = tmp_path / "slim"
+    assert len(slim_runs(runs, slim, log=lambda m: None)) == 2
+    target = next(slim.rglob("metrics.csv"))
+    target.write_text("kept\n")
+    logs = []
+    assert slim_runs(runs, slim, log=logs.append) == []
+    assert target.read_text() == "kept\n"  # never overwritten
+    assert "0 run(s) slimmed, 2 already there, 2 finished" in logs[0]
+    assert not list(slim.rglob("*.slimming"))
+
+
+def test_bad_folders_are_refused_before_anything_is_written(finished, tmp_path, capsys):
+    _, runs = finished
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "empty").mkdir()
+    cases = [
+        ([str(tmp_path / "missing"), str(tmp_path / "out")], "is not a folder"),
+        ([str(runs), str(runs)], "holds SRC"),
+        ([str(runs), str(runs.parent)], "holds SRC"),
+        ([str(runs), str(tmp_path / "file")], "is a file, not a folder"),
+        ([str(tmp_path / "empty"), str(tmp_path / "out")], "holds no finished run"),
+    ]
+    for argv, message in cases:
+        assert main(["slim", *argv]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("bdlab: error: ") and message in err
+        assert err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(SlimError):
+        slim_runs(tmp_path / "empty", tmp_path / "out")
+
+
+def test_a_slimmed_run_keeps_its_reevaluation_and_refuses_a_new_one(tmp_path):
+    from bdlab.config import make_config
+
+    config = make_config(
+        "smoke", task="walker", algo="me", seed=0, evaluations=30,
+        initial_population=20, batch_size=10, workers=1, progress=False,
+    )  # fmt: skip
+    run = tmp_path / "runs" / "w"
+    Runner(config, run).run()
+    reevaluate(run, rollouts=2)
+    slim_runs(tmp_path / "runs", tmp_path / "slim", log=lambda m: None)
+    copy = tmp_path / "slim" / "w"
+    assert not needs_reevaluation(copy, 2)  # the same archive was measured
+    assert needs_reevaluation(copy, 3)
+    with pytest.raises(ReevaluationError, match="results-only copy"):
+        reevaluate(copy, rollouts=3)
