@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bdlab import report
-from bdlab.ablation import load_ablation, run_ablation
+from bdlab.ablation import AblationError, load_ablation, run_ablation
 from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.cli import main
 from bdlab.reevaluation import ReevaluationError, needs_reevaluation, reevaluate
@@ -118,7 +118,13 @@ def test_a_report_from_slimmed_runs_has_the_full_runs_numbers(finished, tmp_path
     assert report.stats_markdown(rows_slim, ["point-omni"], ablation, slim) == (
         report.stats_markdown(rows_full, ["point-omni"], ablation, runs)
     )
-    report.plot_archives(ablation, slim, "point-omni")
+    for plot in (report.plot_archives, report.plot_final_archives):
+        images = []
+        for folder in (runs, slim):
+            fig = plot(ablation, folder, "point-omni")
+            fig.canvas.draw()
+            images.append(np.asarray(fig.canvas.buffer_rgba()).copy())
+        np.testing.assert_array_equal(*images)  # the same figures
     logs = []
     run_ablation(ablation, slim, report=False, log=logs.append)
     assert "2 runs (2 finished already)" in logs[0]  # nothing is run again
@@ -160,19 +166,75 @@ def test_bad_folders_are_refused_before_anything_is_written(finished, tmp_path, 
         slim_runs(tmp_path / "empty", tmp_path / "out")
 
 
-def test_a_slimmed_run_keeps_its_reevaluation_and_refuses_a_new_one(tmp_path):
-    from bdlab.config import make_config
+WALKER = """\
+name = "walk"
+description = "one arm on a stochastic task"
+tasks = ["walker"]
+seeds = [0]
+budget = "smoke"
+baseline = "me"
+reevaluate = 2
+evaluations = 30
+initial_population = 20
+batch_size = 10
 
-    config = make_config(
-        "smoke", task="walker", algo="me", seed=0, evaluations=30,
-        initial_population=20, batch_size=10, workers=1, progress=False,
-    )  # fmt: skip
-    run = tmp_path / "runs" / "w"
-    Runner(config, run).run()
-    reevaluate(run, rollouts=2)
-    slim_runs(tmp_path / "runs", tmp_path / "slim", log=lambda m: None)
-    copy = tmp_path / "slim" / "w"
-    assert not needs_reevaluation(copy, 2)  # the same archive was measured
-    assert needs_reevaluation(copy, 3)
-    with pytest.raises(ReevaluationError, match="results-only copy"):
-        reevaluate(copy, rollouts=3)
+[arms.me]
+algo = "me"
+"""
+
+
+def test_a_slimmed_run_keeps_its_reevaluation_and_refuses_a_new_one(tmp_path):
+    path = tmp_path / "walk.toml"
+    path.write_text(WALKER)
+    runs, slim, again = tmp_path / "runs", tmp_path / "slim", tmp_path / "again"
+    run_ablation(load_ablation(path), runs, report=False, log=lambda m: None)
+    slim_runs(runs, slim, log=lambda m: None)
+    slim_runs(slim, again, log=lambda m: None)  # a copy of a copy
+    for folder in (slim, again):
+        copy = load_ablation(path).jobs()[0].folder(folder)
+        assert not needs_reevaluation(copy, 2)  # the same archive was measured
+        assert needs_reevaluation(copy, 3)
+        with pytest.raises(ReevaluationError, match="results-only copy"):
+            reevaluate(copy, rollouts=3)
+    logs = []
+    run_ablation(load_ablation(path), again, report=False, log=logs.append)
+    assert "1 runs (1 finished already)" in logs[0]
+    path.write_text(WALKER.replace("reevaluate = 2", "reevaluate = 3"))
+    logs = []
+    with pytest.raises(AblationError, match=r"results-only copy .*\(reevaluate = 3\)"):
+        run_ablation(load_ablation(path), again, report=False, log=logs.append)
+    assert logs == []  # refused before any compute
+
+
+def test_stopped_copies_are_never_taken_for_runs(finished, tmp_path):
+    """A stopped copy_run or slim_run leaves <folder>.copying / .slimming with a
+    finished manifest inside: neither is slimmed."""
+    import shutil
+
+    _, runs = finished
+    src = tmp_path / "src"
+    shutil.copytree(runs, src)
+    run = next(p.parent for p in src.rglob("manifest.json") if p.parent.name == "s0")
+    shutil.copytree(run, run.with_name("s0.copying"))
+    shutil.copytree(run, run.with_name("s5.slimming"))
+    written = slim_runs(src, tmp_path / "dst", log=lambda m: None)
+    assert sorted(p.name for p in written) == ["s0", "s0"]  # the two arms' seed 0
+    assert not list((tmp_path / "dst").rglob("*.copying"))
+    assert not list((tmp_path / "dst").rglob("*.slimming"))
+
+
+def test_a_damaged_snapshot_is_one_message_and_leaves_no_copy(
+    finished, tmp_path, capsys
+):
+    import shutil
+
+    _, runs = finished
+    src = tmp_path / "src"
+    shutil.copytree(runs, src)
+    run = next(p.parent for p in src.rglob("manifest.json") if p.parent.name == "s0")
+    (run / "archive_final.npz").unlink()
+    (run / "archive_final.npz").write_bytes(b"not a zip")
+    assert main(["slim", str(src), str(tmp_path / "dst")]) == 1
+    err = capsys.readouterr().err
+    assert "cannot be slimmed" in err and err.count("\n") == 1
+    assert not list((tmp_path / "dst").rglob("*.slimming"))

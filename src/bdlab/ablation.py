@@ -756,6 +756,31 @@ def _run_job(job: Job, runs_dir: Path, workers: int, state: str, stop=None) -> N
     execute_notebook("run_experiment", executed, parameters, stop=stop)
 
 
+def _refuse_copies_that_cannot_be_reevaluated(ablation, jobs, states, runs_dir):
+    """An :class:`AblationError` (before any compute) when the ablation will
+    re-evaluate a finished run that is a results-only copy (``bdlab slim``)
+    without that re-evaluation: it has no policies to roll out."""
+    from bdlab.slim import needs_policies
+    from bdlab.tasks import get_task
+
+    if not ablation.reevaluate:
+        return
+    blocked = [
+        job.folder(runs_dir)
+        for job in jobs
+        if states[job] == "finished"
+        and get_task(job.task).stochastic
+        and needs_policies(job.folder(runs_dir), ablation.reevaluate)
+    ]
+    if blocked:
+        more = f" (and {len(blocked) - 1} more)" if len(blocked) > 1 else ""
+        raise AblationError(
+            f"{blocked[0]}{more} is a results-only copy (bdlab slim) without the "
+            f"re-evaluation this ablation needs (reevaluate = {ablation.reevaluate}"
+            "): it has no policies to roll out; move it away to run it again"
+        )
+
+
 def run_ablation(
     ablation: Ablation,
     runs_dir: str | os.PathLike = "runs/ablations",
@@ -786,6 +811,7 @@ def run_ablation(
             copy_run(donor, job.folder(runs_dir))
             states[job] = "finished"
             copied += 1
+    _refuse_copies_that_cannot_be_reevaluated(ablation, all_jobs, states, runs_dir)
     todo = [job for job in all_jobs if states[job] != "finished"]
     reused = f", {copied} of them copied from other ablations' identical runs"
     reused = reused if copied else ""

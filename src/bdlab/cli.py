@@ -505,13 +505,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     slim = sub.add_parser(
         "slim",
-        help="copy finished runs without their policies: results only, ~1/1000 "
+        help="copy finished runs without their policies: results only, ~1/700 "
         "of the size",
         description="Copy every finished run under SRC to the same place under "
         "DST without the genomes of its archive snapshots (config, manifest, "
         "metrics and each snapshot's cells, fitness and descriptors): about "
-        "100 kB where a run takes ~150 MB. bdlab ablate --runs-dir DST counts "
-        "them as finished and makes its report from them; they cannot be "
+        "130 kB where a point-omni run at small takes ~95 MB. bdlab ablate "
+        "--runs-dir DST counts them as finished and makes its report from "
+        "them; they cannot be "
         "re-evaluated or resumed. Unfinished runs are skipped; a run already "
         "in DST is kept as it is.",
     )

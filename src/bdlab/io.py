@@ -1,4 +1,5 @@
-"""Files: atomic writes, run folders, metrics rows, quiet C-level output.
+"""Files: atomic writes, run folders, metrics rows, quiet C-level output,
+notebooks without machine paths or images.
 
 Nothing bdlab writes is ever half-written: whole files go through a temporary
 file, ``fsync`` and ``os.replace``; ``metrics.csv`` grows by whole lines, each one
@@ -18,6 +19,7 @@ import fcntl
 import io as _io
 import json
 import os
+import re
 import secrets
 import socket
 import sys
@@ -359,3 +361,29 @@ def quiet_c_output():
             os.dup2(copy, fd)
             os.close(copy)
         os.close(devnull)
+
+
+# ------------------------------------------------------------------ notebooks
+
+
+def strip_paths(text: str, paths) -> str:
+    """Replace machine paths (and the home folder) with neutral placeholders.
+    A Python environment's folder (in warnings' file names) is ``<env>``
+    wherever it lies: runs may come from another checkout's venv."""
+    text = re.sub(
+        r"(?:/[^\s\"'/<>]+)+(?=/lib/python3\.\d+/site-packages/)", "<env>", text
+    )
+    for path in sorted({str(p) for p in paths}, key=len, reverse=True):
+        text = text.replace(path, "<here>")
+    return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
+
+
+def without_images(notebook):
+    """The notebook with image outputs dropped (a report's figures are files)."""
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            data = output.get("data")
+            if data:
+                for key in [k for k in data if k.startswith("image/")]:
+                    del data[key]
+    return notebook

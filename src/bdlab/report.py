@@ -22,7 +22,6 @@ import itertools
 import json
 import math
 import os
-import re
 import warnings
 from datetime import UTC, datetime
 from pathlib import Path
@@ -35,6 +34,8 @@ from bdlab.io import (
     atomic_path,
     read_json_object,
     read_metrics,
+    strip_paths,
+    without_images,
     write_bytes,
     write_json,
 )
@@ -1046,18 +1047,6 @@ def provenance_markdown(runs) -> str:
 # ------------------------------------------------------------------ finishing
 
 
-def strip_paths(text: str, paths) -> str:
-    """Replace machine paths (and the home folder) with neutral placeholders.
-    A Python environment's folder (in warnings' file names) is ``<env>``
-    wherever it lies: runs may come from another checkout's venv."""
-    text = re.sub(
-        r"(?:/[^\s\"'/<>]+)+(?=/lib/python3\.\d+/site-packages/)", "<env>", text
-    )
-    for path in sorted({str(p) for p in paths}, key=len, reverse=True):
-        text = text.replace(path, "<here>")
-    return re.sub(r"/(?:home|Users|root)/[^\s\"'/]+", "<home>", text)
-
-
 def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     """Copy the runs' executed notebooks in (without their images), remove
     machine paths from every notebook, export the report to HTML without code
@@ -1067,8 +1056,6 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     Returns the report's folder."""
     import nbformat
     from nbconvert import HTMLExporter
-
-    from bdlab.slim import without_images
 
     for source in run_notebooks:
         # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb

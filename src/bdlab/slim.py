@@ -1,30 +1,37 @@
 """Results-only copies of finished runs (``bdlab slim SRC DST``).
 
-A finished run is mostly policy weights: on point-omni at ``small`` its three
-archive snapshots hold about 70 MB of genomes (1 024 cells x 17 410 floats
-each) and its results (metrics, cells, fitness, descriptors) about 100 kB. A
-report needs only the results. :func:`slim_runs` copies every finished run
-under ``SRC`` to the same relative folder under ``DST`` with
+A finished run is mostly policy weights: on point-omni at ``small`` each of its
+archive snapshots holds 71 MB of genomes (1 024 cells x 17 410 float32), and
+the finished folder takes about 95 MB; its results (metrics, cells, fitness,
+descriptors) take about 130 kB. A report needs only the results.
+:func:`slim_runs` copies every finished run under ``SRC`` to the same relative
+folder under ``DST`` with
 
 * ``config.json``, ``metrics.csv`` and the re-evaluation files as they are
   (not ``archive.png``, which is bigger than the rest and drawn again from the
   final snapshot);
-* the executed run notebook beside the folder without its images, and with
-  the source folder's path as ``<here>``, as a report writes it;
 * every ``archive_*.npz`` snapshot without its genomes
-  (:meth:`bdlab.archive.Archive.save` with ``genomes=False``);
+  (:meth:`bdlab.archive.Archive.save` with ``genomes=False``), the final one a
+  hard link to the last snapshot where the run's was;
+* the executed run notebook beside the folder without its images and machine
+  paths, as a report writes it;
 * ``manifest.json`` with a ``slimmed`` record: the sha256 of the run's own
-  ``archive_final.npz`` (the archive a re-evaluation measured).
+  ``archive_final.npz`` (the archive a re-evaluation measured; a copy of a
+  copy keeps the first record).
 
 ``bdlab ablate --runs-dir DST`` counts a slimmed run as finished: it is not run
 again, and the report is made from it with the same numbers and figures. So a
 folder of slimmed runs is small enough to keep, copy or commit beside the
 report it made, and a later session can put it back under its runs folder and
 go on with the runs still missing. What a slimmed run cannot do is what needs
-the policies: be re-evaluated, resumed or rolled out.
+the policies: be re-evaluated, resumed or rolled out. So a run on a
+stochastic task that an ablation with ``reevaluate = N`` will re-evaluate must
+be re-evaluated before it is slimmed: ``bdlab ablate`` refuses such a copy
+before any compute (:func:`needs_policies`), and ``slim_runs`` says how many
+of the runs it copied have no re-evaluation.
 
-Unfinished runs are skipped (they need their checkpoint), a run already in
-``DST`` is left as it is, and each copy is written to ``<folder>.slimming``
+Unfinished runs and the folders of stopped copies are skipped, a run already
+in ``DST`` is left as it is, and each copy is written to ``<folder>.slimming``
 first and renamed when complete, so a stopped copy leaves no run behind.
 """
 
@@ -33,10 +40,18 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import zipfile
 from pathlib import Path
 
 from bdlab.archive import Archive
-from bdlab.io import RunFolderError, read_json_object, write_bytes, write_json
+from bdlab.io import (
+    RunFolderError,
+    read_json_object,
+    strip_paths,
+    without_images,
+    write_bytes,
+    write_json,
+)
 
 KEPT = (
     "config.json",
@@ -48,49 +63,73 @@ KEPT = (
 
 PARTIAL = ".slimming"
 """The suffix of a copy still being written."""
+DEBRIS = (PARTIAL, ".copying")
+"""Suffixes of folders that stopped copies leave (this module's, ``copy_run``'s)."""
+NOTEBOOK = ".run_experiment.ipynb"
+"""The suffix of a run's executed notebook, which lies beside its folder."""
 
 
 class SlimError(ValueError):
-    """A bad source or destination, said in one line before anything is copied."""
+    """A bad source or destination, or a run that cannot be read, in one line."""
 
 
 def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def is_slimmed(folder) -> bool:
+    """True when ``folder`` is a results-only copy (its manifest says so)."""
+    manifest = Path(folder) / "manifest.json"
+    try:
+        return "slimmed" in read_json_object(manifest, "the run's manifest")
+    except RunFolderError:
+        return False
+
+
+def needs_policies(folder, rollouts: int) -> bool:
+    """True when ``folder`` is a results-only copy without a current
+    re-evaluation of ``rollouts`` rollouts, which it can never get."""
+    from bdlab.reevaluation import needs_reevaluation
+
+    return is_slimmed(folder) and needs_reevaluation(folder, rollouts)
+
+
 def finished_runs(src: Path, skip: Path | None = None) -> list[Path]:
     """The folders under ``src`` (not under ``skip``) whose manifest says
-    ``finished``, sorted."""
+    ``finished``, sorted; never a stopped copy's folder."""
     found = []
     for manifest in sorted(Path(src).rglob("manifest.json")):
         folder = manifest.parent
         if skip is not None and folder.resolve().is_relative_to(skip.resolve()):
             continue
-        if (folder / "config.json").is_file() and not folder.name.endswith(PARTIAL):
-            try:
-                status = read_json_object(manifest, "a run's manifest").get("status")
-            except RunFolderError:
-                continue  # a damaged run: its own ablation reports it
-            if status == "finished":
-                found.append(folder)
+        if any(
+            part.startswith(".") or part.endswith(DEBRIS)
+            for part in folder.relative_to(src).parts
+        ):
+            continue
+        if not (folder / "config.json").is_file():
+            continue
+        try:
+            status = read_json_object(manifest, "a run's manifest").get("status")
+        except RunFolderError:
+            continue  # a damaged run: its own ablation reports it
+        if status == "finished":
+            found.append(folder)
     return found
 
 
-def without_images(notebook):
-    """The notebook with image outputs dropped (a report's figures are files)."""
-    for cell in notebook.cells:
-        for output in cell.get("outputs", []):
-            data = output.get("data")
-            if data:
-                for key in [k for k in data if k.startswith("image/")]:
-                    del data[key]
-    return notebook
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def slim_run(folder: Path, dest: Path, root: Path) -> None:
     """Write the results-only copy of the finished run ``folder`` to ``dest``
     (which must not exist), atomically; ``root``: the folder of runs it lies
-    in, whose path its notebook names as ``<here>``."""
+    in, whose path its notebook names as ``<here>``. The notebook beside
+    ``dest`` is written inside the copy and moved out after the rename."""
     import nbformat
 
     partial = dest.with_name(dest.name + PARTIAL)
@@ -100,25 +139,39 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     for name in KEPT:
         if (folder / name).is_file():
             shutil.copy2(folder / name, partial / name)
-    for snapshot in sorted(folder.glob("archive_*.npz")):
-        Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
-    manifest = read_json_object(folder / "manifest.json", "the run's manifest")
     final = folder / "archive_final.npz"
-    manifest["slimmed"] = {
-        "archive_final_sha256": _digest(final) if final.is_file() else None
-    }
+    snapshots = sorted(folder.glob("archive_*.npz"), key=lambda p: p == final)
+    for snapshot in snapshots:  # archive_final last, to link it to its twin
+        twin = next(
+            (s for s in snapshots if s != snapshot and _same_file(s, snapshot)), None
+        )
+        if snapshot == final and twin is not None:
+            os.link(partial / twin.name, partial / final.name)
+        else:
+            Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
+    manifest = read_json_object(folder / "manifest.json", "the run's manifest")
+    if "slimmed" not in manifest:  # a copy of a copy keeps the first record
+        manifest["slimmed"] = {
+            "archive_final_sha256": _digest(final) if final.is_file() else None
+        }
     write_json(partial / "manifest.json", manifest)
-    executed = folder.with_suffix(".run_experiment.ipynb")
+    executed = folder.with_name(folder.name + NOTEBOOK)
+    staged = partial / ("." + NOTEBOOK.lstrip("."))
     if executed.is_file():
         nb = without_images(nbformat.reads(executed.read_text(), as_version=4))
-        text = nbformat.writes(nb).replace(str(root.resolve()), "<here>")
-        write_bytes(dest.with_suffix(".run_experiment.ipynb"), text.encode())
+        write_bytes(staged, strip_paths(nbformat.writes(nb), [root.resolve()]).encode())
     os.rename(partial, dest)
+    if executed.is_file():
+        os.replace(dest / staged.name, dest.with_name(dest.name + NOTEBOOK))
 
 
 def slim_runs(src, dst, log=print) -> list[Path]:
     """Slim every finished run under ``src`` into ``dst`` (see the module
     docstring); return the folders written. Runs already in ``dst`` are kept."""
+    from bdlab.config import ConfigError, RunConfig
+    from bdlab.reevaluation import SUMMARY
+    from bdlab.tasks import TaskError
+
     src, dst = Path(src), Path(dst)
     if not src.is_dir():
         raise SlimError(f"{src} is not a folder (SRC must be a folder of runs)")
@@ -130,18 +183,38 @@ def slim_runs(src, dst, log=print) -> list[Path]:
         raise SlimError(f"DST {dst} is a file, not a folder")
     runs = finished_runs(src, skip=dst)
     if not runs:
-        raise SlimError(f"{src} holds no finished run (a folder whose manifest.json "
-                        "says 'finished')")  # fmt: skip
-    written, kept = [], 0
+        raise SlimError(
+            f"{src} holds no finished run (a folder whose manifest.json says "
+            "'finished')"
+        )
+    written, kept, unevaluated = [], 0, 0
     for folder in runs:
         dest = dst / folder.relative_to(src)
         if dest.exists():
             kept += 1
             continue
-        slim_run(folder, dest, src)
+        try:
+            config = RunConfig.from_dict(
+                read_json_object(folder / "config.json", "the run's config")
+            )
+            stochastic = config.task_spec().stochastic
+            slim_run(folder, dest, src)
+        except (
+            OSError, KeyError, ValueError, zipfile.BadZipFile, RunFolderError,
+            ConfigError, TaskError,
+        ) as err:  # fmt: skip
+            shutil.rmtree(dest.with_name(dest.name + PARTIAL), ignore_errors=True)
+            raise SlimError(f"{folder} cannot be slimmed: {err}") from None
         written.append(dest)
+        unevaluated += stochastic and not (folder / SUMMARY).is_file()
     log(
         f"{dst}: {len(written)} run(s) slimmed, {kept} already there, "
         f"{len(runs)} finished under {src}"
     )
+    if unevaluated:
+        log(
+            f"  {unevaluated} of the runs slimmed are on a stochastic task and "
+            "have no re-evaluation: an ablation with `reevaluate = N` cannot "
+            "re-evaluate their copies (bdlab reevaluate the runs first)"
+        )
     return written
