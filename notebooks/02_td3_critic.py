@@ -271,15 +271,20 @@ for s in states:  # one minibatch of states per gradient step
     adam.step()
 offspring_hand = algorithm.shape.from_torch(net)
 offspring = algorithm.pg(parents, None, learner.critic, g)  # all 8 parents at once
-pg_equal = bool(np.array_equal(offspring_hand, offspring[0]))
-assert pg_equal, "the hand-made PG offspring differs from Algorithm.pg's"
+gap = float(np.abs(offspring_hand - offspring[0]).max())
+pg_equal = gap <= 1e-5  # float32 rounding: see below
+assert pg_equal, f"the hand-made PG offspring differs from Algorithm.pg's by {gap}"
 print(f"n_grad = {rl.pg_steps}, alpha = {rl.pg_lr}, N = {rl.pg_batch}")
-print("offspring of parent 0 by hand == Algorithm.pg:", pg_equal)
+print(f"offspring of parent 0 by hand == Algorithm.pg: {pg_equal} (max |d| = {gap:.1e})")
 
 # %% [markdown]
 # **You should see** `True`: `Algorithm.pg` takes the same steps for a whole
 # stack of parents at once (and splits it over threads), and each offspring's
-# numbers are exactly the ones of its own loop.
+# numbers are the ones of its own loop up to float32 rounding. On some CPUs
+# they are bit for bit the same (`max |d| = 0.0e+00`, measured on an Intel
+# Xeon); on others torch's batched matrix products add in another order and
+# the two differ in the last bits (measured on an AMD EPYC with AVX2:
+# max |d| = 1.5e-08 at `smoke`, 4.5e-08 at this notebook's defaults).
 #
 # What did the steps buy? The critic's value of each policy's actions on the
 # PG states, before and after:

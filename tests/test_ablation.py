@@ -891,3 +891,30 @@ def test_provenance_names_run_time_cpu_hours_and_every_commit():
     assert "(0.50 CPU-hours in the 1 of 2 runs that recorded it" in text
     runs[1]["cpu_s"] = None
     assert "CPU-hours" not in report.provenance_markdown(runs)
+
+
+def test_provenance_names_the_machine_types_the_runs_computed_on(tmp_path):
+    intel = {
+        "cpu_model": "Intel(R) Xeon(R) Processor",
+        "torch_cpu_capability": "AVX512",
+    }
+    amd = {"cpu_model": "AMD EPYC", "torch_cpu_capability": "AVX2"}
+    assert report.run_machines({**amd, "resumed": [amd]}) == ["AMD EPYC (AVX2)"]
+    moved = {**intel, "resumed": [{"generation": 3, **amd}]}  # resumed elsewhere
+    assert report.run_machines(moved) == [
+        "Intel(R) Xeon(R) Processor (AVX512)",
+        "AMD EPYC (AVX2)",
+    ]
+    assert report.run_machines({"git_sha": "a"}) == ["unknown"]  # an older run
+    run = {"git_sha": "a" * 40, "git_dirty": False, "duration_s": 60.0, "cpu_s": 50.0}
+    one = [{**run, "machines": ["AMD EPYC (AVX2)"]}] * 2
+    assert report.provenance_markdown(one).endswith(", on AMD EPYC (AVX2).")
+    two = [one[0], {**run, "machines": report.run_machines(moved)}]
+    text = report.provenance_markdown(two)
+    assert "on 2 machine types (AMD EPYC (AVX2), Intel(R) Xeon(R) Processor" in text
+    assert "two samples, not one result" in text
+    manifest = report.report_manifest(
+        load_ablation(write(tmp_path, GOOD)), time.time(), {}, runs=two
+    )
+    assert manifest["runs_from_several_machines"] is True
+    assert manifest["run_machines"] == sorted(report.run_machines(moved))

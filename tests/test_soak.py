@@ -89,9 +89,12 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
             continue  # let it start its runs first (on a loaded machine that
             # takes longer than one sleep): every kind of process gets killed
         pools = {"ablate": [proc.pid], "run": kernels, "worker": workers}
-        kinds = [k for k, pool in pools.items() if pool]
-        fewest = min(kills[k] for k in kinds)  # spread the kills over the kinds
-        victim = rng.choice([k for k in kinds if kills[k] == fewest])
+        fewest = min(kills.values())  # spread the kills evenly over the kinds:
+        kinds = [k for k, pool in pools.items() if pool and kills[k] == fewest]
+        if not kinds:
+            continue  # wait for a process of the kind killed least (on a
+            # loaded machine a run's workers can be missed many times)
+        victim = rng.choice(kinds)
         pool = pools[victim]
         try:
             os.kill(rng.choice(pool), signal.SIGKILL)

@@ -88,8 +88,9 @@ def test_vectorised_pg_equals_the_per_offspring_loop(descriptor_dim):
 @pytest.mark.parametrize("threads", [2, 3, 7])
 @pytest.mark.parametrize("descriptor_dim", [0, 2])
 def test_pg_variation_split_over_threads_changes_no_number(descriptor_dim, threads):
-    """The parents' shares on ``threads`` threads (7 > 6 parents: one each)
-    give the very offspring of the single stack, bit for bit."""
+    """The parents' shares on ``threads`` threads (7 > 6 parents: three
+    shares of two, never a share of one) give the very offspring of the
+    single stack, bit for bit."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bdlab.variation import pg_variation
@@ -109,8 +110,9 @@ def test_pg_variation_split_over_threads_changes_no_number(descriptor_dim, threa
         )
     assert np.abs(alone - parents).max() > 1e-3
     np.testing.assert_array_equal(split, alone)
-    # the parents really went out in min(threads, parents) shares
-    assert len(shares) == min(threads, len(parents)) and sum(shares) == len(parents)
+    # the parents really went out in min(threads, parents // 2) shares
+    assert len(shares) == min(threads, len(parents) // 2)
+    assert sum(shares) == len(parents) and min(shares) >= 2
 
 
 @pytest.mark.parametrize("descriptor_dim", [0, 2])

@@ -955,8 +955,27 @@ def run_provenance(ablation, runs_dir: Path) -> list[dict]:
             "cpu_s": recorded_cpu_s(m),
             "started": m.get("started"), "finished": m.get("finished"),
             "resumed": len(m.get("resumed", [])),
+            "machines": run_machines(m),
         })  # fmt: skip
     return runs
+
+
+def run_machines(run_manifest: dict) -> list[str]:
+    """The machine types (CPU model, torch's CPU capability) a run computed
+    on: where it started and where each resume went on; "unknown" where its
+    manifest predates the record."""
+    records = [run_manifest, *(run_manifest.get("resumed") or [])]
+    names = []
+    for r in records:
+        if r.get("cpu_model") is None and r.get("torch_cpu_capability") is None:
+            name = "unknown"
+        else:
+            name = (
+                f"{r.get('cpu_model') or '?'} ({r.get('torch_cpu_capability') or '?'})"
+            )
+        if name not in names:
+            names.append(name)
+    return names
 
 
 def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict:
@@ -965,6 +984,7 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
 
     root = project_root()
     commits = sorted({r["git_sha"] or "unknown" for r in runs})
+    machines = sorted({m for r in runs for m in r.get("machines", [])})
     return {
         "ablation": ablation.name,
         "ablation_file": Path(ablation.path).name,
@@ -989,6 +1009,8 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
         "runs": list(runs),
         "run_commits": commits,
         "runs_from_several_commits": len(commits) > 1,
+        "run_machines": machines,
+        "runs_from_several_machines": len(machines) > 1,
         "runs_dirty": any(r["git_dirty"] for r in runs),
         "runs_duration_s": round(sum(r["duration_s"] or 0 for r in runs), 1),
     }
@@ -1041,6 +1063,15 @@ def provenance_markdown(runs) -> str:
     )  # fmt: skip
     if dirty:
         text += f"; {dirty} of them from a checkout with uncommitted changes"
+    machines = sorted({m for r in runs for m in r.get("machines", [])})
+    if len(machines) == 1:
+        text += f", on {machines[0]}"
+    elif machines:
+        text += (
+            f", on {len(machines)} machine types ({', '.join(machines)}): torch's "
+            "arithmetic differs between CPU instruction sets, so runs of one "
+            "config on two of them are two samples, not one result"
+        )
     return text + "."
 
 

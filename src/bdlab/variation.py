@@ -82,12 +82,17 @@ def pg_variation(
     element-wise and each offspring's loss only touches its own parameters.
 
     ``pool``: a thread pool to split the parents over (``threads`` contiguous
-    shares, one call each). Each offspring's computation is its own, so the
-    split changes no number (``tests/test_variation.py``); torch releases the
-    GIL inside its operations, so the shares run on separate cores.
+    shares, one call each, of at least two parents). Each offspring's
+    computation is its own, so the split changes no number
+    (``tests/test_variation.py``); torch releases the GIL inside its
+    operations, so the shares run on separate cores. A share is never a
+    single parent: a stack of one takes another of torch's matrix kernels,
+    which on some CPUs (measured: AMD EPYC, AVX2) rounds the last bit
+    differently from a stack of two or more.
     """
-    if pool is not None and threads > 1 and len(parents) > 1:
-        shares = np.array_split(np.arange(len(parents)), min(threads, len(parents)))
+    if pool is not None and threads > 1 and len(parents) >= 4:
+        n_shares = min(threads, len(parents) // 2)
+        shares = np.array_split(np.arange(len(parents)), n_shares)
         futures = [
             pool.submit(
                 pg_variation,
