@@ -908,10 +908,14 @@ def test_provenance_names_the_machine_types_the_runs_computed_on(tmp_path):
     assert report.run_machines({"git_sha": "a"}) == ["unknown"]  # an older run
     run = {"git_sha": "a" * 40, "git_dirty": False, "duration_s": 60.0, "cpu_s": 50.0}
     one = [{**run, "machines": ["AMD EPYC (AVX2)"]}] * 2
-    assert report.provenance_markdown(one).endswith(", on AMD EPYC (AVX2).")
+    assert report.provenance_markdown(one).endswith("; computed on AMD EPYC (AVX2).")
+    old = {**run, "machines": ["unknown"]}  # made before runs recorded it
+    text = report.provenance_markdown([one[0], old])
+    assert "computed on AMD EPYC (AVX2); 1 of them did not record" in text
     two = [one[0], {**run, "machines": report.run_machines(moved)}]
     text = report.provenance_markdown(two)
     assert "on 2 machine types (AMD EPYC (AVX2), Intel(R) Xeon(R) Processor" in text
+    assert "machine types" not in report.provenance_markdown([one[0], old])
     assert "two samples, not one result" in text
     manifest = report.report_manifest(
         load_ablation(write(tmp_path, GOOD)), time.time(), {}, runs=two

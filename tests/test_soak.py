@@ -84,7 +84,12 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
             proc = None  # a failure here is retried until the deadline
             continue
         kernels = [c for c in children(proc.pid) if b"ipykernel" in _cmdline(c)]
-        workers = [w for k in kernels for w in children(k)]
+        workers = _workers(kernels)
+        if kernels and not workers and kills["worker"] == min(kills.values()):
+            for _ in range(100):  # the kind killed least: look closely for one
+                time.sleep(0.05)
+                if workers := _workers(kernels):
+                    break
         if not kernels and kills["ablate"] > min(kills["run"], kills["worker"]):
             continue  # let it start its runs first (on a loaded machine that
             # takes longer than one sleep): every kind of process gets killed
@@ -136,6 +141,12 @@ def _tails(logs, lines: int = 15) -> str:
         tail = path.read_text(errors="replace").splitlines()[-lines:]
         text += [f"--- {path.name}", *tail]
     return "\n".join(text)
+
+
+def _workers(kernels) -> list[int]:
+    """The evaluation workers of the runs ``kernels``: their spawned pool
+    processes (not the pool's resource tracker, which is a child too)."""
+    return [w for k in kernels for w in children(k) if b"spawn_main" in _cmdline(w)]
 
 
 def _cmdline(pid: int) -> bytes:

@@ -115,6 +115,37 @@ def test_pg_variation_split_over_threads_changes_no_number(descriptor_dim, threa
     assert sum(shares) == len(parents) and min(shares) >= 2
 
 
+@pytest.mark.parametrize(
+    ("n_parents", "threads"), [(3, 2), (5, 2), (50, 2), (50, 4), (50, 32)]
+)
+def test_pg_variation_split_at_the_runs_sizes_changes_no_number(n_parents, threads):
+    """At a small run's sizes (50 PG offspring of point-omni's 128x128
+    policies, a 256x256 BD-aware critic, minibatches of 256 states) and with
+    unsplit (3), uneven (5: 3 + 2) and many-thread (32 > 25) splits."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+
+    from bdlab.critic import Critic
+    from bdlab.policy import PolicyShape
+    from bdlab.variation import pg_variation
+
+    shape = PolicyShape(4, 2, (128, 128))
+    rng = np.random.default_rng(1)
+    parents = shape.init(n_parents, rng)
+    g = torch.Generator().manual_seed(1)
+    critic = Critic(4, 2, 2, (256, 256), g)
+    states = torch.randn(3, 256, 4, generator=g)
+    goals = rng.uniform(size=(n_parents, 2))
+    alone = pg_variation(parents, shape, critic, states, 0.005, goals)
+    with ThreadPoolExecutor(threads) as pool:
+        split = pg_variation(
+            parents, shape, critic, states, 0.005, goals, pool, threads
+        )
+    assert np.abs(alone - parents).max() > 1e-4
+    np.testing.assert_array_equal(split, alone)
+
+
 @pytest.mark.parametrize("descriptor_dim", [0, 2])
 def test_pg_variation_raises_the_critics_value_of_each_policy(descriptor_dim):
     import torch

@@ -376,8 +376,9 @@ class Algorithm:
         """Algorithm 3 (or 5 with ``goals``): each parent ``n_grad`` Adam steps
         up grad_phi (1/N) sum Q1(s, pi_phi(s)[, b]) on minibatches of N replay
         states (the same states for every offspring of generation ``g``).
-        The offspring are split into ``workers`` shares on as many threads;
-        each offspring's computation is its own, so the split changes nothing.
+        The offspring are split into min(``workers``, P // 2) shares on as
+        many threads (none below 4 offspring); each offspring's computation is
+        its own, so the split changes nothing (see :func:`pg_variation`).
         """
         rl, threads = self.config.rl, self.config.n_workers()
         if threads > 1 and self._pg_threads is None:

@@ -984,7 +984,7 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
 
     root = project_root()
     commits = sorted({r["git_sha"] or "unknown" for r in runs})
-    machines = sorted({m for r in runs for m in r.get("machines", [])})
+    machines = sorted({m for r in runs for m in r.get("machines", [])} - {"unknown"})
     return {
         "ablation": ablation.name,
         "ablation_file": Path(ablation.path).name,
@@ -1063,15 +1063,18 @@ def provenance_markdown(runs) -> str:
     )  # fmt: skip
     if dirty:
         text += f"; {dirty} of them from a checkout with uncommitted changes"
-    machines = sorted({m for r in runs for m in r.get("machines", [])})
+    machines = sorted({m for r in runs for m in r.get("machines", [])} - {"unknown"})
     if len(machines) == 1:
-        text += f", on {machines[0]}"
+        text += f"; computed on {machines[0]}"
     elif machines:
         text += (
-            f", on {len(machines)} machine types ({', '.join(machines)}): torch's "
-            "arithmetic differs between CPU instruction sets, so runs of one "
-            "config on two of them are two samples, not one result"
+            f"; computed on {len(machines)} machine types ({', '.join(machines)}): "
+            "torch's arithmetic differs between CPU instruction sets, so runs of "
+            "one config on two of them are two samples, not one result"
         )
+    unknown = sum("unknown" in r.get("machines", ["unknown"]) for r in runs)
+    if unknown:
+        text += f"; {unknown} of them did not record their machine"
     return text + "."
 
 
