@@ -37,7 +37,6 @@ first and renamed when complete, so a stopped copy leaves no run behind.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import zipfile
@@ -71,10 +70,6 @@ NOTEBOOK = ".run_experiment.ipynb"
 
 class SlimError(ValueError):
     """A bad source or destination, or a run that cannot be read, in one line."""
-
-
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def is_slimmed(folder) -> bool:
@@ -132,6 +127,8 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     ``dest`` is written inside the copy and moved out after the rename."""
     import nbformat
 
+    from bdlab.reevaluation import archive_digest
+
     partial = dest.with_name(dest.name + PARTIAL)
     if partial.exists():
         shutil.rmtree(partial)
@@ -150,10 +147,9 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
         else:
             Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
     manifest = read_json_object(folder / "manifest.json", "the run's manifest")
-    if "slimmed" not in manifest:  # a copy of a copy keeps the first record
-        manifest["slimmed"] = {
-            "archive_final_sha256": _digest(final) if final.is_file() else None
-        }
+    manifest["slimmed"] = {  # a copy of a copy: the digest its source recorded
+        "archive_final_sha256": archive_digest(folder) if final.is_file() else None
+    }
     write_json(partial / "manifest.json", manifest)
     executed = folder.with_name(folder.name + NOTEBOOK)
     staged = partial / ("." + NOTEBOOK.lstrip("."))
