@@ -682,7 +682,9 @@ def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
     for arm in ("map-elites", "me-line"):
         copy = runs / "second" / "point-omni" / "smoke" / arm / "s0"
         manifest = json.loads((copy / "manifest.json").read_text())
-        assert manifest["copied_from"] == str(donor.resolve())
+        assert (
+            manifest["copied_from"] == "first/point-omni/smoke/me/s0"
+        )  # no machine path
         assert (copy / "metrics.csv").read_bytes() == (
             donor / "metrics.csv"
         ).read_bytes()

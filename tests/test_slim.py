@@ -145,6 +145,29 @@ def test_slimming_again_keeps_what_is_there_and_skips_unfinished_runs(
     assert not list(slim.rglob("*.slimming"))
 
 
+def test_a_copied_runs_machine_path_becomes_relative_to_the_runs_folder(
+    finished, tmp_path
+):
+    """Copies made before copy_run recorded a relative origin named the
+    donor's absolute path; the slimmed manifest names it relative to SRC."""
+    import shutil
+
+    ablation, runs = finished
+    src = tmp_path / "runs"
+    shutil.copytree(runs, src)
+    me, bd = (job.folder(src) for job in ablation.jobs())  # arms in file order
+    manifest = json.loads((bd / "manifest.json").read_text())
+    manifest["copied_from"] = str(me.resolve())  # as bdlab wrote it before
+    (bd / "manifest.json").write_text(json.dumps(manifest))
+    slim = tmp_path / "slim"
+    slim_runs(src, slim, log=lambda m: None)
+    copied = json.loads((slim / bd.relative_to(src) / "manifest.json").read_text())
+    assert copied["copied_from"] == me.relative_to(src).as_posix()
+    assert (
+        str(tmp_path) not in (slim / bd.relative_to(src) / "manifest.json").read_text()
+    )
+
+
 def test_bad_folders_are_refused_before_anything_is_written(finished, tmp_path, capsys):
     _, runs = finished
     (tmp_path / "file").write_text("x")

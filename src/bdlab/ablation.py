@@ -548,11 +548,12 @@ def find_donor(job: Job, runs_dir: Path) -> Path | None:
     return None
 
 
-def copy_run(donor: Path, folder: Path) -> None:
+def copy_run(donor: Path, folder: Path, runs_dir: Path) -> None:
     """Copy the finished run ``donor`` (and its executed notebook) to
     ``folder``, which must not exist, atomically: a copy stopped halfway
     leaves only ``<folder>.copying``, removed by the next attempt. The copy's
-    manifest names its origin (``copied_from``)."""
+    manifest names its origin (``copied_from``: the donor's folder relative
+    to ``runs_dir``, so that no machine path is recorded)."""
     import shutil
 
     from bdlab.io import read_json_object, write_json
@@ -563,7 +564,7 @@ def copy_run(donor: Path, folder: Path) -> None:
         shutil.rmtree(partial)
     shutil.copytree(donor, partial, ignore=shutil.ignore_patterns(".lock"))
     manifest = read_json_object(partial / "manifest.json", "the copied manifest")
-    manifest["copied_from"] = str(donor.resolve())
+    manifest["copied_from"] = donor.resolve().relative_to(runs_dir.resolve()).as_posix()
     write_json(partial / "manifest.json", manifest)
     executed = donor.with_suffix(".run_experiment.ipynb")
     if executed.exists():
@@ -808,7 +809,7 @@ def run_ablation(
     copied = 0
     for job in all_jobs:  # a run another ablation finished is copied, not rerun
         if states[job] == "new" and (donor := find_donor(job, runs_dir)):
-            copy_run(donor, job.folder(runs_dir))
+            copy_run(donor, job.folder(runs_dir), runs_dir)
             states[job] = "finished"
             copied += 1
     _refuse_copies_that_cannot_be_reevaluated(ablation, all_jobs, states, runs_dir)

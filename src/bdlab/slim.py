@@ -147,6 +147,14 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
         else:
             Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
     manifest = read_json_object(folder / "manifest.json", "the run's manifest")
+    origin = manifest.get("copied_from")
+    if (
+        origin
+        and Path(origin).is_absolute()
+        and Path(origin).is_relative_to(root.resolve())
+    ):
+        # written by bdlab before 2026-12-19: the donor's machine path
+        manifest["copied_from"] = Path(origin).relative_to(root.resolve()).as_posix()
     manifest["slimmed"] = {  # a copy of a copy: the digest its source recorded
         "archive_final_sha256": archive_digest(folder) if final.is_file() else None
     }
