@@ -539,6 +539,7 @@ def test_a_report_refuses_an_unfinished_run(tmp_path):
         report.collect(ablation, tmp_path / "runs")
 
 
+@pytest.mark.slow
 def test_a_report_takes_runs_of_an_older_bdlab_beside_new_ones(tmp_path):
     """An ablation copies finished runs of other ablations, some made before
     metrics.csv had the conditioned actor's columns: the report reads both."""
@@ -658,6 +659,7 @@ operator = "{operator}"
 """
 
 
+@pytest.mark.slow
 def test_a_run_another_ablation_finished_is_copied_not_rerun(tmp_path):
     """An arm of the same config, task, seed and budget as a finished run of
     another ablation under the same runs dir is copied (its manifest says from

@@ -52,7 +52,16 @@ def _checks_hold(name: str, summary: dict) -> None:
     assert summary["seconds"] > 0
 
 
-@pytest.mark.parametrize("name", TEACHING)
+# The last three take 15-17 s each at smoke; their slow twin below runs them
+# (and every check this one makes) at their defaults, so the fast suite keeps
+# the first three.
+@pytest.mark.parametrize(
+    "name",
+    [
+        n if i < 3 else pytest.param(n, marks=pytest.mark.slow)
+        for i, n in enumerate(TEACHING)
+    ],
+)
 def test_teaching_notebooks_run_at_the_smoke_budget(name, tmp_path):
     summary, images = _execute(name, tmp_path, {"budget": "smoke"})
     _checks_hold(name, summary)

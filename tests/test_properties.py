@@ -100,6 +100,7 @@ FLAGS = {
 }
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(flags=st.dictionaries(st.sampled_from(sorted(FLAGS)), st.nothing(), max_size=0)

@@ -166,6 +166,7 @@ def test_walker_reevaluation_is_reproducible_and_shows_the_luck(tmp_path):
     assert arrays["fitness"][0, 2] == fit
 
 
+@pytest.mark.slow
 def test_an_ablation_reevaluates_once_and_reports_it(tmp_path):
     path = tmp_path / "a.toml"
     path.write_text(textwrap.dedent("""\

@@ -378,6 +378,7 @@ Runner(config, sys.argv[1]).run()
 """
 
 
+@pytest.mark.slow
 def test_a_kill_during_the_first_checkpoint_says_what_to_do(tmp_path, capsys):
     out = tmp_path / "run"
     process = subprocess.run(

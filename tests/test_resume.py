@@ -122,7 +122,9 @@ def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True, schedule="s
     return config, driver, tmp_path / "run"
 
 
-@pytest.mark.parametrize("schedule", ["sync", "pipelined"])
+@pytest.mark.parametrize(
+    "schedule", ["sync", pytest.param("pipelined", marks=pytest.mark.slow)]
+)
 def test_resume_in_process_equals_the_uninterrupted_run(tmp_path, schedule):
     """Pipelined: the checkpoint holds the critic already trained for the next
     generation, so a resumed run does not train it again."""
@@ -218,6 +220,7 @@ def test_resume_without_a_checkpoint_or_of_a_finished_run_is_refused(tmp_path, c
     assert exit_.value.code == 2 and "already finished" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_rerun_reproduces_a_run_folder(tmp_path, capsys):
     args = [*ARGS, "--algo", "bd-input", "--greedy-actors", "2"]
     assert main(["run", *args, "--no-progress", "--out", str(tmp_path / "a")]) == 0

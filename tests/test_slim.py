@@ -206,6 +206,7 @@ algo = "me"
 """
 
 
+@pytest.mark.slow
 def test_a_slimmed_run_keeps_its_reevaluation_and_refuses_a_new_one(tmp_path):
     path = tmp_path / "walk.toml"
     path.write_text(WALKER)
