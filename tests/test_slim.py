@@ -262,3 +262,22 @@ def test_a_damaged_snapshot_is_one_message_and_leaves_no_copy(
     err = capsys.readouterr().err
     assert "cannot be slimmed" in err and err.count("\n") == 1
     assert not list((tmp_path / "dst").rglob("*.slimming"))
+
+
+def test_the_committed_results_only_copies_name_no_machine_path():
+    """reports/run-results/ is committed: every copied run names its donor
+    relative to the runs folder (ablation/task/budget/arm/seed), never the
+    path of the machine that made it."""
+    from pathlib import Path
+
+    results = Path(__file__).resolve().parents[1] / "reports" / "run-results"
+    manifests = sorted(results.rglob("manifest.json"))
+    assert len(manifests) > 100  # the committed runs are there
+    copied = 0
+    for manifest in manifests:
+        origin = json.loads(manifest.read_text()).get("copied_from")
+        if origin is not None:
+            copied += 1
+            assert not Path(origin).is_absolute(), (manifest, origin)
+            assert len(Path(origin).parts) == 5, (manifest, origin)
+    assert copied >= 20
