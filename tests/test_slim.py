@@ -4,6 +4,7 @@ them is the report made from the full runs."""
 import hashlib
 import json
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -268,8 +269,6 @@ def test_the_committed_results_only_copies_name_no_machine_path():
     """reports/run-results/ is committed: every copied run names its donor
     relative to the runs folder (ablation/task/budget/arm/seed), never the
     path of the machine that made it."""
-    from pathlib import Path
-
     results = Path(__file__).resolve().parents[1] / "reports" / "run-results"
     manifests = sorted(results.rglob("manifest.json"))
     assert len(manifests) > 100  # the committed runs are there
