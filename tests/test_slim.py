@@ -169,6 +169,33 @@ def test_a_copied_runs_machine_path_becomes_relative_to_the_runs_folder(
     )
 
 
+def test_a_copy_from_another_ablation_names_its_donor_in_the_runs_folder_form(
+    finished, tmp_path
+):
+    """Slimming one budget's folder (SRC below the runs folder) of a run that
+    bdlab before 2026-12-19 copied from another ablation: the donor's machine
+    path lies outside SRC; the slimmed manifest names it as
+    ablation/task/budget/arm/seed, never the machine path."""
+    import shutil
+
+    ablation, runs = finished
+    src = tmp_path / "runs"
+    shutil.copytree(runs, src)
+    me, bd = (job.folder(src) for job in ablation.jobs())
+    donor = (
+        tmp_path / "elsewhere" / "runs" / "other" / "point-omni" / "smoke" / "me" / "s0"
+    )
+    manifest = json.loads((bd / "manifest.json").read_text())
+    manifest["copied_from"] = str(donor)
+    (bd / "manifest.json").write_text(json.dumps(manifest))
+    budget_folder = bd.parents[1]  # runs/tiny/point-omni/smoke
+    slim = tmp_path / "slim"
+    slim_runs(budget_folder, slim, log=lambda m: None)
+    written = (slim / bd.relative_to(budget_folder) / "manifest.json").read_text()
+    assert json.loads(written)["copied_from"] == "other/point-omni/smoke/me/s0"
+    assert str(tmp_path) not in written
+
+
 def test_bad_folders_are_refused_before_anything_is_written(finished, tmp_path, capsys):
     _, runs = finished
     (tmp_path / "file").write_text("x")

@@ -66,6 +66,8 @@ DEBRIS = (PARTIAL, ".copying")
 """Suffixes of folders that stopped copies leave (this module's, ``copy_run``'s)."""
 NOTEBOOK = ".run_experiment.ipynb"
 """The suffix of a run's executed notebook, which lies beside its folder."""
+RUN_DEPTH = 5
+"""A run's folder below the runs folder: ablation/task/budget/arm/seed."""
 
 
 class SlimError(ValueError):
@@ -148,13 +150,11 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
             Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
     manifest = read_json_object(folder / "manifest.json", "the run's manifest")
     origin = manifest.get("copied_from")
-    if (
-        origin
-        and Path(origin).is_absolute()
-        and Path(origin).is_relative_to(root.resolve())
-    ):
-        # written by bdlab before 2026-12-19: the donor's machine path
-        manifest["copied_from"] = Path(origin).relative_to(root.resolve()).as_posix()
+    if origin and Path(origin).is_absolute():
+        # written by bdlab before 2026-12-19: the donor's machine path, which
+        # may lie outside ``root`` (a run copied from another ablation). Its
+        # last parts are the runs-folder form copy_run writes now.
+        manifest["copied_from"] = Path(*Path(origin).parts[-RUN_DEPTH:]).as_posix()
     manifest["slimmed"] = {  # a copy of a copy: the digest its source recorded
         "archive_final_sha256": archive_digest(folder) if final.is_file() else None
     }
