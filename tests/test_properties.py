@@ -14,6 +14,7 @@ from bdlab.ablation import AblationError, load_ablation
 from bdlab.algorithms import Algorithm
 from bdlab.cli import main
 from bdlab.config import EXECUTION_ONLY, RUN_AXES, setting_paths
+from bdlab.critic import NonFiniteError
 
 NAMES = sorted(
     name
@@ -81,7 +82,15 @@ def test_any_arm_is_loaded_and_runs_or_refused_in_one_line(arm, tmp_path):
     for _ in range(3):  # the initial population and two generations
         if driver.finished:
             break
-        driver.step()
+        try:
+            driver.step()
+        except NonFiniteError as err:
+            # an accepted but divergent learning setting (say critic_lr =
+            # 37909.0, found by this test) stops the run with one line that
+            # names the generation and the step, never a traceback
+            message = str(err)
+            assert "\n" not in message and message.startswith("generation "), message
+            return
     assert driver.evaluations > 0
 
 
