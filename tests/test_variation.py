@@ -176,3 +176,22 @@ def test_pg_goals_change_the_offspring():
     a = pg_variation(parents, shape, critic, states, 0.005, goals)
     b = pg_variation(parents, shape, critic, states, 0.005, 1 - goals)
     assert np.abs(a - b).max() > 1e-5
+
+
+@pytest.mark.parametrize("section, name", [("variation", "sigma_iso"),
+                                           ("variation", "sigma_line"),
+                                           ("variation", "sigma_gauss"),
+                                           ("rl", "policy_noise"),
+                                           ("rl", "noise_clip")])  # fmt: skip
+def test_a_negative_zero_scale_is_stored_as_zero_and_the_sampler_takes_it(section, name):
+    # -0.0 == 0 passes a ">= 0" check, yet numpy's samplers refuse it
+    # ("scale < 0"): the config must store it as +0.0 (a property test found it).
+    from bdlab.config import ConfigError, RLConfig, VariationConfig
+
+    kind = {"variation": VariationConfig, "rl": RLConfig}[section]
+    value = getattr(kind(**{name: -0.0}), name)
+    assert value == 0 and not np.signbit(value)
+    np.random.default_rng(0).normal(0.0, value, size=3)
+    message = rf"{section}\.{name} = -1e-09 must be a finite number >= 0"
+    with pytest.raises(ConfigError, match=message):
+        kind(**{name: -1e-9})

@@ -204,11 +204,7 @@ class VariationConfig:
     def __post_init__(self):
         _choice("variation.operator", self.operator, GA_OPERATORS)
         for name in ("sigma_iso", "sigma_line", "sigma_gauss"):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value < 0:
-                raise ConfigError(
-                    f"variation.{name} = {value!r} must be a finite number >= 0"
-                )
+            _nonnegative(self, "variation", name)
         _bool("variation.line_per_tensor", self.line_per_tensor)
 
 
@@ -288,9 +284,7 @@ class RLConfig:
         for name in ("gamma", "tau", "pg_share", "explore_share", "injection_share"):
             _fraction(f"rl.{name}", getattr(self, name))
         for name in ("policy_noise", "noise_clip"):
-            value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value < 0:
-                raise ConfigError(f"rl.{name} = {value!r} must be a number >= 0")
+            _nonnegative(self, "rl", name)
         for name in ("critic_batch", "pg_batch", "policy_delay", "torch_threads"):
             _int(f"rl.{name}", getattr(self, name), minimum=1)
         for name in ("critic_steps", "pg_steps"):
@@ -812,6 +806,19 @@ def _int(name, value, minimum) -> None:
 def _positive(name, value) -> None:
     if not _is_number(value) or not math.isfinite(value) or value <= 0:
         raise ConfigError(f"{name} = {value!r} must be a finite number > 0")
+
+
+def _nonnegative(section, prefix: str, name: str) -> None:
+    """Check that ``section.name`` is a finite number >= 0, and store -0.0 as 0.0.
+
+    -0.0 compares equal to 0 but numpy's samplers refuse it as a scale
+    ("scale < 0"), so it is normalised here rather than failing mid-run.
+    """
+    value = getattr(section, name)
+    if not _is_number(value) or not math.isfinite(value) or value < 0:
+        raise ConfigError(f"{prefix}.{name} = {value!r} must be a finite number >= 0")
+    if value == 0:
+        object.__setattr__(section, name, type(value)(0))
 
 
 def _fraction(name, value) -> None:
