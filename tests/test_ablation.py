@@ -811,7 +811,7 @@ def test_descriptor_error_table_averages_each_seed_then_takes_the_median():
     assert ai["run"] == (0.5, 0.5, 0.5) and ai["last_tenth_seeds"] == 2
     text = "\n".join(report.descriptor_error_markdown(_error_rows(), "t"))
     assert (
-        "| aim | PG offspring (target: the parent's descriptor) | 2 | 0.100 [0.075, 0.125]"
+        "| aim | PG offspring (target: their goal, the parent's descriptor or, in bd-pga-explore, an empty cell's) | 2 | 0.100 [0.075, 0.125]"
         in text
     )
     assert "plain" not in text

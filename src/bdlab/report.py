@@ -57,7 +57,10 @@ OPERATORS = ("ga", "pg", "greedy", "ai")
 (``ai``: DCRL-ME's injected actors); the operator figure shows those that made
 any offspring."""
 TARGET_NAMES = {
-    "pg": "PG offspring (target: the parent's descriptor)",
+    "pg": (
+        "PG offspring (target: their goal, the parent's descriptor or, in "
+        "bd-pga-explore, an empty cell's)"
+    ),
     "greedy": "greedy actors (target: their own)",
     "ai": "injected actors (target: the injected descriptor)",
     "dc": "conditioned-actor rollouts (target: a filled cell's descriptor)",
