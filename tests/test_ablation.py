@@ -926,3 +926,27 @@ def test_provenance_names_the_machine_types_the_runs_computed_on(tmp_path):
     )
     assert manifest["runs_from_several_machines"] is True
     assert manifest["run_machines"] == sorted(report.run_machines(moved))
+
+
+def test_the_halfway_table_separates_arms_whose_final_values_tie():
+    # Both arms end at 100 on every seed; "fast" gets there by half the
+    # budget, "slow" only at the end: the final test sees nothing, the halfway
+    # one (the generation at 5 of 10 evaluations) a complete separation.
+    from bdlab.report import finals, halfway_markdown
+
+    rows = [
+        {"arm": arm, "task": "t", "seed": s, "evaluations": e, "qd_score": v}
+        for arm, pace in (("slow", 10.0), ("fast", 20.0))
+        for s in range(6)
+        for e in (2.0, 5.0, 8.0, 10.0)
+        for v in [min(100.0, pace * e + s)]
+    ]
+    (final,) = pairwise_tests(rows, "t")
+    (half,) = pairwise_tests(rows, "t", fraction=0.5)
+    assert final["p"] == 1.0 and final["a12"] == 0.5
+    assert half["a12"] == 0.0 and half["p"] < 0.01
+    np.testing.assert_array_equal(finals(rows, "t", "slow", "qd_score", 0.5),
+                                  50.0 + np.arange(6))  # fmt: skip
+    table = "\n".join(halfway_markdown(rows, "t"))
+    assert "after 5 evaluations" in table
+    assert "| slow | fast | 52 | 100 | 0.0 |" in table

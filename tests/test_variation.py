@@ -183,7 +183,9 @@ def test_pg_goals_change_the_offspring():
                                            ("variation", "sigma_gauss"),
                                            ("rl", "policy_noise"),
                                            ("rl", "noise_clip")])  # fmt: skip
-def test_a_negative_zero_scale_is_stored_as_zero_and_the_sampler_takes_it(section, name):
+def test_a_negative_zero_scale_is_stored_as_zero_and_the_sampler_takes_it(
+    section, name
+):
     # -0.0 == 0 passes a ">= 0" check, yet numpy's samplers refuse it
     # ("scale < 0"): the config must store it as +0.0 (a property test found it).
     from bdlab.config import ConfigError, RLConfig, VariationConfig

@@ -11,7 +11,9 @@ Holm's step-down correction over the k - 1 tests of each metric, and the
 Vargha-Delaney A12 effect size (A12 = P(X > Y) + P(X = Y) / 2; 0.5 is no
 effect, > 0.71 a large one). With few seeds even a total separation cannot
 reach p < 0.05, so every test also shows the smallest p its seed counts allow.
-All pairs follow as a secondary table. Arms are compared at equal evaluations
+All pairs follow as a secondary table, on the final QD-score and on the
+QD-score at half the budget (where archives fill before the end, the final
+values tie and only the pace differs). Arms are compared at equal evaluations
 (the budget); the compute table and the curves against env steps and wall
 time show what each arm cost.
 """
@@ -174,9 +176,17 @@ def series(rows, task, arm, metric):
     return evals, values
 
 
-def finals(rows, task, arm, metric) -> np.ndarray:
-    """The final value of ``metric`` of each seed."""
-    return series(rows, task, arm, metric)[1][:, -1]
+def finals(rows, task, arm, metric, fraction: float = 1.0) -> np.ndarray:
+    """The value of ``metric`` of each seed at the end of the first generation
+    that spent ``fraction`` of the arm's evaluations (1: the final value)."""
+    evals, values = series(rows, task, arm, metric)
+    return values[:, at_fraction(evals, fraction)]
+
+
+def at_fraction(evals: np.ndarray, fraction: float) -> int:
+    """Index of the first generation whose evaluations reach ``fraction`` of
+    the last one's (the budget, in a finished run)."""
+    return int(np.searchsorted(evals, fraction * evals[-1] - 1e-9))
 
 
 def arms_of(rows, task) -> list[str]:
@@ -593,8 +603,9 @@ def final_table(rows, task: str) -> list[dict]:
     return table
 
 
-def _mwu(rows, task, a, b, metric) -> dict:
-    x, y = finals(rows, task, a, metric), finals(rows, task, b, metric)
+def _mwu(rows, task, a, b, metric, fraction: float = 1.0) -> dict:
+    x = finals(rows, task, a, metric, fraction)
+    y = finals(rows, task, b, metric, fraction)
     if np.isnan(x).any() or np.isnan(y).any():
         u, p = float("nan"), float("nan")  # an empty archive has no median
     elif len(set(x) | set(y)) == 1:
@@ -618,11 +629,15 @@ def baseline_tests(rows, task: str, baseline: str, metric: str = "qd_score"):
     return tests
 
 
-def pairwise_tests(rows, task: str, metric: str = "qd_score") -> list[dict]:
-    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms,
-    Holm-corrected over all pairs, with A12 (of the first arm over the second)."""
+def pairwise_tests(
+    rows, task: str, metric: str = "qd_score", fraction: float = 1.0
+) -> list[dict]:
+    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms
+    (or its value once ``fraction`` of the budget was spent), Holm-corrected
+    over all pairs, with A12 (of the first arm over the second)."""
     arms = arms_of(rows, task)
-    tests = [_mwu(rows, task, a, b, metric) for a, b in itertools.combinations(arms, 2)]
+    pairs = itertools.combinations(arms, 2)
+    tests = [_mwu(rows, task, a, b, metric, fraction) for a, b in pairs]
     for test, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
         test["p_holm"] = float(adjusted)
     return tests
@@ -798,8 +813,33 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
                 f"| {t['a']} | {t['b']} | {t['n_a']} vs {t['n_b']} | {t['U']:.1f} | "
                 f"{_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])} | {t['a12']:.2f} |"
             )
+        lines += halfway_markdown(rows, task)
         lines.append("")
     return "\n".join(lines)
+
+
+def halfway_markdown(rows, task: str) -> list[str]:
+    """The all-pairs QD-score table at half the budget: where the final values
+    saturate (an archive filled before the end), the arms still differ in how
+    fast they got there."""
+    arms = arms_of(rows, task)
+    if len(arms) < 2:
+        return []
+    evals = series(rows, task, arms[0], "qd_score")[0]
+    spent = evals[at_fraction(evals, 0.5)]
+    lines = ["", f"QD-score at half the budget (after {spent:,.0f} evaluations, "
+             "the first generation at or past half), the same tests:", "",
+             "| first | second | median (first) | median (second) | U | p "
+             "| p (Holm) | A12 |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for t in pairwise_tests(rows, task, fraction=0.5):
+        first = np.nanmedian(finals(rows, task, t["a"], "qd_score", 0.5))
+        second = np.nanmedian(finals(rows, task, t["b"], "qd_score", 0.5))
+        lines.append(
+            f"| {t['a']} | {t['b']} | {first:,.0f} | {second:,.0f} | {t['U']:.1f} | "
+            f"{_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])} | {t['a12']:.2f} |"
+        )
+    return lines
 
 
 def descriptor_error_markdown(rows, task: str) -> list[str]:
