@@ -196,6 +196,21 @@ def test_a_copy_from_another_ablation_names_its_donor_in_the_runs_folder_form(
     assert str(tmp_path) not in written
 
 
+def test_slimming_one_run_folder_names_no_machine_path_in_its_notebook(
+    finished, tmp_path
+):
+    """SRC may be a single run's folder: its executed notebook lies beside it
+    and names paths in its parent (papermill's input and output paths)."""
+    ablation, runs = finished
+    run = next(iter(ablation.jobs())).folder(runs)
+    notebook = run.with_name(run.name + ".run_experiment.ipynb")
+    assert str(run.parent.resolve()) in notebook.read_text()  # what must go
+    dest = tmp_path / "slim" / "s0"
+    slim_runs(run, dest, log=lambda m: None)
+    written = dest.with_name("s0.run_experiment.ipynb").read_text()
+    assert str(run.parent.resolve()) not in written and "<here>" in written
+
+
 def test_bad_folders_are_refused_before_anything_is_written(finished, tmp_path, capsys):
     _, runs = finished
     (tmp_path / "file").write_text("x")
@@ -307,3 +322,5 @@ def test_the_committed_results_only_copies_name_no_machine_path():
             assert not Path(origin).is_absolute(), (manifest, origin)
             assert len(Path(origin).parts) == 5, (manifest, origin)
     assert copied >= 20
+    for notebook in sorted(results.rglob("*.ipynb")):  # papermill's paths too
+        assert "/tmp/" not in notebook.read_text(), notebook

@@ -163,7 +163,10 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     staged = partial / ("." + NOTEBOOK.lstrip("."))
     if executed.is_file():
         nb = without_images(nbformat.reads(executed.read_text(), as_version=4))
-        write_bytes(staged, strip_paths(nbformat.writes(nb), [root.resolve()]).encode())
+        # SRC may be the run folder itself; its notebook lies beside it
+        here = root.resolve()
+        here = here.parent if here == folder.resolve() else here
+        write_bytes(staged, strip_paths(nbformat.writes(nb), [here]).encode())
     os.rename(partial, dest)
     if executed.is_file():
         os.replace(dest / staged.name, dest.with_name(dest.name + NOTEBOOK))
