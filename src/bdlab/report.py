@@ -832,11 +832,13 @@ def halfway_markdown(rows, task: str) -> list[str]:
              "| first | second | median (first) | median (second) | U | p "
              "| p (Holm) | A12 |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    median = {
+        arm: np.nanmedian(finals(rows, task, arm, "qd_score", 0.5)) for arm in arms
+    }
     for t in pairwise_tests(rows, task, fraction=0.5):
-        first = np.nanmedian(finals(rows, task, t["a"], "qd_score", 0.5))
-        second = np.nanmedian(finals(rows, task, t["b"], "qd_score", 0.5))
         lines.append(
-            f"| {t['a']} | {t['b']} | {first:,.0f} | {second:,.0f} | {t['U']:.1f} | "
+            f"| {t['a']} | {t['b']} | {median[t['a']]:,.0f} | {median[t['b']]:,.0f} | "
+            f"{t['U']:.1f} | "
             f"{_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])} | {t['a12']:.2f} |"
         )
     return lines
