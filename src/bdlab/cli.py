@@ -202,7 +202,7 @@ def _default_words(path: str, field: dataclasses.Field, kind: type, flag: str) -
     if field.name in presets and (path == field.name) == (field.name in top_level):
         return (
             "the budget's ("
-            + ", ".join(f"{b.name} {getattr(b, field.name)}" for b in BUDGETS.values())
+            + ", ".join(f"{b.name} {_words(getattr(b, field.name))}" for b in BUDGETS.values())
             + ")"
         )
     if path == "budget":
@@ -212,6 +212,11 @@ def _default_words(path: str, field: dataclasses.Field, kind: type, flag: str) -
         value = field.default_factory()
     if kind is bool and value is not None:
         return flag if value else "--no-" + flag[2:]
+    return _words(value)
+
+
+def _words(value) -> str:
+    """A default as a user would type it: a tuple as its values, spaced."""
     if isinstance(value, tuple):
         return " ".join(str(v) for v in value)
     return str(value)

@@ -126,6 +126,9 @@ class Budget:
     """Critic training steps per generation (n_crit)."""
     pg_steps: int = 50
     """Gradient steps per PG offspring (n_grad)."""
+    snapshots: tuple[float, ...] = (0.1, 0.5, 1.0)
+    """Fractions of the budget at which the archive is saved (a report shows
+    1/10, 1/2 and the end)."""
 
 
 BUDGETS = {
@@ -171,6 +174,18 @@ BUDGETS = {
             initial_population=500,
             n_cells=1024,
             cvt_samples=50_000,
+        ),
+        # A tenth of the thesis: the evaluations at which it printed its
+        # archives' sums (Fig. 5.2, 5.4), with its settings otherwise; the
+        # archive is also saved at 2e4 and 5e4.
+        Budget(
+            "large",
+            evaluations=100_000,
+            batch_size=100,
+            initial_population=500,
+            n_cells=1024,
+            cvt_samples=100_000,
+            snapshots=(0.1, 0.2, 0.5, 1.0),
         ),
         # The thesis: 1e6 evaluations (a cluster).
         Budget(
@@ -326,7 +341,7 @@ class RunConfig:
     """Algorithm: one of ALGORITHMS."""
     budget: str = "demo"
     """Budget preset the numbers below came from ('smoke', 'teach', 'demo', 'small',
-    'paper'); recorded, the numbers themselves are what counts."""
+    'large', 'paper'); recorded, the numbers themselves are what counts."""
     seed: int = 0
     """Root of the run's seed tree (>= 0)."""
     evaluations: int = BUDGETS["demo"].evaluations
@@ -605,6 +620,7 @@ def make_config(budget: str = "demo", **overrides) -> RunConfig:
         "initial_population": preset.initial_population,
         "n_cells": preset.n_cells,
         "cvt_samples": preset.cvt_samples,
+        "snapshots": preset.snapshots,
     }
     values.update({k: v for k, v in overrides.items() if v is not None})
     known = {f.name for f in dataclasses.fields(RunConfig)}
