@@ -32,25 +32,30 @@ def get_task(name: str, descriptor_bounds=None, simulator: str = "fast") -> Task
     return task
 
 
-def make_env(task: Task | str):
-    """A fresh gymnasium env of ``task`` (a Task or a task name)."""
+def make_env(task: Task | str, render_mode: str | None = None, **size):
+    """A fresh gymnasium env of ``task`` (a Task or a task name).
+
+    ``render_mode="rgb_array"`` makes ``env.render()`` return the current
+    frame ``(height, width, 3)`` uint8, offscreen; ``size`` may give its
+    ``width`` and ``height`` in pixels. Rendering never changes an episode.
+    """
     if isinstance(task, str):
         task = get_task(task)
     if task.name == _POINT.name:
         from bdlab.tasks.point import PointOmniEnv
 
-        return PointOmniEnv(task)
+        return PointOmniEnv(task, render_mode, **size)
     if task.simulator == "reference":
         from bdlab.tasks.locomotion import QDLocomotionEnv
 
-        return QDLocomotionEnv(task)
+        return QDLocomotionEnv(task, render_mode, **size)
     from bdlab.tasks.bullet import BulletLocomotionEnv
 
-    return BulletLocomotionEnv(task)
+    return BulletLocomotionEnv(task, render_mode, **size)
 
 
-def _make_registered(name: str):
-    return make_env(get_task(name))
+def _make_registered(name: str, render_mode: str | None = None, **size):
+    return make_env(get_task(name), render_mode, **size)
 
 
 def register_gym_ids() -> None:
@@ -63,6 +68,7 @@ def register_gym_ids() -> None:
                 id=task.gym_id,
                 entry_point="bdlab.tasks:_make_registered",
                 kwargs={"name": task.name},
+                max_episode_steps=task.episode_length,
                 disable_env_checker=True,
             )
 

@@ -66,6 +66,10 @@ class Task:
     """How a locomotion task is simulated: ``fast`` (bdlab's batched pybullet
     calls, :mod:`bdlab.tasks.bullet`) or ``reference`` (``pybullet_envs_gymnasium``).
     The two give bit-identical episodes; ``point-omni`` has one simulator."""
+    descriptor_units: tuple[str, ...] = ()
+    """The unit of each raw descriptor dimension (``"m"``; ``""`` for a fraction)."""
+    descriptor_meaning: str = ""
+    """What the descriptor measures, in a few words (written on rendered frames)."""
 
     @property
     def qd_offset(self) -> float:
@@ -77,6 +81,22 @@ class Task:
         low = np.asarray(self.descriptor_low)
         high = np.asarray(self.descriptor_high)
         return np.clip((np.asarray(raw) - low) / (high - low), 0.0, 1.0)
+
+    def raw_descriptor(self, descriptor: np.ndarray) -> np.ndarray:
+        """Normalised descriptors ``(..., d)`` back in raw units (metres, fractions)."""
+        low = np.asarray(self.descriptor_low)
+        high = np.asarray(self.descriptor_high)
+        return low + np.asarray(descriptor) * (high - low)
+
+    def describe_descriptor(self, descriptor: np.ndarray) -> str:
+        """One normalised descriptor ``(d,)`` as text in raw units, e.g.
+        ``"x = 1.20 m, y = -0.40 m"``."""
+        raw = self.raw_descriptor(descriptor)
+        units = self.descriptor_units or ("",) * self.descriptor_dim
+        return ", ".join(
+            f"{name} = {value:.2f}" + (f" {unit}" if unit else "")
+            for name, value, unit in zip(self.descriptor_names, raw, units, strict=True)
+        )
 
     def with_simulator(self, simulator: str) -> Task:
         """A copy simulated by ``simulator`` (one of :data:`SIMULATORS`)."""

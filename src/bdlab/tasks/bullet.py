@@ -122,19 +122,90 @@ ELECTRICITY_COST = -2.0
 STALL_TORQUE_COST = -0.1
 JOINTS_AT_LIMIT_COST = -0.1
 
+RENDER_WIDTH, RENDER_HEIGHT = 240, 180
+"""Default size of a rendered frame, in pixels."""
+RENDER_FPS = round(1 / DT)
+"""Frames per second of real time (one frame per env step of ``DT`` s)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """Where the camera looks from: ``distance`` (m) from the torso it
+    follows, ``yaw`` and ``pitch`` (degrees)."""
+
+    distance: float
+    yaw: float
+    pitch: float
+
+
+SIDE_VIEW = Camera(distance=3.0, yaw=0.0, pitch=-20.0)  # the planar robots
+CAMERAS = {
+    "walker": SIDE_VIEW,
+    "ant": Camera(distance=3.5, yaw=30.0, pitch=-35.0),
+    "ant-omni": Camera(distance=4.5, yaw=30.0, pitch=-50.0),  # sees it wander
+    "halfcheetah": SIDE_VIEW,
+    "hopper": SIDE_VIEW,
+}
+
+
+def camera_image(
+    client: int, target, camera: Camera, width: int, height: int
+) -> np.ndarray:
+    """An offscreen picture ``(height, width, 3)`` uint8 of pybullet world
+    ``client``, looking at ``target`` (x, y, z) from ``camera``.
+
+    pybullet's CPU TinyRenderer, without shadows or segmentation mask: no GUI
+    or OpenGL needed, and it only reads the world, so a rendered episode equals
+    an unrendered one (tests/test_render.py checks it).
+    """
+    view = pybullet.computeViewMatrixFromYawPitchRoll(
+        target, camera.distance, camera.yaw, camera.pitch, 0.0, 2,
+        physicsClientId=client,
+    )  # fmt: skip
+    projection = pybullet.computeProjectionMatrixFOV(
+        60.0, width / height, 0.1, 100.0, physicsClientId=client
+    )
+    _, _, rgba, _, _ = pybullet.getCameraImage(
+        width, height, view, projection,
+        shadow=0, flags=pybullet.ER_NO_SEGMENTATION_MASK,
+        renderer=pybullet.ER_TINY_RENDERER, physicsClientId=client,
+    )  # fmt: skip
+    return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
+
+
+def check_render_mode(render_mode) -> None:
+    """Refuse a render mode other than None and ``"rgb_array"``."""
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(
+            f"render_mode={render_mode!r}: bdlab's envs render only 'rgb_array' "
+            "(offscreen frames) or nothing (None)"
+        )
+
 
 class BulletLocomotionEnv(gymnasium.Env):
     """A QDgym locomotion task simulated with batched pybullet calls.
 
     The same interface and results as ``locomotion.QDLocomotionEnv``:
     ``info["fitness"]`` and ``info["descriptor"]`` on an episode's last step.
+    With ``render_mode="rgb_array"``, :meth:`render` returns a ``(height,
+    width, 3)`` frame from a camera that follows the torso; rendering costs
+    nothing unless :meth:`render` is called.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
-    def __init__(self, task: Task):
+    def __init__(
+        self,
+        task: Task,
+        render_mode: str | None = None,
+        width: int = RENDER_WIDTH,
+        height: int = RENDER_HEIGHT,
+    ):
         if task.name not in ROBOTS:
             raise KeyError(f"not a locomotion task: {task.name!r}")
+        check_render_mode(render_mode)
+        self.render_mode = render_mode
+        self.render_size = (int(width), int(height))
         self.task = task
         self.robot = ROBOTS[task.name]
         self.omni = task.name == "ant-omni"
@@ -178,6 +249,7 @@ class BulletLocomotionEnv(gymnasium.Env):
             | pybullet.URDF_GOOGLEY_UNDEFINED_COLORS,
         )
         parts, joints, torso = self._parts_and_joints(bodies, floor_bodies)
+        self._torso_link = torso
         if len(bodies) != 1:  # pragma: no cover - every robot here is one body
             raise RuntimeError(f"{self.robot.mjcf}: expected one body, got {bodies}")
         self._body = bodies[0]
@@ -463,6 +535,20 @@ class BulletLocomotionEnv(gymnasium.Env):
         else:
             raw = np.array(self._counts) / max(self._t, 1)
         return self.task.normalise(raw)
+
+    def render(self) -> np.ndarray | None:
+        """The current frame ``(height, width, 3)`` uint8 (None unless
+        ``render_mode="rgb_array"``), the camera on the torso."""
+        if self.render_mode is None:
+            return None
+        if self._p is None:
+            raise RuntimeError("render() needs an episode: call reset() first")
+        cid, body = self._p._client, self._body
+        if self._torso_link >= 0:
+            torso = pybullet.getLinkState(body, self._torso_link, physicsClientId=cid)
+        else:
+            torso = pybullet.getBasePositionAndOrientation(body, physicsClientId=cid)
+        return camera_image(cid, torso[0], CAMERAS[self.task.name], *self.render_size)
 
     def close(self):
         if self._p is not None:

@@ -61,6 +61,8 @@ WALKER = Task(
     reward_offset=1.413,  # QDax walker2d_uni reward offset
     vectorised=False,
     stochastic=True,
+    descriptor_units=("",) * 2,
+    descriptor_meaning="fraction of steps each foot touches the floor",
     description="QDWalker2D: feet-contact fractions, summed pybullet reward",
 )
 
@@ -82,6 +84,8 @@ ANT = Task(
     reward_offset=3.24,  # QDax ant_uni reward offset
     vectorised=False,
     stochastic=True,
+    descriptor_units=("",) * 4,
+    descriptor_meaning="fraction of steps each foot touches the floor",
     description="QDAnt: four feet-contact fractions, summed pybullet reward",
 )
 
@@ -97,6 +101,8 @@ ANT_OMNI = Task(
     episode_length=1000,
     reward_offset=3.0,  # QDax ant_omni reward offset (the thesis inflates too)
     vectorised=False,
+    descriptor_units=("m", "m"),
+    descriptor_meaning="final (x, y) of the body from its start",
     description="QDDeterministicAntOmni: final (x, y), energy + alive fitness",
 )
 
@@ -113,6 +119,8 @@ HALFCHEETAH = Task(
     reward_offset=9.231,  # QDax halfcheetah_uni reward offset
     vectorised=False,
     stochastic=True,
+    descriptor_units=("",) * 2,
+    descriptor_meaning="fraction of steps the front and back foot touch the floor",
     description="QDHalfCheetah: front and back feet-contact fractions, summed "
     "pybullet reward, no early termination",
 )
@@ -130,6 +138,8 @@ HOPPER = Task(
     reward_offset=0.9,  # QDax hopper_uni reward offset
     vectorised=False,
     stochastic=True,
+    descriptor_units=("",) * 1,
+    descriptor_meaning="fraction of steps the foot touches the floor",
     description="QDHopper: foot-contact fraction, summed pybullet reward",
 )
 
@@ -196,13 +206,30 @@ def _base_env(name: str):
 
 
 class QDLocomotionEnv(gymnasium.Env):
-    """A QDgym task as a gymnasium env (see the module docstring)."""
+    """A QDgym task as a gymnasium env (see the module docstring); renders as
+    :class:`bdlab.tasks.bullet.BulletLocomotionEnv` does."""
 
-    metadata = {"render_modes": []}
+    # One frame per env step of 0.0165 s, as bullet.RENDER_FPS (pybullet is
+    # imported only when an env is made).
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 61}
 
-    def __init__(self, task: Task):
+    def __init__(
+        self,
+        task: Task,
+        render_mode: str | None = None,
+        width: int | None = None,
+        height: int | None = None,
+    ):
+        from bdlab.tasks import bullet
+
         if task.name not in TASKS:
             raise KeyError(f"not a locomotion task: {task.name!r}")
+        bullet.check_render_mode(render_mode)
+        self.render_mode = render_mode
+        self.render_size = (
+            int(width or bullet.RENDER_WIDTH),
+            int(height or bullet.RENDER_HEIGHT),
+        )
         self.task = task
         self._base = _base_env(task.name)
         self.observation_space = gymnasium.spaces.Box(
@@ -260,6 +287,21 @@ class QDLocomotionEnv(gymnasium.Env):
         else:
             raw = self._contacts / max(self._t, 1)
         return self.task.normalise(raw)
+
+    def render(self) -> np.ndarray | None:
+        """The current frame ``(height, width, 3)`` uint8 (None unless
+        ``render_mode="rgb_array"``), the camera on the torso."""
+        from bdlab.tasks import bullet
+
+        if self.render_mode is None:
+            return None
+        if not self._connected:
+            raise RuntimeError("render() needs an episode: call reset() first")
+        torso = self._base.robot.robot_body.get_position()
+        camera = bullet.CAMERAS[self.task.name]
+        return bullet.camera_image(
+            self._base._p._client, torso, camera, *self.render_size
+        )
 
     def close(self):
         self._base.close()

@@ -37,6 +37,8 @@ DRAG = 1.0
 ENERGY_COST = 0.25
 EPISODE_LENGTH = 100
 POSITION_SCALE = 4.0
+RENDER_SIZE = 240
+"""Default width and height of a rendered frame, in pixels."""
 
 TASK = Task(
     name="point-omni",
@@ -50,6 +52,8 @@ TASK = Task(
     episode_length=EPISODE_LENGTH,
     reward_offset=0.0,  # rewards already lie in [0.5, 1]
     vectorised=True,
+    descriptor_units=("m", "m"),
+    descriptor_meaning="final (x, y) of the point",
     description="2-D point mass, final position descriptor, energy-penalised",
 )
 
@@ -74,12 +78,29 @@ class PointOmniEnv(gymnasium.Env):
     """The single-episode gymnasium view of ``point-omni`` (same equations).
 
     ``info["descriptor"]`` (normalised) and ``info["fitness"]`` appear on the
-    last step, as on the locomotion tasks.
+    last step, as on the locomotion tasks. Given the same float32 actions, an
+    episode equals :func:`simulate`'s bit for bit. With
+    ``render_mode="rgb_array"``, :meth:`render` draws the arena (the
+    descriptor's bounds), the point and its trail with matplotlib.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / DT)}
 
-    def __init__(self, task: Task = TASK):
+    def __init__(
+        self,
+        task: Task = TASK,
+        render_mode: str | None = None,
+        width: int = RENDER_SIZE,
+        height: int = RENDER_SIZE,
+    ):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(
+                f"render_mode={render_mode!r}: bdlab's envs render only "
+                "'rgb_array' (offscreen frames) or nothing (None)"
+            )
+        self.render_mode = render_mode
+        self.render_size = (int(width), int(height))
+        self._drawing = None
         self.task = task
         self.observation_space = gymnasium.spaces.Box(
             -np.inf, np.inf, (task.obs_dim,), np.float32
@@ -92,12 +113,16 @@ class PointOmniEnv(gymnasium.Env):
         self._velocity = np.zeros(2)
         self._t = 0
         self._fitness = 0.0
+        self._trail = [self._position] if self.render_mode else None
         return observe(self._position, self._velocity), {}
 
     def step(self, action):
+        # float32, as simulate() gets them from the policies: the same numbers
         self._position, self._velocity, reward = dynamics(
-            self._position, self._velocity, np.asarray(action, dtype=np.float64)
+            self._position, self._velocity, np.asarray(action, dtype=np.float32)
         )
+        if self._trail is not None:
+            self._trail.append(self._position)
         self._t += 1
         self._fitness += float(reward)
         truncated = self._t >= self.task.episode_length
@@ -109,6 +134,46 @@ class PointOmniEnv(gymnasium.Env):
             }
         obs = observe(self._position, self._velocity)
         return obs, float(reward), False, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The current frame ``(height, width, 3)`` uint8: the arena, the path
+        so far and the point (None unless ``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            return None
+        if self._trail is None:
+            raise RuntimeError("render() needs an episode: call reset() first")
+        if self._drawing is None:
+            self._drawing = _drawing(self.task, *self.render_size)
+        canvas, trail, point = self._drawing
+        xy = np.array(self._trail)
+        trail.set_data(xy[:, 0], xy[:, 1])
+        point.set_data(xy[-1:, 0], xy[-1:, 1])
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def _drawing(task: Task, width: int, height: int):
+    """A matplotlib (Agg) canvas of the arena of ``width`` x ``height``
+    pixels, with its trail and point artists."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    dpi = 100
+    figure = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(figure)
+    ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    (x0, y0), (x1, y1) = task.descriptor_low, task.descriptor_high
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=1.5))
+    pad = 0.12 * max(x1 - x0, y1 - y0)
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(y0 - pad, y1 + pad)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_axis_off()
+    ax.plot([0.0], [0.0], "+", color="grey", ms=8)  # the start
+    (trail,) = ax.plot([], [], "-", color="tab:blue", lw=1.2)
+    (point,) = ax.plot([], [], "o", color="tab:red", ms=6)
+    return canvas, trail, point
 
 
 def simulate(act, n: int, task: Task = TASK, collect: bool = True) -> dict:

@@ -1,0 +1,511 @@
+"""Watch the behaviours: an elite's episode as frames, a GIF, a strip of elites.
+
+:func:`rollout` rebuilds an elite's policy from a run folder (its
+``config.json`` and the genomes of ``archive_final.npz``, or of another
+``archive_*.npz`` snapshot) and replays its episode with rendering on:
+
+* on a deterministic task (``point-omni``, ``ant-omni``) that is the episode
+  the run evaluated, bit for bit: the replayed fitness and descriptor equal the
+  archive's (``tests/test_render.py`` checks it);
+* on a stochastic task (``walker``, ``ant``, ``halfcheetah``, ``hopper``) the
+  archive does not record which reset seed gave an elite its cell, so the
+  replay is the first re-evaluation rollout of that cell (the seed tree's
+  ``reevaluation`` stream, as :mod:`bdlab.reevaluation`): the elite's
+  behaviour on one fresh draw of its initial joints, whose fitness may differ
+  from the recorded best draw. Both are written on the frames.
+
+The episode's actions are computed as evaluation computes them (one policy's
+matrix products on the locomotion tasks, the batched ones on ``point-omni``),
+and rendering only reads the simulation, so nothing of the episode changes.
+
+:func:`select_cells` picks the elites to show (``"best"``, ``N`` elites that
+are each the best of one of N distant regions of the archive, or cell ids),
+:func:`annotate` writes fitness, descriptor and what the descriptor means
+under a frame, :func:`write_gif` encodes frames with Pillow, and
+:func:`render_run` does all of it for ``bdlab render``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from bdlab.archive import Archive
+from bdlab.io import RunFolderError, read_json_object
+from bdlab.policy import PolicyShape, policy_shape_for
+from bdlab.reevaluation import reevaluation_seeds
+from bdlab.tasks import Task, make_env
+
+GIF_FPS = 15
+"""Frame rate a GIF aims at (browsers slow GIFs of more than 50 frames/s)."""
+FONT_SIZE = 11
+"""Pixel size of the text written under the frames."""
+
+
+class RenderError(ValueError):
+    """A run folder, archive or cell choice that cannot be rendered."""
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One elite's rendered episode."""
+
+    task: Task
+    cell: int
+    frames: np.ndarray
+    """``(n_frames, height, width, 3)`` uint8: the state after reset and after
+    every ``every``-th step, and the last step's."""
+    frame_steps: np.ndarray
+    """``(n_frames,)`` the env step each frame shows (0: after reset)."""
+    fitness: float
+    """The replayed episode's fitness (its rewards' sum)."""
+    descriptor: np.ndarray
+    """``(d,)`` the replayed episode's descriptor, normalised to [0, 1]."""
+    recorded_fitness: float
+    """The fitness the archive holds for this cell."""
+    recorded_descriptor: np.ndarray
+    """``(d,)`` the descriptor the archive holds for this cell."""
+    steps: int
+    """Env steps the episode ran."""
+    seed: int
+    """The episode's reset seed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Source:
+    task: Task
+    shape: PolicyShape
+    archive: Archive
+    run_seed: int
+
+
+def _config_from(path: Path):
+    from bdlab.config import ConfigError, RunConfig
+    from bdlab.tasks import TaskError
+
+    try:
+        config = RunConfig.from_dict(
+            read_json_object(path / "config.json", "the run's config")
+        )
+        config.task_spec()
+    except (RunFolderError, ConfigError, TaskError, TypeError) as err:
+        raise RenderError(f"{path}: {err}") from None
+    return config
+
+
+def _source(run_or_archive, config=None) -> _Source:
+    """Task, policy shape, archive (with genomes) and run seed of a run
+    folder, an ``archive_*.npz`` in one, an algorithm (``.archive`` and
+    ``.config``) or an :class:`Archive` with its ``config``."""
+    if isinstance(run_or_archive, Archive) or hasattr(run_or_archive, "archive"):
+        archive = getattr(run_or_archive, "archive", run_or_archive)
+        config = config or getattr(run_or_archive, "config", None)
+        if config is None:
+            raise RenderError(
+                "rendering an Archive needs its run's config: rollout(archive, "
+                "cell, config=RunConfig(...))"
+            )
+        where = "the archive"
+    else:
+        path = Path(run_or_archive)
+        if path.suffix == ".npz":
+            folder, npz = path.parent, path
+        else:
+            folder, npz = path, path / "archive_final.npz"
+        if not npz.is_file():
+            raise RenderError(
+                f"{npz} does not exist: render needs a finished run's folder "
+                "(or one of its archive_*.npz snapshots)"
+            )
+        config = config or _config_from(folder)
+        try:
+            archive = Archive.load(npz)
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+            raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
+        if archive.results_only:
+            raise RenderError(
+                f"{folder} is a results-only copy (made by `bdlab slim`): "
+                f"{npz.name} holds no genomes, so there is no policy to roll "
+                "out. Render the run it was copied from, or rebuild the "
+                f"genomes by running it again: `bdlab rerun {folder} --out "
+                "NEW_FOLDER` (the same config and seed give the same archive), "
+                "then render NEW_FOLDER"
+            )
+        where = str(npz)
+    task = config.task_spec()
+    if archive.descriptor_dim != task.descriptor_dim:
+        raise RenderError(
+            f"{where} has {archive.descriptor_dim}-D cells but task {task.name!r} "
+            f"has {task.descriptor_dim}-D descriptors"
+        )
+    shape = policy_shape_for(task, config.policy_hidden)
+    if archive.genome_dim != shape.n_params:
+        raise RenderError(
+            f"{where} holds genomes of {archive.genome_dim} numbers, but the "
+            f"config's policy {shape.layer_sizes} has {shape.n_params}"
+        )
+    return _Source(task, shape, archive, int(config.seed))
+
+
+def episode_seed(run_seed: int, cell: int, rollout: int = 0) -> int:
+    """The reset seed of an elite's replay: re-evaluation rollout ``rollout``
+    of ``cell`` (it does not matter on a deterministic task)."""
+    return int(reevaluation_seeds(run_seed, [cell], rollout + 1)[0, rollout])
+
+
+def default_every(task: Task) -> int:
+    """Env steps between two frames so that a GIF plays at about
+    :data:`GIF_FPS` frames per second of real time (point-omni: 1; pybullet: 4)."""
+    return max(1, round(_task_fps(task) / GIF_FPS))
+
+
+def _task_fps(task: Task) -> float:
+    from bdlab.tasks.point import DT as POINT_DT
+
+    if task.vectorised:
+        return 1.0 / POINT_DT
+    from bdlab.tasks.bullet import DT
+
+    return 1.0 / DT
+
+
+def rollout(
+    run_or_archive,
+    cell: int,
+    *,
+    every: int | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    config=None,
+    rollout_index: int = 0,
+) -> Rollout:
+    """Replay the elite of ``cell`` with rendering on (see the module docstring).
+
+    Args:
+        run_or_archive: a run folder (its ``archive_final.npz``), one of its
+            ``archive_*.npz`` snapshots, an algorithm object (``.archive`` and
+            ``.config``, as in the notebooks) or an :class:`Archive` given
+            with ``config``.
+        cell: a filled cell of the archive.
+        every: env steps between frames (default :func:`default_every`); the
+            state after reset and the last step are always drawn.
+        width: frame width in pixels (default: the env's, 240).
+        height: frame height in pixels (default: the env's, 180 on pybullet
+            tasks, 240 on point-omni).
+        config: the run's ``RunConfig`` (read from the folder when not given).
+        rollout_index: which re-evaluation seed to replay on a stochastic task.
+
+    Returns:
+        The :class:`Rollout`: frames ``(n_frames, height, width, 3)``, the
+        replayed fitness and descriptor, and the recorded ones.
+
+    Raises:
+        RenderError: the folder is no finished run, its archive has no
+            genomes (a ``bdlab slim`` copy), or ``cell`` is empty.
+    """
+    source = _source(run_or_archive, config)
+    task, shape, archive = source.task, source.shape, source.archive
+    cell = _check_cell(archive, cell)
+    every = default_every(task) if every is None else int(every)
+    if every < 1:
+        raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
+    size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
+    genome = archive.genomes[cell]
+    if task.vectorised:  # evaluation steps a batch: the batched products
+
+        def act(obs):
+            return shape.act_batch(genome[None], obs[None])[0]
+    else:
+
+        def act(obs):
+            return shape.act(genome, obs)
+
+    seed = episode_seed(source.run_seed, cell, rollout_index)
+    env = make_env(task, "rgb_array", **size)
+    try:
+        obs, _ = env.reset(seed=seed)
+        frames, frame_steps = [env.render()], [0]
+        t, done = 0, False
+        while not done:
+            action = act(obs).astype(np.float32)
+            obs, _, terminated, truncated, info = env.step(action)
+            t += 1
+            done = terminated or truncated
+            if t % every == 0 or done:
+                frames.append(env.render())
+                frame_steps.append(t)
+    finally:
+        env.close()
+    return Rollout(
+        task=task,
+        cell=cell,
+        frames=np.stack(frames),
+        frame_steps=np.array(frame_steps),
+        fitness=float(info["fitness"]),
+        descriptor=np.asarray(info["descriptor"], dtype=np.float64),
+        recorded_fitness=float(archive.fitness[cell]),
+        recorded_descriptor=archive.descriptors[cell].copy(),
+        steps=t,
+        seed=seed,
+    )
+
+
+def _check_cell(archive: Archive, cell) -> int:
+    if isinstance(cell, bool) or not isinstance(cell, (int, np.integer)):
+        raise RenderError(f"cell {cell!r} must be a cell index (an integer)")
+    cell = int(cell)
+    if not 0 <= cell < archive.n_cells or not archive.filled[cell]:
+        filled = np.flatnonzero(archive.filled)
+        raise RenderError(
+            f"cell {cell} holds no elite; the archive's {len(filled)} filled "
+            f"cells are {_short(filled)}"
+        )
+    return cell
+
+
+def _short(cells: np.ndarray, n: int = 12) -> str:
+    text = ", ".join(str(c) for c in cells[:n])
+    return text + (", ..." if len(cells) > n else "")
+
+
+# ------------------------------------------------------------------ which elites
+
+
+def select_cells(archive: Archive, cells="best") -> list[int]:
+    """The cells to show.
+
+    Args:
+        archive: an archive with at least one elite.
+        cells: ``"best"`` (the fittest elite), an int ``N`` (N regions of the
+            archive: N filled cells spread out by farthest-point sampling of
+            the centroids from the fittest one, each filled cell joining the
+            nearest of them; the fittest elite of each region, fittest region
+            first), or a list of cell ids.
+
+    Returns:
+        Cell indices, without repeats.
+
+    Raises:
+        RenderError: the archive is empty, N < 1, or a cell holds no elite.
+    """
+    filled = np.flatnonzero(archive.filled)
+    if len(filled) == 0:
+        raise RenderError("the archive is empty: there is no elite to show")
+    fitness = archive.fitness[filled]
+    if isinstance(cells, str):
+        if cells != "best":
+            raise RenderError(f"cells={cells!r}: give 'best', a number N or cell ids")
+        return [int(filled[np.argmax(fitness)])]
+    if isinstance(cells, (int, np.integer)) and not isinstance(cells, bool):
+        return _regions(archive.centroids[filled], filled, fitness, int(cells))
+    chosen = [_check_cell(archive, c) for c in cells]
+    if not chosen:
+        raise RenderError("no cells given")
+    return list(dict.fromkeys(chosen))
+
+
+def _regions(points, filled, fitness, n: int) -> list[int]:
+    if n < 1:
+        raise RenderError(f"cells = {n}: show at least 1 elite")
+    n = min(n, len(filled))
+    seeds = [int(np.argmax(fitness))]
+    distance = np.linalg.norm(points - points[seeds[0]], axis=1)
+    for _ in range(n - 1):
+        seeds.append(int(np.argmax(distance)))
+        distance = np.minimum(
+            distance, np.linalg.norm(points - points[seeds[-1]], axis=1)
+        )
+    to_seed = np.linalg.norm(points[:, None, :] - points[seeds][None], axis=2)
+    region = np.argmin(to_seed, axis=1)
+    best = [
+        int(np.flatnonzero(region == r)[np.argmax(fitness[region == r])])
+        for r in range(n)
+    ]
+    best.sort(key=lambda i: -fitness[i])
+    return [int(filled[i]) for i in best]
+
+
+def parse_cells(values: list[str]):
+    """``bdlab render --cells`` values: ``["best"]``, ``["N"]`` (N regions),
+    or two or more cell ids; ``cell:ID`` names one id (``["cell:17"]``).
+
+    Returns:
+        ``"best"``, an int N or a list of cell ids, for :func:`select_cells`.
+    """
+    values = list(values) or ["best"]
+    if values == ["best"]:
+        return "best"
+    ids = [v.removeprefix("cell:") for v in values]
+    if not all(v.isdigit() for v in ids):
+        raise RenderError(
+            f"--cells {' '.join(values)}: give 'best', a number N, cell ids "
+            "(two or more) or cell:ID"
+        )
+    if len(values) == 1 and not values[0].startswith("cell:"):
+        return int(values[0])
+    return [int(v) for v in ids]
+
+
+# ------------------------------------------------------------------ pictures
+
+
+def _font():
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=FONT_SIZE)
+
+
+def _wrap(draw, text: str, font, width: int) -> list[str]:
+    lines, line = [], ""
+    for word in text.split(" "):
+        candidate = f"{line} {word}".strip()
+        if line and draw.textlength(candidate, font=font) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = candidate
+    return lines + [line]
+
+
+def caption(result: Rollout, step: int) -> list[str]:
+    """The lines written under a frame of ``result`` at env ``step``."""
+    task = result.task
+    fitness = f"fitness {result.fitness:.1f}"
+    if result.fitness != result.recorded_fitness:  # a stochastic task's other draw
+        fitness += f" (archive: {result.recorded_fitness:.1f}, another start)"
+    where = f"step {step}/{task.episode_length}"
+    if step == result.steps < task.episode_length:
+        where = f"fell at step {step}"
+    return [
+        f"{task.name} · cell {result.cell} · {where}",
+        fitness,
+        task.describe_descriptor(result.descriptor),
+        f"({task.descriptor_meaning})" if task.descriptor_meaning else "",
+    ]
+
+
+def annotate(
+    frame: np.ndarray, lines: list[str], band: int | None = None
+) -> np.ndarray:
+    """``frame (h, w, 3)`` with ``lines`` of text (wrapped to its width) in a
+    white band under it: ``(h + band, w, 3)`` uint8.
+
+    ``band`` fixes the band's height in pixels (by default it fits the text),
+    so frames of one animation keep one size."""
+    from PIL import Image, ImageDraw
+
+    h, w = frame.shape[:2]
+    font = _font()
+    scratch = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    wrapped = [
+        part for line in lines if line for part in _wrap(scratch, line, font, w - 6)
+    ]
+    line_height = FONT_SIZE + 3
+    band = len(wrapped) * line_height + 6 if band is None else band
+    image = Image.new("RGB", (w, h + band), "white")
+    image.paste(Image.fromarray(frame), (0, 0))
+    draw = ImageDraw.Draw(image)
+    for i, line in enumerate(wrapped):
+        draw.text((3, h + 3 + i * line_height), line, fill="black", font=font)
+    return np.asarray(image)
+
+
+def annotated_frames(result: Rollout) -> np.ndarray:
+    """Every frame of ``result`` with its caption: ``(n_frames, h + band, w, 3)``."""
+    last = caption(result, result.frame_steps[-1])
+    band = annotate(result.frames[-1], last).shape[0] - result.frames.shape[1]
+    return np.stack([
+        annotate(frame, caption(result, step), band)
+        for frame, step in zip(result.frames, result.frame_steps, strict=True)
+    ])  # fmt: skip
+
+
+def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray:
+    """Several animations ``(n_i, h, w, 3)`` of one frame size side by side:
+    ``(max n_i, rows * h, columns * w, 3)``; a shorter one holds its last
+    frame (an episode that ended early). ``columns`` defaults to at most 4."""
+    n = len(animations)
+    columns = min(n, 4) if columns is None else max(1, min(int(columns), n))
+    rows = math.ceil(n / columns)
+    length = max(len(a) for a in animations)
+    h, w = animations[0].shape[1:3]
+    if any(a.shape[1:] != (h, w, 3) for a in animations):
+        raise RenderError("animations to tile must share one frame size")
+    grid = np.full((length, rows * h, columns * w, 3), 255, np.uint8)
+    for k, frames in enumerate(animations):
+        r, c = divmod(k, columns)
+        held = np.concatenate([frames, np.repeat(frames[-1:], length - len(frames), 0)])
+        grid[:, r * h : (r + 1) * h, c * w : (c + 1) * w] = held
+    return grid
+
+
+def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
+    """Encode ``frames (n, h, w, 3)`` uint8 as a looping GIF at ``fps``
+    frames per second (GIF stores whole hundredths of a second per frame)."""
+    from PIL import Image
+
+    path = Path(path)
+    if path.suffix.lower() != ".gif":
+        raise RenderError(f"{path}: only .gif animations are written (Pillow)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    duration = 10 * max(2, round(100 / fps))  # milliseconds, whole centiseconds
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=duration, loop=0
+    )
+    return path
+
+
+def render_run(
+    run,
+    cells="best",
+    out=None,
+    *,
+    every: int | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    columns: int | None = None,
+) -> Path:
+    """Roll the chosen elites of a run out and write them as one GIF.
+
+    Args:
+        run: a run folder (or one of its ``archive_*.npz`` snapshots).
+        cells: which elites (see :func:`select_cells`).
+        out: the ``.gif`` to write (default ``<run folder's name>_<cells>.gif``
+            in the current folder).
+        every: env steps per frame (default :func:`default_every`).
+        width: frame width in pixels (default the env's).
+        height: frame height in pixels (default the env's).
+        columns: elites per row of the grid (default: up to 4).
+
+    Returns:
+        The path of the GIF written.
+
+    Raises:
+        RenderError: see :func:`rollout` and :func:`select_cells`.
+    """
+    source = _source(run)
+    chosen = select_cells(source.archive, cells)
+    results = [rollout(run, c, every=every, width=width, height=height) for c in chosen]
+    animations = [annotated_frames(r) for r in results]
+    band = max(a.shape[1] for a in animations)
+    animations = [_pad_height(a, band) for a in animations]
+    if out is None:
+        folder = Path(run) if Path(run).suffix != ".npz" else Path(run).parent
+        name = cells if isinstance(cells, (str, int)) else "_".join(map(str, chosen))
+        out = Path(f"{folder.resolve().name}_{name}.gif")
+    step_every = default_every(source.task) if every is None else every
+    return write_gif(
+        tile(animations, columns), out, _task_fps(source.task) / step_every
+    )
+
+
+def _pad_height(frames: np.ndarray, height: int) -> np.ndarray:
+    pad = height - frames.shape[1]
+    if pad == 0:
+        return frames
+    return np.pad(frames, ((0, 0), (0, pad), (0, 0), (0, 0)), constant_values=255)
