@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import warnings
+from types import SimpleNamespace
 
 import gymnasium
 import numpy as np
@@ -15,8 +17,9 @@ from PIL import Image, ImageSequence
 import bdlab  # noqa: F401  (registers the gymnasium ids)
 from bdlab import render
 from bdlab.archive import Archive, CVTArchive
-from bdlab.config import make_config
+from bdlab.config import RunConfig, make_config
 from bdlab.policy import policy_shape_for
+from bdlab.reevaluation import ARRAYS, reevaluate
 from bdlab.runner import Runner
 from bdlab.tasks import TASKS, get_task, make_env
 
@@ -163,6 +166,35 @@ def test_a_gif_of_the_best_elite_replays_the_recorded_episode(
     # one frame per `every` env steps, in real time (to GIF's 10 ms)
     real_ms = 1000 * every / render._task_fps(result.task)
     assert abs(info["duration"] - real_ms) <= 5
+
+
+def test_a_stochastic_elite_replays_its_first_reevaluation_rollout(tmp_path):
+    run = _run(tmp_path / "walker", "walker", 4)
+    reevaluate(run, rollouts=1)
+    with np.load(run / ARRAYS) as arrays:
+        cells, fitness = arrays["cells"], arrays["fitness"]
+        descriptors = arrays["descriptors"]
+    result = render.rollout(run, int(cells[0]), every=1000, width=32, height=24)
+    assert result.fitness == fitness[0, 0]
+    assert np.array_equal(result.descriptor, descriptors[0, 0])
+    assert (
+        result.recorded_fitness
+        == Archive.load(run / "archive_final.npz").fitness[cells[0]]
+    )
+
+
+def test_a_notebooks_archive_renders_as_its_run_folder(point_run):
+    config = RunConfig.from_dict(json.loads((point_run / "config.json").read_text()))
+    archive = Archive.load(point_run / "archive_final.npz")
+    (best,) = render.select_cells(archive, "best")
+    from_folder = render.rollout(point_run, best, every=50, width=32, height=32)
+    held = SimpleNamespace(archive=archive, config=config)  # as an Algorithm
+    for source, kw in ((archive, {"config": config}), (held, {})):
+        result = render.rollout(source, best, every=50, width=32, height=32, **kw)
+        assert result.fitness == from_folder.fitness
+        assert np.array_equal(result.frames, from_folder.frames)
+    with pytest.raises(render.RenderError, match="needs its run's config"):
+        render.rollout(archive, best)
 
 
 def test_a_strip_of_distant_elites_is_one_gif_of_tiles(point_run, tmp_path):

@@ -207,7 +207,9 @@ def rollout(
         RenderError: the folder is no finished run, its archive has no
             genomes (a ``bdlab slim`` copy), or ``cell`` is empty.
     """
-    source = _source(run_or_archive, config)
+    source = run_or_archive
+    if not isinstance(source, _Source):
+        source = _source(run_or_archive, config)
     task, shape, archive = source.task, source.shape, source.archive
     cell = _check_cell(archive, cell)
     every = default_every(task) if every is None else int(every)
@@ -490,7 +492,9 @@ def render_run(
     """
     source = _source(run)
     chosen = select_cells(source.archive, cells)
-    results = [rollout(run, c, every=every, width=width, height=height) for c in chosen]
+    results = [
+        rollout(source, c, every=every, width=width, height=height) for c in chosen
+    ]
     animations = [annotated_frames(r) for r in results]
     band = max(a.shape[1] for a in animations)
     animations = [_pad_height(a, band) for a in animations]
