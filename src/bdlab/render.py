@@ -152,8 +152,18 @@ def _source(run_or_archive, config=None) -> _Source:
 
 
 def episode_seed(run_seed: int, cell: int, rollout: int = 0) -> int:
-    """The reset seed of an elite's replay: re-evaluation rollout ``rollout``
-    of ``cell`` (it does not matter on a deterministic task)."""
+    """The reset seed of an elite's replay.
+
+    Args:
+        run_seed: the run's seed (``config.seed``).
+        cell: the elite's cell.
+        rollout: which re-evaluation rollout of the cell.
+
+    Returns:
+        The seed of re-evaluation rollout ``rollout`` of ``cell``
+        (:func:`bdlab.reevaluation.reevaluation_seeds`); on a deterministic
+        task the episode does not depend on it.
+    """
     return int(reevaluation_seeds(run_seed, [cell], rollout + 1)[0, rollout])
 
 
@@ -362,6 +372,7 @@ def _font():
 
 
 def _wrap(draw, text: str, font, width: int) -> list[str]:
+    """``text`` cut at spaces into lines of at most ``width`` pixels."""
     lines, line = [], ""
     for word in text.split(" "):
         candidate = f"{line} {word}".strip()
@@ -374,7 +385,16 @@ def _wrap(draw, text: str, font, width: int) -> list[str]:
 
 
 def caption(result: Rollout, step: int) -> list[str]:
-    """The lines written under a frame of ``result`` at env ``step``."""
+    """The text written under a frame.
+
+    Args:
+        result: the rollout the frame belongs to.
+        step: the env step the frame shows.
+
+    Returns:
+        Lines: task, cell and step; the replayed fitness (and the archive's
+        when they differ); the descriptor in raw units; what it measures.
+    """
     task = result.task
     fitness = f"fitness {result.fitness:.1f}"
     if result.fitness != result.recorded_fitness:  # a stochastic task's other draw
@@ -390,46 +410,81 @@ def caption(result: Rollout, step: int) -> list[str]:
     ]
 
 
+LINE_HEIGHT = FONT_SIZE + 3
+"""Pixels per line of text under a frame."""
+
+
+def _wrapped(lines: list[str], width: int) -> list[str]:
+    from PIL import Image, ImageDraw
+
+    scratch = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    font = _font()
+    return [
+        part for line in lines if line for part in _wrap(scratch, line, font, width - 6)
+    ]
+
+
 def annotate(
     frame: np.ndarray, lines: list[str], band: int | None = None
 ) -> np.ndarray:
-    """``frame (h, w, 3)`` with ``lines`` of text (wrapped to its width) in a
-    white band under it: ``(h + band, w, 3)`` uint8.
+    """A frame with text in a white band under it.
 
-    ``band`` fixes the band's height in pixels (by default it fits the text),
-    so frames of one animation keep one size."""
+    Args:
+        frame: ``(h, w, 3)`` uint8.
+        lines: the text, each line wrapped to the frame's width.
+        band: the band's height in pixels (default: what the text needs), so
+            that the frames of one animation keep one size.
+
+    Returns:
+        ``(h + band, w, 3)`` uint8.
+    """
     from PIL import Image, ImageDraw
 
     h, w = frame.shape[:2]
-    font = _font()
-    scratch = ImageDraw.Draw(Image.new("RGB", (1, 1)))
-    wrapped = [
-        part for line in lines if line for part in _wrap(scratch, line, font, w - 6)
-    ]
-    line_height = FONT_SIZE + 3
-    band = len(wrapped) * line_height + 6 if band is None else band
+    wrapped = _wrapped(lines, w)
+    band = len(wrapped) * LINE_HEIGHT + 6 if band is None else band
     image = Image.new("RGB", (w, h + band), "white")
     image.paste(Image.fromarray(frame), (0, 0))
     draw = ImageDraw.Draw(image)
+    font = _font()
     for i, line in enumerate(wrapped):
-        draw.text((3, h + 3 + i * line_height), line, fill="black", font=font)
+        draw.text((3, h + 3 + i * LINE_HEIGHT), line, fill="black", font=font)
     return np.asarray(image)
 
 
 def annotated_frames(result: Rollout) -> np.ndarray:
-    """Every frame of ``result`` with its caption: ``(n_frames, h + band, w, 3)``."""
-    last = caption(result, result.frame_steps[-1])
-    band = annotate(result.frames[-1], last).shape[0] - result.frames.shape[1]
+    """Every frame of a rollout with its :func:`caption`.
+
+    Args:
+        result: a rollout with frames ``(n_frames, h, w, 3)``.
+
+    Returns:
+        ``(n_frames, h + band, w, 3)`` uint8, one band height for all (the
+        longest caption's).
+    """
+    captions = [caption(result, step) for step in result.frame_steps]
+    width = result.frames.shape[2]
+    band = max(len(_wrapped(c, width)) for c in captions) * LINE_HEIGHT + 6
     return np.stack([
-        annotate(frame, caption(result, step), band)
-        for frame, step in zip(result.frames, result.frame_steps, strict=True)
+        annotate(frame, lines, band)
+        for frame, lines in zip(result.frames, captions, strict=True)
     ])  # fmt: skip
 
 
 def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray:
-    """Several animations ``(n_i, h, w, 3)`` of one frame size side by side:
-    ``(max n_i, rows * h, columns * w, 3)``; a shorter one holds its last
-    frame (an episode that ended early). ``columns`` defaults to at most 4."""
+    """Several animations side by side, in rows of ``columns``.
+
+    Args:
+        animations: ``[(n_i, h, w, 3), ...]`` uint8, one frame size; a
+            shorter one holds its last frame (an episode that ended early).
+        columns: animations per row (default: all of them, at most 4).
+
+    Returns:
+        ``(max n_i, rows * h, columns * w, 3)`` uint8, white where no tile is.
+
+    Raises:
+        RenderError: the frame sizes differ.
+    """
     n = len(animations)
     columns = min(n, 4) if columns is None else max(1, min(int(columns), n))
     rows = math.ceil(n / columns)
@@ -446,8 +501,20 @@ def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray
 
 
 def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
-    """Encode ``frames (n, h, w, 3)`` uint8 as a looping GIF at ``fps``
-    frames per second (GIF stores whole hundredths of a second per frame)."""
+    """Encode frames as a looping GIF with Pillow.
+
+    Args:
+        frames: ``(n, h, w, 3)`` uint8.
+        path: where to write; must end in ``.gif`` (its folder is created).
+        fps: frames per second (GIF stores whole hundredths of a second per
+            frame; at most 50).
+
+    Returns:
+        ``path``, as a Path.
+
+    Raises:
+        RenderError: ``path`` does not end in ``.gif``.
+    """
     from PIL import Image
 
     path = Path(path)

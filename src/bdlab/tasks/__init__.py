@@ -33,11 +33,18 @@ def get_task(name: str, descriptor_bounds=None, simulator: str = "fast") -> Task
 
 
 def make_env(task: Task | str, render_mode: str | None = None, **size):
-    """A fresh gymnasium env of ``task`` (a Task or a task name).
+    """A fresh gymnasium env of a task.
 
-    ``render_mode="rgb_array"`` makes ``env.render()`` return the current
-    frame ``(height, width, 3)`` uint8, offscreen; ``size`` may give its
-    ``width`` and ``height`` in pixels. Rendering never changes an episode.
+    Args:
+        task: a Task or a task name.
+        render_mode: None, or ``"rgb_array"``: ``env.render()`` then returns
+            the current frame ``(height, width, 3)`` uint8, drawn offscreen.
+            Rendering never changes an episode.
+        **size: ``width`` and ``height`` of a frame in pixels (default 240 x
+            180; 240 x 240 on point-omni).
+
+    Returns:
+        The env (a ``gymnasium.Env``).
     """
     if isinstance(task, str):
         task = get_task(task)

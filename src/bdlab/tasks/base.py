@@ -83,14 +83,27 @@ class Task:
         return np.clip((np.asarray(raw) - low) / (high - low), 0.0, 1.0)
 
     def raw_descriptor(self, descriptor: np.ndarray) -> np.ndarray:
-        """Normalised descriptors ``(..., d)`` back in raw units (metres, fractions)."""
+        """Normalised descriptors back in raw units (metres, fractions).
+
+        Args:
+            descriptor: ``(..., d)`` in [0, 1].
+
+        Returns:
+            ``(..., d)``: ``low + descriptor * (high - low)``.
+        """
         low = np.asarray(self.descriptor_low)
         high = np.asarray(self.descriptor_high)
         return low + np.asarray(descriptor) * (high - low)
 
     def describe_descriptor(self, descriptor: np.ndarray) -> str:
-        """One normalised descriptor ``(d,)`` as text in raw units, e.g.
-        ``"x = 1.20 m, y = -0.40 m"``."""
+        """One descriptor as text, with its names and units.
+
+        Args:
+            descriptor: ``(d,)`` normalised to [0, 1].
+
+        Returns:
+            e.g. ``"x = 1.20 m, y = -0.40 m"`` (raw units, two decimals).
+        """
         raw = self.raw_descriptor(descriptor)
         units = self.descriptor_units or ("",) * self.descriptor_dim
         return ", ".join(

@@ -151,12 +151,21 @@ CAMERAS = {
 def camera_image(
     client: int, target, camera: Camera, width: int, height: int
 ) -> np.ndarray:
-    """An offscreen picture ``(height, width, 3)`` uint8 of pybullet world
-    ``client``, looking at ``target`` (x, y, z) from ``camera``.
+    """An offscreen picture of a pybullet world.
 
     pybullet's CPU TinyRenderer, without shadows or segmentation mask: no GUI
     or OpenGL needed, and it only reads the world, so a rendered episode equals
     an unrendered one (tests/test_render.py checks it).
+
+    Args:
+        client: the pybullet physics client id.
+        target: ``(x, y, z)`` the camera looks at, in metres.
+        camera: where it looks from.
+        width: picture width in pixels.
+        height: picture height in pixels.
+
+    Returns:
+        ``(height, width, 3)`` uint8 RGB.
     """
     view = pybullet.computeViewMatrixFromYawPitchRoll(
         target, camera.distance, camera.yaw, camera.pitch, 0.0, 2,
