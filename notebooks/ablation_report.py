@@ -20,8 +20,9 @@
 # Holm over the k - 1 tests, Vargha-Delaney A12, the smallest p the seeds
 # allow), what each arm varies against the baseline and what it cost; all
 # pairs; and every seed's final archive. `bdlab ablate` executes it after the
-# runs; every computation is in `bdlab.report`. Each figure is written once,
-# to `figures/`, and shown here by reference.
+# runs; every computation is in the `bdlab.ablation` package (its rooms
+# `tidy`, `figures`, `stats`, `markdown`, `publish`). Each figure is written
+# once, to `figures/`, and shown here by reference.
 
 # %% tags=["parameters"]
 ablation_file: str = "ablations/contrastive_only.toml"  # the ablation's TOML file
@@ -37,8 +38,10 @@ from pathlib import Path
 
 from IPython.display import Markdown, display
 
-from bdlab import report
 from bdlab.ablation import load_ablation
+from bdlab.ablation.figures import write_figures
+from bdlab.ablation.publish import write_report_files
+from bdlab.ablation.tidy import collect
 
 ablation = load_ablation(ablation_file).with_overrides(
     budget=budget,
@@ -46,8 +49,8 @@ ablation = load_ablation(ablation_file).with_overrides(
     seeds=[int(s) for s in seeds.split(",")],
 )
 runs, folder = Path(runs_dir), Path(report_dir)
-rows = report.collect(ablation, runs)
-figures = report.write_figures(folder, ablation, rows, runs)
+rows = collect(ablation, runs)
+figures = write_figures(folder, ablation, rows, runs)
 display(Markdown(f"**{ablation.name}**: {ablation.description}"))
 print(
     f"{len(ablation.arms)} arms x {len(ablation.tasks)} task(s) x "
@@ -100,7 +103,7 @@ for task in ablation.tasks:
 
 # %%
 parameters = {"budget": budget, "tasks": tasks, "seeds": seeds}
-report.write_report_files(folder, ablation, rows, runs, started, parameters)
+write_report_files(folder, ablation, rows, runs, started, parameters)
 display(Markdown((folder / "stats.md").read_text()))
 
 # %% [markdown]

@@ -13,19 +13,21 @@
 #
 # **What it does.** One `(task, algo, greedy actors, budget, seed)` run into the
 # run folder `out`: `bdlab ablate` executes this notebook once per run of an
-# ablation, with papermill. A folder that holds an unfinished run with a
-# checkpoint is resumed; one that holds a finished run is left as it is.
+# ablation, with papermill, sending the run's whole config as `config`. A
+# folder that holds an unfinished run with a checkpoint is resumed; one that
+# holds a finished run is left as it is.
 # The run is exactly `bdlab run` (see the README); this notebook only
 # orchestrates and plots.
 
 # %% tags=["parameters"]
+config: str = ""  # a whole RunConfig as JSON (bdlab ablate sends its job's); "": the settings below
 task: str = "point-omni"  # 'point-omni', 'walker', 'ant-omni', 'ant'
 algo: str = "bd-pga"  # 'me', 'pga-me', 'bd-input', 'bd-pga', 'bd-pga-explore'
 greedy_actors: int = 1  # M greedy actors (BD-aware algorithms)
 budget: str = "smoke"  # 'smoke', 'demo', 'small', 'paper'
 seed: int = 0  # root of the seed tree
 out: str = "runs/run_experiment"  # run folder to create (or resume)
-options: str = "{}"  # JSON object of more settings, e.g. {"critic_steps": 100}  # fmt: skip
+options: str = "{}"  # JSON object of more settings, e.g. {"critic_steps": 100}
 workers: int = 0  # evaluation worker processes (0: one per core)
 progress: bool = False  # show a progress bar
 
@@ -35,29 +37,42 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from bdlab.config import ConfigError, make_config, override
+from bdlab.config import ConfigError, RunConfig, make_config, override
 from bdlab.io import read_metrics
 from bdlab.runner import Runner
 
-try:
-    settings = json.loads(options)
-except json.JSONDecodeError as err:
-    raise ConfigError(f"parameter options = {options!r} is not JSON: {err}") from None
-if not isinstance(settings, dict):
-    raise ConfigError(f"parameter options = {options!r} must be a JSON object")
+
+def json_object(name: str, text: str) -> dict:
+    """The JSON object of parameter ``name``."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"parameter {name} = {text!r} is not JSON: {err}") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"parameter {name} = {text!r} must be a JSON object")
+    return value
+
+
 folder = Path(out)
-# the same two steps as bdlab.ablation.Job.config: the budget, then every setting
-config = make_config(budget, task=task, seed=seed, workers=workers, progress=progress)
-config = override(config, {"algo": algo, "greedy_actors": greedy_actors, **settings})
+execution = {"workers": workers, "progress": progress}  # never change results
+if config:  # bdlab ablate: the job's config (bdlab.ablation.file.Job.config)
+    run_config = override(RunConfig.from_dict(json_object("config", config)), execution)
+else:  # the budget, then every setting
+    settings = json_object("options", options)
+    run_config = make_config(budget, task=task, seed=seed, **execution)
+    run_config = override(
+        run_config, {"algo": algo, "greedy_actors": greedy_actors, **settings}
+    )
 if (folder / "checkpoint" / "latest.json").exists():
     runner = Runner.resume(folder, workers=workers, progress=progress)
     print(f"resuming {folder} after generation {runner.algorithm.generation}")
 else:
-    runner = Runner(config, folder)
+    runner = Runner(run_config, folder)
 runner.run()
 last = runner.algorithm.rows[-1]
 print(
-    f"{algo} on {task}, seed {seed}: {last['evaluations']} evaluations, "
+    f"{run_config.algo} on {run_config.task}, seed {run_config.seed}: "
+    f"{last['evaluations']} evaluations, "
     f"coverage {last['coverage_frac']:.3f}, QD-score {last['qd_score']:.6g}"
 )
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bdlab.ablation import AblationError, load_ablation, reevaluate_runs
+from bdlab.ablation.markdown import reevaluation_markdown
 from bdlab.archive import CVTArchive, GridArchive
 from bdlab.cli import main
 from bdlab.config import make_config
@@ -20,7 +21,6 @@ from bdlab.reevaluation import (
     reevaluation_seeds,
     summarise,
 )
-from bdlab.report import reevaluation_markdown
 from bdlab.runner import Runner
 from bdlab.tasks import TASKS, get_task, make_env
 

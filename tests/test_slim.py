@@ -1,6 +1,7 @@
 """Results-only copies of finished runs (``bdlab slim``): a report made from
 them is the report made from the full runs."""
 
+import dataclasses
 import hashlib
 import json
 import textwrap
@@ -9,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bdlab import report
 from bdlab.ablation import AblationError, load_ablation, run_ablation
+from bdlab.ablation.figures import plot_archives, plot_final_archives, snapshot_at
+from bdlab.ablation.markdown import stats_markdown
+from bdlab.ablation.tidy import collect, write_table
 from bdlab.archive import Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.cli import main
 from bdlab.reevaluation import ReevaluationError, needs_reevaluation, reevaluate
@@ -75,7 +78,7 @@ def finished(tmp_path_factory):
     runs = root / "runs"
     run_ablation(ablation, runs, report=False, log=lambda m: None)
     job = ablation.with_overrides(seeds=[7]).jobs()[0]
-    driver = Runner(job.config(workers=1), job.folder(runs))
+    driver = Runner(dataclasses.replace(job.config, workers=1), job.folder(runs))
     driver.step()
     driver.close()
     return ablation, runs
@@ -103,23 +106,23 @@ def test_a_report_from_slimmed_runs_has_the_full_runs_numbers(finished, tmp_path
         assert manifest["status"] == "finished"
         for fraction in (0.1, 0.5, 1.0):
             a, b = (
-                report.snapshot_at(full, fraction),
-                report.snapshot_at(copy, fraction),
+                snapshot_at(full, fraction),
+                snapshot_at(copy, fraction),
             )
             assert b.results_only
             np.testing.assert_array_equal(a.fitness, b.fitness)
             np.testing.assert_array_equal(a.descriptors, b.descriptors)
     rows_full, rows_slim = (
-        report.collect(ablation, runs),
-        report.collect(ablation, slim),
+        collect(ablation, runs),
+        collect(ablation, slim),
     )
-    report.write_table(tmp_path / "full.csv", rows_full)
-    report.write_table(tmp_path / "slim.csv", rows_slim)
+    write_table(tmp_path / "full.csv", rows_full)
+    write_table(tmp_path / "slim.csv", rows_slim)
     assert (tmp_path / "full.csv").read_text() == (tmp_path / "slim.csv").read_text()
-    assert report.stats_markdown(rows_slim, ["point-omni"], ablation, slim) == (
-        report.stats_markdown(rows_full, ["point-omni"], ablation, runs)
+    assert stats_markdown(rows_slim, ["point-omni"], ablation, slim) == (
+        stats_markdown(rows_full, ["point-omni"], ablation, runs)
     )
-    for plot in (report.plot_archives, report.plot_final_archives):
+    for plot in (plot_archives, plot_final_archives):
         images = []
         for folder in (runs, slim):
             fig = plot(ablation, folder, "point-omni")

@@ -746,6 +746,7 @@ def _ablate(args, parser) -> int:
         AblationError,
         AblationInterrupted,
         ablation_path,
+        job_state,
         load_ablation,
         run_ablation,
     )
@@ -762,8 +763,6 @@ def _ablate(args, parser) -> int:
             tasks=args.task,
             seeds=None if args.seeds is None else range(args.seeds),
         )
-        from bdlab.ablation import job_state
-
         for job in ablation.jobs():  # a folder of another run is refused up front
             job_state(job, args.runs_dir)
     except AblationError as err:

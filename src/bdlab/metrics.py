@@ -41,15 +41,70 @@ generation's offspring were made (the critic that made its PG offspring).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from bdlab.archive import IMPROVED, NEW, Archive
 
-OPERATORS = ("random", "ga", "pg", "greedy")
-CONDITIONED_OPERATORS = ("ai", "dc")
-"""The conditioned actor's operators (their columns come after the critic's)."""
-TARGETED = ("pg", "greedy", "ai", "dc")
-"""Operators whose offspring can have a target descriptor."""
+
+@dataclass(frozen=True)
+class Operator:
+    """One operator that makes evaluated offspring, as the metrics count it."""
+
+    name: str
+    conditioned: bool
+    """The conditioned actor's (its columns come after the critic's)."""
+    grows: bool
+    """Its offspring can enter the archive after the initial population."""
+    target: str | None
+    """What its offspring aim at (a target descriptor), in words; None: no
+    target."""
+
+
+REGISTRY = (
+    Operator("random", conditioned=False, grows=False, target=None),
+    Operator("ga", conditioned=False, grows=True, target=None),
+    Operator(
+        "pg",
+        conditioned=False,
+        grows=True,
+        target="PG offspring (target: their goal, the parent's descriptor or, in "
+        "bd-pga-explore, an empty cell's)",
+    ),
+    Operator(
+        "greedy",
+        conditioned=False,
+        grows=True,
+        target="greedy actors (target: their own)",
+    ),
+    Operator(
+        "ai",
+        conditioned=True,
+        grows=True,
+        target="injected actors (target: the injected descriptor)",
+    ),
+    Operator(
+        "dc",
+        conditioned=True,
+        grows=False,
+        target="conditioned-actor rollouts (target: a filled cell's descriptor)",
+    ),
+)
+"""Every operator, in the order of metrics.csv's columns: the one source of
+the lists below (and of the report's)."""
+OPERATORS = tuple(op.name for op in REGISTRY if not op.conditioned)
+"""The operators counted with every algorithm (random, ga, pg, greedy)."""
+CONDITIONED_OPERATORS = tuple(op.name for op in REGISTRY if op.conditioned)
+"""The conditioned actor's operators (ai, dc: their columns come after the
+critic's)."""
+TARGETED = tuple(op.name for op in REGISTRY if op.target is not None)
+"""Operators whose offspring can have a target descriptor (pg, greedy, ai, dc)."""
+GROWING = tuple(op.name for op in REGISTRY if op.grows)
+"""Operators whose offspring enter the archive after the initial population
+(ga, pg, greedy, ai; ``dc`` rollouts never enter it)."""
+TARGETS = {op.name: op.target for op in REGISTRY if op.target is not None}
+"""What each targeted operator's offspring aim at, in words."""
 
 
 def archive_metrics(archive: Archive, qd_offset: float) -> dict[str, float]:

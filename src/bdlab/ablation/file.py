@@ -1,0 +1,531 @@
+"""An ablation file: arms x tasks x seeds, parsed and checked (the lowest room).
+
+An ablation file (``ablations/*.toml``)::
+
+    name = "contrastive_only"
+    description = "Thesis Fig. 5.1: ..."
+    tasks = ["ant-omni"]          # overridable with --task
+    seeds = [0, 1, 2]
+    budget = "small"              # overridable with --budget
+    baseline = "pga-me"           # the arm every other arm is tested against
+    reevaluate = 10               # optional: rollouts per elite of each final
+                                  # archive on stochastic tasks (bdlab.reevaluation)
+
+    [arms.pga-me]
+    algo = "pga-me"
+
+    [arms.bd-pga-1]
+    algo = "bd-pga"
+    greedy_actors = 1
+
+Every value is checked before anything runs; a bad one gets one message
+naming the file, the line and what is allowed (:class:`AblationError`).
+:class:`Job` is one (arm, task, seed) of an ablation, with its config
+computed once (:attr:`Job.config`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+from bdlab.config import (
+    BUDGETS,
+    EXECUTION_ONLY,
+    PG_SETTINGS,
+    RUN_AXES,
+    ConfigError,
+    RunConfig,
+    make_config,
+    normalise_settings,
+    override,
+)
+
+TOP_KEYS = {
+    "name": str,
+    "description": str,
+    "tasks": list,
+    "seeds": list,
+    "budget": str,
+    "baseline": str,
+    "arms": dict,
+    "reevaluate": int,
+}
+"""The keys of an ablation file itself; any other top-level key is a setting
+for every arm."""
+ARM_KEYS = {"label": str, "pg_settings": str}
+"""Keys of an arm that are not config fields: a display label, and a PG preset
+(``pg_settings`` expands to ``rl.pg_steps`` and ``rl.pg_lr``)."""
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""Ablation and arm names name folders: one path component, no '..' tricks."""
+
+
+def shipped(name: str) -> Path:
+    """bdlab's ``notebooks`` or ``ablations`` folder: the copy an installed
+    package carries (``bdlab/notebooks``, ``bdlab/ablations``: pyproject.toml
+    maps the checkout's top-level folders into the wheel), or, in a source
+    checkout (an editable install), the top-level folder itself."""
+    here = (
+        Path(__file__).resolve().parents[1]
+    )  # bdlab/ (this is bdlab/ablation/file.py)
+    for folder in (here / name, here.parents[1] / name):
+        if folder.is_dir():
+            return folder
+    raise FileNotFoundError(
+        f"bdlab's {name}/ is neither in the installed package ({here / name}) "
+        f"nor in a source checkout ({here.parents[1] / name}); reinstall bdlab"
+    )
+
+
+NOTEBOOKS = shipped("notebooks")
+
+
+class AblationError(ValueError):
+    """An ablation file that bdlab cannot run, and where it is wrong."""
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One configuration of an ablation: its settings on top of the budget.
+
+    ``settings`` holds ``(dotted config path, value)`` pairs, the file's
+    top-level settings first and the arm's own on top.
+    """
+
+    name: str
+    settings: tuple[tuple[str, object], ...]
+    label: str | None = None
+
+    @property
+    def algo(self) -> str:
+        return dict(self.settings).get("algo", "me")
+
+    @property
+    def greedy_actors(self) -> int:
+        return dict(self.settings).get("greedy_actors", 1)
+
+    @property
+    def title(self) -> str:
+        """What figures and tables call this arm."""
+        return self.label or self.name
+
+    def overrides(self) -> dict:
+        """The arm's settings as ``{dotted path: value}``."""
+        return dict(self.settings)
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """An ablation file, checked: arms x tasks x seeds at one budget."""
+
+    name: str
+    description: str
+    tasks: tuple[str, ...]
+    seeds: tuple[int, ...]
+    budget: str
+    arms: tuple[Arm, ...]
+    baseline: str = ""
+    """The arm every other arm is tested against."""
+    path: str = ""
+    reevaluate: int = 0
+    """Rollouts per elite of each finished run's final archive on the
+    stochastic tasks (:mod:`bdlab.reevaluation`; not counted in the budget);
+    0: none."""
+
+    def arm(self, name: str) -> Arm:
+        """The arm called ``name``."""
+        return next(a for a in self.arms if a.name == name)
+
+    def with_overrides(self, budget=None, tasks=None, seeds=None) -> Ablation:
+        """The same ablation at another budget, on other tasks or seeds (checked)."""
+        from bdlab.tasks import TASKS
+
+        changes = {}
+        if budget is not None:
+            if budget not in BUDGETS:
+                raise AblationError(
+                    f"budget {budget!r} is not known; choose one of {list(BUDGETS)}"
+                )
+            changes["budget"] = budget
+        if tasks is not None:
+            for t in tasks:
+                if t not in TASKS:
+                    raise AblationError(
+                        f"task {t!r} is not known; choose one of {sorted(TASKS)}"
+                    )
+            changes["tasks"] = tuple(tasks)
+        if seeds is not None:
+            changes["seeds"] = tuple(seeds)
+        return dataclasses.replace(self, **changes)
+
+    @cached_property
+    def _jobs(self) -> dict[tuple[str, str, int], Job]:
+        return {
+            (arm.name, task, seed): Job(self, arm, task, seed)
+            for task in self.tasks
+            for arm in self.arms
+            for seed in self.seeds
+        }
+
+    def jobs(self) -> list[Job]:
+        """Every (arm, task, seed), tasks outermost, then arms, then seeds;
+        the same :class:`Job` objects at every call (each computes its config
+        once)."""
+        return list(self._jobs.values())
+
+    def job(self, arm: str, task: str, seed: int) -> Job:
+        """The job of arm ``arm`` (its name) on ``task`` with ``seed``."""
+        return self._jobs[arm, task, seed]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of an ablation: (arm, task, seed)."""
+
+    ablation: Ablation
+    arm: Arm
+    task: str
+    seed: int
+
+    @cached_property
+    def config(self) -> RunConfig:
+        """The run's config, computed once: the budget's numbers for this
+        task and seed, then the arm's settings (0 workers, no progress bar:
+        where and how the run executes is set when it runs).
+
+        Raises:
+            ConfigError: the arm's settings do not fit this budget or task.
+        """
+        base = make_config(
+            self.ablation.budget,
+            task=self.task,
+            seed=self.seed,
+            workers=0,
+            progress=False,
+        )
+        return override(base, self.arm.overrides())
+
+    def folder(self, runs_dir: Path) -> Path:
+        """``<runs_dir>/<ablation>/<task>/<budget>/<arm>/s<seed>``."""
+        a = self.ablation
+        return (
+            Path(runs_dir)
+            / a.name
+            / self.task
+            / a.budget
+            / self.arm.name
+            / f"s{self.seed}"
+        )
+
+
+def job_config(job: Job) -> RunConfig:
+    """``job.config``, with a bad combination (an arm that does not fit a
+    budget or task given on the command line) as an :class:`AblationError`.
+
+    Raises:
+        AblationError: the arm's settings do not make a valid config.
+    """
+    try:
+        return job.config
+    except ConfigError as err:
+        raise AblationError(
+            f"arm {job.arm.name!r} on {job.task} at budget {job.ablation.budget!r}: "
+            f"{err}"
+        ) from None
+
+
+# ------------------------------------------------------------------ parsing
+
+
+def _line(text: str, key: str, section: str | None = None) -> int | None:
+    """The 1-based line where ``key`` is set (inside ``[section]`` if given)."""
+    inside = section is None
+    for number, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if line.startswith("["):
+            header = line.split("#")[0].strip().strip("[] ")
+            inside = section is not None and header.replace('"', "") == section
+            if section is not None and inside and key == "":
+                return number
+            if section is None:
+                break  # top-level keys come before the first table
+            continue
+        dotted = r"(?:rl\.|variation\.)?"
+        if inside and re.match(rf'^{dotted}"?{re.escape(key)}"?\s*=', line):
+            return number
+    return None
+
+
+def _where(path, text, key, section=None) -> str:
+    number = _line(text, key, section)
+    return f"{path}, line {number}" if number else str(path)
+
+
+def _extras(spec: dict, where, whose: str) -> dict:
+    """Pop the keys of :data:`ARM_KEYS` (label, pg_settings) off ``spec``,
+    checked; returns them."""
+    extra = {k: spec.pop(k) for k in ARM_KEYS if k in spec}
+    for key, kind in ARM_KEYS.items():
+        if key in extra and not isinstance(extra[key], kind):
+            raise AblationError(
+                f"{where(key)}: {key} = {extra[key]!r} in {whose} must be a "
+                f"{kind.__name__}"
+            )
+    preset = extra.get("pg_settings")
+    if preset is not None and preset not in PG_SETTINGS:
+        raise AblationError(
+            f"{where('pg_settings')}: pg_settings {preset!r} in {whose} is not "
+            f"known; choose one of {list(PG_SETTINGS)}"
+        )
+    if preset is not None and any(
+        k in spec or k in spec.get("rl", {}) for k in ("pg_steps", "pg_lr")
+    ):
+        raise AblationError(
+            f"{where('pg_settings')}: pg_settings in {whose} sets pg_steps and "
+            "pg_lr; give either the preset or those settings, not both"
+        )
+    return extra
+
+
+def _settings(spec: dict, where, whose: str) -> tuple[dict, str | None]:
+    """An arm's (or the file's top-level) config settings as ``{dotted path:
+    value}`` and its label. Names are checked here (an unknown one gets the
+    nearest known one; execution-only settings and the run axes are refused);
+    values are checked when the arm's config is built."""
+    spec = dict(spec)
+    extra = _extras(spec, where, whose)
+    preset = extra.get("pg_settings")
+    settings, flat = {}, []
+    for key, value in spec.items():  # TOML reads rl.x = 1 as a table rl
+        if key in ("rl", "variation") and isinstance(value, dict):
+            flat += [(f"{key}.{k}", v, k) for k, v in value.items()]
+        else:
+            flat.append((key, value, key))
+    for key, value, written in flat:
+        if key in RUN_AXES:
+            raise AblationError(
+                f"{where(key)}: {key!r} in {whose} is set for every run by the "
+                "file's 'tasks', 'seeds' and 'budget' (and --task, --seeds, --budget)"
+            )
+        try:
+            new = normalise_settings({key: value}, f" in {whose}")
+        except ConfigError as err:
+            raise AblationError(f"{where(written)}: {err}") from None
+        for path in new:
+            if path in settings:
+                raise AblationError(
+                    f"{where(written)}: {whose} sets {path!r} twice (as "
+                    f"{path.rpartition('.')[2]!r} and {path!r}); keep one"
+                )
+        settings |= new
+    for path in settings:
+        if path in EXECUTION_ONLY:
+            raise AblationError(
+                f"{where(path.rpartition('.')[2])}: {path!r} in {whose} never "
+                "changes results (it is where and how a run executes), so it is "
+                "not an ablation setting; bdlab ablate --workers sets workers"
+            )
+    if preset is not None:
+        settings["rl.pg_steps"], settings["rl.pg_lr"] = PG_SETTINGS[preset]
+    return settings, extra.get("label")
+
+
+def _culprit(message: str, settings: dict) -> str | None:
+    """The setting (dotted path) a ConfigError message is about: its messages
+    start with ``name = value``."""
+    for path in settings:
+        if message.startswith((f"{path} ", f"{path.rpartition('.')[2]} ")):
+            return path
+    return None
+
+
+def _check_name(name, where, what: str) -> None:
+    if (
+        not isinstance(name, str)
+        or not SAFE_NAME.fullmatch(name)
+        or name in (".", "..")
+    ):
+        raise AblationError(
+            f"{where}: {what} {name!r} must start with a letter or digit and hold "
+            "only letters, digits, '_', '.' or '-' (it names a folder)"
+        )
+
+
+def ablation_path(value: str | os.PathLike) -> Path:
+    """The ablation file ``value`` names: a path to a file, or the bare name
+    of one that bdlab ships (``greedy_actors`` for its
+    ``ablations/greedy_actors.toml``). A path that holds no file and a name that
+    bdlab does not ship are refused, naming the shipped ones."""
+    path, folder = Path(value), shipped("ablations")
+    if path.is_file():
+        return path
+    names = sorted(p.stem for p in folder.glob("*.toml"))
+    if str(value) in names:  # a bare name: no folder, no suffix
+        return folder / f"{value}.toml"
+    raise AblationError(
+        f"ablation file {str(value)!r} does not exist; give a path to a file or "
+        f"the name of a shipped ablation: {', '.join(names)}"
+    )
+
+
+def load_ablation(path: str | os.PathLike) -> Ablation:
+    """Parse and check an ablation file (see the module docstring).
+
+    Args:
+        path: the TOML file.
+
+    Returns:
+        The ablation, every arm's config checked on every task.
+
+    Raises:
+        AblationError: the file, with its line, and what is allowed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise AblationError(f"ablation file {str(path)!r} does not exist")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise AblationError(f"{path}: not valid TOML: {err}") from None
+
+    def where(key: str, section: str | None = None) -> str:
+        return _where(path, text, key, section)
+
+    _check_keys(path, data, where)
+    _check_axes(data, where)
+    common = {k: v for k, v in data.items() if k not in TOP_KEYS}
+    if "label" in common:
+        raise AblationError(f"{where('label')}: label names one arm; set it in an arm")
+    top, _ = _settings(common, where, "the file's top level")
+    draft = Ablation(
+        name=data["name"],
+        description=data.get("description", ""),
+        tasks=tuple(data["tasks"]),
+        seeds=tuple(data["seeds"]),
+        budget=data["budget"],
+        arms=(),
+        baseline=data["baseline"],
+        path=str(path),
+    )
+    arms = _arms(path, data["arms"], top, draft, where)
+    rollouts = _rollouts(data, where)
+    if data["baseline"] not in data["arms"]:
+        raise AblationError(
+            f"{where('baseline')}: baseline {data['baseline']!r} is not "
+            f"an arm; choose one of {list(data['arms'])}"
+        )
+    return dataclasses.replace(draft, arms=arms, reevaluate=rollouts)
+
+
+def _check_keys(path: Path, data: dict, where) -> None:
+    """The file's own keys: their types, the required ones, the name."""
+    for key, kind in TOP_KEYS.items():
+        if key in data and not isinstance(data[key], kind):
+            raise AblationError(
+                f"{where(key)}: {key} = {data[key]!r} must be a {kind.__name__}"
+            )
+    for key in ("name", "tasks", "seeds", "budget", "baseline", "arms"):
+        if key not in data:
+            hint = ""
+            if key == "baseline" and isinstance(data.get("arms"), dict):
+                hint = (
+                    "; name the arm every other arm is tested against, one of "
+                    f"{list(data['arms'])}"
+                )
+            raise AblationError(f"{path}: missing key {key!r}{hint}")
+    _check_name(data["name"], where("name"), "name")
+
+
+def _check_axes(data: dict, where) -> None:
+    """The file's tasks, seeds and budget."""
+    from bdlab.tasks import TASKS
+
+    for task in data["tasks"]:
+        if not isinstance(task, str) or task not in TASKS:
+            raise AblationError(
+                f"{where('tasks')}: task {task!r} is not known; "
+                f"choose from {sorted(TASKS)}"
+            )
+    if not data["tasks"]:
+        raise AblationError(f"{where('tasks')}: tasks is empty")
+    seeds = data["seeds"]
+    if not seeds or any(
+        not isinstance(s, int) or isinstance(s, bool) or not 0 <= s < 2**32
+        for s in seeds
+    ):
+        raise AblationError(
+            f"{where('seeds')}: seeds = {seeds!r} must be a non-empty "
+            "list of integers in [0, 2**32)"
+        )
+    if len(set(seeds)) != len(seeds):
+        raise AblationError(f"{where('seeds')}: seeds {seeds!r} repeat")
+    if data["budget"] not in BUDGETS:
+        raise AblationError(
+            f"{where('budget')}: budget {data['budget']!r} is not known; "
+            f"choose one of {list(BUDGETS)}"
+        )
+
+
+def _arms(path: Path, specs: dict, top: dict, draft: Ablation, where) -> tuple:
+    """The file's arms, each with the top-level settings under its own, and
+    each arm's config checked on every task of ``draft``."""
+    if not specs:
+        raise AblationError(f"{path}: no arms")
+    arms, seen = [], {}
+    for name, spec in specs.items():
+        section = f"arms.{name}"
+        _check_name(name, where("", section), "arm name")
+        if name.casefold() in seen:
+            raise AblationError(
+                f"{where('', section)}: arm {name!r} and arm "
+                f"{seen[name.casefold()]!r} would share one folder"
+            )
+        seen[name.casefold()] = name
+        if not isinstance(spec, dict):
+            raise AblationError(f"{where(name, 'arms')}: arm {name!r} must be a table")
+        mine, label = _settings(spec, lambda k, s=section: where(k, s), f"arm {name!r}")
+        settings = {**top, **mine}
+        if "algo" not in settings:
+            raise AblationError(f"{where('', section)}: arm {name!r} has no algo")
+        arm = Arm(name=name, settings=tuple(settings.items()), label=label)
+        _check_configs(draft, arm, mine, where)
+        arms.append(arm)
+    return tuple(arms)
+
+
+def _check_configs(draft: Ablation, arm: Arm, mine: dict, where) -> None:
+    """Every value of ``arm`` must make a valid config on every task of
+    ``draft`` (its first seed's job); the error names the line of the setting
+    at fault, ``mine`` being the arm's own settings (the others are the file's
+    top-level ones)."""
+    settings, section = arm.overrides(), f"arms.{arm.name}"
+    for task in draft.tasks:
+        try:
+            Job(draft, arm, task, draft.seeds[0]).config  # noqa: B018 - builds it
+        except ConfigError as err:
+            culprit = _culprit(str(err), settings)
+            key = (culprit or "").rpartition(".")[2]
+            at = where(key, section if culprit in mine else None)
+            if culprit is None or at == draft.path:
+                at = where("", section)
+            raise AblationError(f"{at}: arm {arm.name!r} on {task}: {err}") from None
+
+
+def _rollouts(data: dict, where) -> int:
+    """The file's ``reevaluate`` (0 when absent), checked."""
+    from bdlab.reevaluation import MAX_ROLLOUTS
+
+    rollouts = data.get("reevaluate", 0)
+    if isinstance(rollouts, bool) or not 0 <= rollouts <= MAX_ROLLOUTS:
+        raise AblationError(
+            f"{where('reevaluate')}: reevaluate = {rollouts!r} must "
+            f"be an integer from 0 (no re-evaluation) to {MAX_ROLLOUTS} rollouts "
+            "per elite"
+        )
+    return rollouts

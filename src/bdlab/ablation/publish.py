@@ -1,0 +1,164 @@
+"""A report folder: built aside, filled, finalised, listed in the index.
+
+``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/`` holds the
+executed ``ablation_report`` notebook and its HTML export, ``stats.md``, the
+tidy ``metrics.csv``, ``headline.json``, the figures and the report's
+``manifest.json``; ``reports/index.md`` lists every report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from datetime import datetime
+from pathlib import Path
+
+from bdlab.ablation.markdown import stats_markdown
+from bdlab.ablation.provenance import (
+    provenance_markdown,
+    report_manifest,
+    reproduce_command,
+    run_provenance,
+)
+from bdlab.ablation.stats import headline
+from bdlab.ablation.tidy import write_table
+from bdlab.io import strip_paths, without_images, write_bytes, write_json
+from bdlab.manifest import git_state, project_root
+
+
+def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:
+    """``(final, partial)``: the name of a new report,
+    ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>`` (an existing
+    report is never reused: a ``-2``, ``-3`` ... suffix), and the hidden, empty
+    folder ``.<name>.partial`` beside it in which the report is built.
+    :func:`finalise_report` renames it to ``final`` once the report is whole,
+    so a stopped report step leaves no half-made report (its partial folder
+    is removed by the next report step of that name)."""
+    state = git_state(project_root())
+    sha = (state["git_sha"] or "nogit")[:7] + ("-dirty" if state["git_dirty"] else "")
+    date = datetime.now().strftime("%Y-%m-%d")
+    tasks = "+".join(ablation.tasks)
+    base = Path(reports_dir) / ablation.name / f"{date}_{sha}_{tasks}_{ablation.budget}"
+    folder, k = base, 1
+    while folder.exists():
+        k += 1
+        folder = base.with_name(f"{base.name}-{k}")
+    partial = folder.with_name(f".{folder.name}.partial")
+    if partial.exists():  # left by a report step that was stopped
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    return folder, partial
+
+
+def write_report_files(
+    folder: Path, ablation, rows, runs_dir: Path, started, parameters
+) -> None:
+    """Everything but the notebook's own outputs and the figures: tidy table,
+    stats, headline numbers and the manifest."""
+    runs = run_provenance(ablation, runs_dir)
+    write_table(folder / "metrics.csv", rows)
+    text = (
+        f"# {ablation.name}\n\n{ablation.description}\n\n"
+        f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
+        f"`{ablation.baseline}`. {provenance_markdown(runs)} Made again (runs "
+        f"that exist are skipped) with `{reproduce_command(ablation)}` at the "
+        "runs' commit; on the same CPU type and lock the runs come out "
+        "bit-identical.\n\n" + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
+    )
+    write_bytes(folder / "stats.md", text.encode())
+    write_json(folder / "headline.json", headline(rows, ablation.tasks))
+    write_json(
+        folder / "manifest.json", report_manifest(ablation, started, parameters, runs)
+    )
+
+
+def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
+    """Copy the runs' executed notebooks in (without their images), remove
+    machine paths from every notebook, export the report to HTML without code
+    (its figures are the report's PNG files, linked, so each is stored once),
+    rename the folder to ``final`` (a report built aside, see
+    :func:`new_report_folder`), and list the report in ``<reports>/index.md``.
+    Returns the report's folder."""
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    for source in run_notebooks:
+        # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
+        arm, task = source.parent.name, source.parents[2].name
+        target = folder / "notebooks" / f"{task}_{arm}_{source.name}"
+        target.parent.mkdir(exist_ok=True)
+        nb = without_images(nbformat.reads(source.read_text(), as_version=4))
+        text = strip_paths(nbformat.writes(nb), [*paths, folder.resolve()])
+        write_bytes(target, text.encode())
+    nb_path = folder / "ablation_report.ipynb"
+    text = strip_paths(nb_path.read_text(), [*paths, folder.resolve()])
+    write_bytes(nb_path, text.encode())
+    exporter = HTMLExporter(
+        exclude_input=True, exclude_input_prompt=True, exclude_output_prompt=True
+    )
+    html, _ = exporter.from_notebook_node(nbformat.reads(text, as_version=4))
+    write_bytes(folder / "index.html", html.encode())
+    if final is not None:
+        os.rename(folder, final)
+        folder = Path(final)
+    update_index(folder.parents[1])
+    return folder
+
+
+def _headline_text(head) -> str:
+    parts = []
+    for task, arms in head.items():
+        if isinstance(arms, dict):  # reports written before arms kept their order
+            arms = [{"arm": k, **v} for k, v in arms.items()]
+        shown = ", ".join(
+            f"{a['arm']} {a['qd_score']:,.0f} ({a['coverage_frac']:.2f})" for a in arms
+        )
+        parts.append(f"{task}: {shown}")
+    return "; ".join(parts)
+
+
+def update_index(reports_dir: Path) -> None:
+    """Rewrite ``<reports>/index.md``: every report, newest first, with its
+    headline numbers (median final QD-score and coverage per arm), linking its
+    index.html. Of reports of the same ablation, tasks, budget, seeds and arms,
+    only the newest is current; every older one stays listed, marked
+    superseded by it."""
+    reports_dir = Path(reports_dir)
+    entries = []
+    for manifest_path in sorted(reports_dir.glob("*/*/manifest.json")):
+        folder = manifest_path.parent
+        if folder.name.startswith("."):  # a report being built (or stopped)
+            continue
+        m = json.loads(manifest_path.read_text())
+        head_path = folder / "headline.json"
+        head = json.loads(head_path.read_text()) if head_path.exists() else {}
+        arms = tuple(a.get("name", "") for a in m.get("arms", []))
+        group = (m["ablation"], tuple(m["tasks"]), m["budget"], tuple(m["seeds"]), arms)
+        entries.append((m.get("finished", ""), group, folder, m, head))
+    entries.sort(key=lambda e: e[0], reverse=True)
+    newest = {}
+    for _, group, folder, _, _ in entries:
+        newest.setdefault(group, folder)
+    lines = [
+        "# Reports",
+        "",
+        "Median final QD-score (coverage fraction) per arm, arms in the ablation "
+        "file's order; newest first. A report is superseded by a newer one of the "
+        "same ablation, tasks, budget, seeds and arms; it stays here and in its "
+        "folder.",
+        "",
+    ]
+    for _, group, folder, m, head in entries:
+        link = folder.relative_to(reports_dir).as_posix()
+        line = (
+            f"- [{m['ablation']} / {folder.name}]({link}/index.html) "
+            f"([stats]({link}/stats.md)): budget {m['budget']}, seeds "
+            f"{len(m['seeds'])}. QD-score (coverage): {_headline_text(head)}"
+        )
+        current = newest[group]
+        if current != folder:
+            rel = current.relative_to(reports_dir).as_posix()
+            line += f". **Superseded by [{current.name}]({rel}/index.html).**"
+        lines.append(line)
+    write_bytes(reports_dir / "index.md", ("\n".join(lines) + "\n").encode())

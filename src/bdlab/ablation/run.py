@@ -1,0 +1,276 @@
+"""Running an ablation: every job, then its report (the top room).
+
+:func:`run_ablation` executes ``notebooks/run_experiment`` once per
+(arm, task, seed) with papermill, each in its own kernel process, at most
+``jobs`` at a time; a run folder that already holds a finished run of the
+same config is skipped, an interrupted one resumes from its checkpoint, and
+a finished run of another ablation with the same config is copied. Then
+``notebooks/ablation_report`` turns the runs into a versioned report
+(:mod:`bdlab.ablation.publish`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+from bdlab.ablation.file import Ablation, Job
+from bdlab.ablation.jobs import (
+    copy_run,
+    find_donor,
+    job_state,
+    reevaluate_runs,
+    refuse_copies_that_cannot_be_reevaluated,
+)
+from bdlab.ablation.kernels import execute_notebook
+from bdlab.ablation.publish import finalise_report, new_report_folder
+
+
+class AblationInterrupted(RuntimeError):
+    """An ablation stopped by SIGINT or SIGTERM: no report was written."""
+
+
+class StopRequests:
+    """SIGINT / SIGTERM handling of a local ablation: the first signal stops
+    queued runs from starting and sends SIGTERM to the running runs' kernels,
+    which checkpoint after their current generation and stop (a second SIGINT
+    interrupts at once)."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self.kernels: set = set()
+        self.lock = threading.Lock()
+        self.previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.signal and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signal.Signals(signum).name
+        print(
+            f"\nbdlab: {self.signal}: stopping the ablation (running runs "
+            "checkpoint first)",
+            file=sys.stderr,
+            flush=True,
+        )
+        with self.lock:
+            for pid in self.kernels:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGTERM)
+
+    def started(self, pid: int) -> None:
+        with self.lock:
+            self.kernels.add(pid)
+            if self.signal:  # started just as the signal came
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGTERM)
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def _run_job(job: Job, runs_dir: Path, workers: int, state: str, stop=None) -> None:
+    """Run one job (its state from :func:`job_state`) with
+    ``notebooks/run_experiment``, its executed notebook beside its folder.
+    The notebook gets the job's config whole, as one JSON parameter."""
+    if stop is not None and stop.signal:
+        raise AblationInterrupted("not started")
+    folder = job.folder(runs_dir)
+    if state == "restart":  # started, stopped before its first checkpoint
+        import shutil
+
+        from bdlab.io import RunLock
+
+        # never delete a folder that a live run holds (raises, naming it)
+        RunLock(folder).acquire("it is still running; wait for it").release()
+        print(
+            f"bdlab: {folder} stopped before its first checkpoint; starting it again",
+            file=sys.stderr,
+        )
+        shutil.rmtree(folder)
+    parameters = {
+        "config": json.dumps(job.config.to_dict()),
+        "out": str(folder.resolve()),
+        "workers": workers,
+        "progress": False,
+    }
+    executed = folder.with_suffix(".run_experiment.ipynb")  # beside the run folder
+    execute_notebook("run_experiment", executed, parameters, stop=stop)
+
+
+def run_ablation(
+    ablation: Ablation,
+    runs_dir: str | os.PathLike = "runs/ablations",
+    reports_dir: str | os.PathLike = "runs/reports",
+    jobs: int = 1,
+    workers: int | None = None,
+    report: bool = True,
+    log=print,
+    executor=None,
+) -> Path | None:
+    """Run every job of ``ablation`` (skipping finished ones), then its report.
+
+    Jobs run in a local pool of ``jobs`` threads, each starting its own kernel
+    process, or, given a ``concurrent.futures`` ``executor`` (a Dask cluster's),
+    as tasks on it; the runs' folders must then be on a file system that the
+    executor's workers share.
+
+    Args:
+        ablation: the ablation (:func:`bdlab.ablation.file.load_ablation`).
+        runs_dir: where the runs go.
+        reports_dir: where the report and its ``index.md`` go.
+        jobs: runs at a time (local pool).
+        workers: evaluation workers per run (default: cores / jobs).
+        report: whether to write the report after the runs.
+        log: called with each progress line.
+        executor: a ``concurrent.futures`` executor to run the jobs on.
+
+    Returns:
+        The report folder; None with ``report=False``.
+
+    Raises:
+        AblationError: a folder holds a run of another config, or a run that
+            must be re-evaluated is a results-only copy (before any compute).
+        RuntimeError: some runs failed (no report written).
+        AblationInterrupted: SIGINT or SIGTERM stopped it (no report written).
+    """
+    runs_dir = Path(runs_dir).resolve()
+    ablation = dataclasses.replace(ablation, path=str(Path(ablation.path).resolve()))
+    states, copied = _states(ablation, runs_dir)
+    todo = [job for job in ablation.jobs() if states[job] != "finished"]
+    workers = workers or max(1, (os.cpu_count() or 1) // max(1, jobs))
+    reused = f", {copied} of them copied from other ablations' identical runs"
+    log(
+        f"ablation {ablation.name}: {len(states)} runs "
+        f"({len(states) - len(todo)} finished already{reused if copied else ''}), "
+        f"{jobs} at a time, {workers} evaluation worker(s) each"
+    )
+    start = time.time()
+    stop = StopRequests() if executor is None else None
+    failures = _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log)
+    _raise_unless_finished(ablation, runs_dir, failures, stop)
+    reevaluate_runs(ablation, runs_dir, workers=max(1, jobs) * workers, log=log)
+    if not report:
+        return None
+    folder = _write_report(ablation, runs_dir, Path(reports_dir), start)
+    log(f"report: {folder}")
+    return folder
+
+
+def _states(ablation: Ablation, runs_dir: Path) -> tuple[dict[Job, str], int]:
+    """Each job's state (a folder of another config is refused first), after
+    copying the runs that other ablations finished with the same config;
+    and how many were copied."""
+    states = {job: job_state(job, runs_dir) for job in ablation.jobs()}
+    copied = 0
+    for job in ablation.jobs():  # a run another ablation finished is copied, not rerun
+        if states[job] == "new" and (donor := find_donor(job, runs_dir)):
+            copy_run(donor, job.folder(runs_dir), runs_dir)
+            states[job] = "finished"
+            copied += 1
+    refuse_copies_that_cannot_be_reevaluated(
+        ablation, ablation.jobs(), states, runs_dir
+    )
+    return states, copied
+
+
+def _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log) -> list:
+    """Run ``todo`` on ``executor`` or a local pool of ``jobs`` threads,
+    logging each outcome; returns the failures as ``(label, error)``. After a
+    stop request no queued job starts."""
+    start = time.time()
+    failures = []
+    pool = executor or ThreadPoolExecutor(max_workers=jobs)
+    try:
+        futures = {
+            pool.submit(_run_job, job, runs_dir, workers, states[job], stop): job
+            for job in todo
+        }
+        for done, future in enumerate(as_completed(futures), 1):
+            if future.cancelled():
+                continue
+            counter = f"  [{done}/{len(todo)}] "
+            _log_outcome(future, futures[future], counter, stop, failures, log, start)
+            if stop is not None and stop.signal:
+                for other in futures:
+                    other.cancel()  # queued runs never start
+    finally:
+        if executor is None:
+            pool.shutdown()
+        if stop is not None:
+            stop.restore()
+    return failures
+
+
+def _log_outcome(
+    future: Future, job: Job, counter: str, stop, failures: list, log, start: float
+) -> None:
+    """Log how ``job``'s ``future`` ended; a failure (not a stop) joins
+    ``failures``."""
+    label = f"{job.arm.name} {job.task} seed {job.seed}"
+    try:
+        future.result()
+        log(f"{counter}{label}: done ({time.time() - start:.0f} s so far)")
+    except Exception as err:  # noqa: BLE001 - report every failed run, then stop
+        if stop is not None and stop.signal:
+            log(f"{counter}{label}: stopped ({stop.signal})")
+            return
+        failures.append((label, err))
+        log(f"{counter}{label}: FAILED: {str(err).splitlines()[-1]}")
+
+
+def _raise_unless_finished(ablation: Ablation, runs_dir: Path, failures, stop) -> None:
+    """Raise when a run failed or a signal stopped the ablation."""
+    if failures:
+        raise RuntimeError(
+            f"{len(failures)} run(s) of {ablation.name} failed, no report written; "
+            f"first: {failures[0][0]}: {failures[0][1]}"
+        )
+    if stop is not None and stop.signal:
+        jobs = ablation.jobs()
+        finished = [j for j in jobs if job_state(j, runs_dir) == "finished"]
+        raise AblationInterrupted(
+            f"{stop.signal} received: {len(finished)} of "
+            f"{len(jobs)} runs finished, the running ones stopped after "
+            "writing a checkpoint, no report written; run the same command "
+            "again to continue"
+        )
+
+
+def _write_report(
+    ablation: Ablation, runs_dir: Path, reports_dir: Path, start: float
+) -> Path:
+    """Execute ``notebooks/ablation_report`` into a new report folder and
+    finalise it; returns the folder."""
+    final, folder = new_report_folder(reports_dir, ablation)
+    execute_notebook(
+        "ablation_report",
+        folder / "ablation_report.ipynb",
+        {
+            "ablation_file": str(Path(ablation.path).resolve()),
+            "budget": ablation.budget,
+            "tasks": ",".join(ablation.tasks),
+            "seeds": ",".join(str(s) for s in ablation.seeds),
+            "runs_dir": str(runs_dir.resolve()),
+            "report_dir": str(folder.resolve()),
+            "started": start,
+        },
+    )
+    run_notebooks = [
+        job.folder(runs_dir).with_suffix(".run_experiment.ipynb")
+        for job in ablation.jobs()
+    ]
+    run_notebooks = [nb for nb in run_notebooks if nb.exists()]
+    paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
+    return finalise_report(folder, paths, run_notebooks, final=final)

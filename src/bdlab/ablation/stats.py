@@ -1,0 +1,333 @@
+"""The numbers of a report: tests between arms and the tables of finals, cost,
+operators, descriptor errors and re-evaluations.
+
+Statistics follow QD practice: final values as median and interquartile range
+over seeds; each arm against the ablation's named baseline with a two-sided
+Mann-Whitney U test on the final QD-score, coverage and median fitness,
+Holm's step-down correction over the k - 1 tests of each metric, and the
+Vargha-Delaney A12 effect size (A12 = P(X > Y) + P(X = Y) / 2; 0.5 is no
+effect, > 0.71 a large one). With few seeds even a total separation cannot
+reach p < 0.05, so every test also shows the smallest p its seed counts allow.
+All pairs follow as a secondary table, on the final QD-score and on the
+QD-score at half the budget (where archives fill before the end, the final
+values tie and only the pace differs). Arms are compared at equal evaluations
+(the budget); the compute table shows what each arm cost. Each table is a
+list of dicts; :mod:`bdlab.ablation.markdown` writes them out.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from bdlab.ablation.tidy import (
+    arms_of,
+    descriptor_errors,
+    finals,
+    operators_used,
+    series,
+)
+from bdlab.io import read_json_object
+from bdlab.manifest import recorded_cpu_s
+from bdlab.metrics import CONDITIONED_OPERATORS, OPERATORS, TARGETED
+
+FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
+"""The final metrics of the final table."""
+FINAL = ("qd_score", "coverage_frac", "filled_cells", "max_fitness", "median_fitness")
+TESTED = ("qd_score", "coverage_frac", "median_fitness")
+"""Final metrics tested against the baseline."""
+
+
+def a12(x, y) -> float:
+    """Vargha-Delaney A12: P(X > Y) + P(X = Y) / 2."""
+    x, y = np.asarray(x)[:, None], np.asarray(y)[None, :]
+    return float((x > y).mean() + 0.5 * (x == y).mean())
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm's step-down adjusted p-values (family-wise error), in input order."""
+    p = np.asarray(p_values, dtype=float)
+    p = np.where(np.isnan(p), 1.0, p)  # no test (e.g. NaN finals): no evidence
+    order = np.argsort(p)
+    adjusted = np.empty_like(p)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, (len(p) - rank) * p[i])
+        adjusted[i] = min(1.0, running)
+    return adjusted
+
+
+EXACT_LIMIT = 200_000
+"""Permutations up to which a tied Mann-Whitney test is computed exactly."""
+
+
+def mann_whitney(x, y):
+    """Two-sided Mann-Whitney U and its p: exact without ties, an exact
+    permutation test with ties (up to EXACT_LIMIT arrangements), else the
+    normal approximation. Exact p-values can never go below
+    :func:`smallest_p`."""
+    from scipy.stats import PermutationMethod, mannwhitneyu
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(np.unique(np.concatenate([x, y]))) == len(x) + len(y):
+        method = "exact"
+    elif math.comb(len(x) + len(y), len(x)) <= EXACT_LIMIT:
+        method = PermutationMethod(n_resamples=np.inf)
+    else:
+        method = "asymptotic"
+    result = mannwhitneyu(x, y, alternative="two-sided", method=method)
+    return float(result.statistic), float(result.pvalue)
+
+
+def smallest_p(n_a: int, n_b: int) -> float:
+    """The smallest two-sided Mann-Whitney p that samples of these sizes can
+    give at all: a complete separation, 2 / C(n_a + n_b, n_a)."""
+    return min(1.0, 2 / math.comb(n_a + n_b, n_a))
+
+
+def final_table(rows, task: str) -> list[dict]:
+    """Median and interquartile range of the final metrics of each arm."""
+    table = []
+    for arm in arms_of(rows, task):
+        entry = {"arm": arm, "seeds": len(finals(rows, task, arm, "qd_score"))}
+        for metric in FINAL:
+            q1, med, q3 = np.nanpercentile(
+                finals(rows, task, arm, metric), [25, 50, 75]
+            )
+            entry[metric] = (float(med), float(q1), float(q3))
+        table.append(entry)
+    return table
+
+
+def _mwu(rows, task, a, b, metric, fraction: float = 1.0) -> dict:
+    x = finals(rows, task, a, metric, fraction)
+    y = finals(rows, task, b, metric, fraction)
+    if np.isnan(x).any() or np.isnan(y).any():
+        u, p = float("nan"), float("nan")  # an empty archive has no median
+    elif len(set(x) | set(y)) == 1:
+        u, p = len(x) * len(y) / 2, 1.0  # identical constants: no evidence
+    else:
+        u, p = mann_whitney(x, y)
+    return {
+        "a": a,
+        "b": b,
+        "metric": metric,
+        "n_a": len(x),
+        "n_b": len(y),
+        "U": float(u),
+        "p": float(p),
+        "a12": a12(x, y),
+        "p_min": smallest_p(len(x), len(y)),
+    }
+
+
+def baseline_tests(rows, task: str, baseline: str, metric: str = "qd_score"):
+    """Each arm against ``baseline`` on the final ``metric``: Mann-Whitney U
+    (two-sided), Holm over the k - 1 tests, A12 of the arm over the baseline,
+    and the smallest p (raw and after Holm) those seed counts allow."""
+    others = [arm for arm in arms_of(rows, task) if arm != baseline]
+    tests = [_mwu(rows, task, arm, baseline, metric) for arm in others]
+    for t, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
+        t["p_holm"] = float(adjusted)
+        t["p_holm_min"] = min(1.0, t["p_min"] * len(tests))
+    return tests
+
+
+def pairwise_tests(
+    rows, task: str, metric: str = "qd_score", fraction: float = 1.0
+) -> list[dict]:
+    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms
+    (or its value once ``fraction`` of the budget was spent), Holm-corrected
+    over all pairs, with A12 (of the first arm over the second)."""
+    arms = arms_of(rows, task)
+    pairs = itertools.combinations(arms, 2)
+    tests = [_mwu(rows, task, a, b, metric, fraction) for a, b in pairs]
+    for test, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
+        test["p_holm"] = float(adjusted)
+    return tests
+
+
+def compute_table(ablation, rows, task: str, runs_dir=None) -> list[dict]:
+    """What each arm cost, median over seeds: evaluations, env steps, wall
+    seconds, CPU seconds (from the run manifests, where recorded), generations,
+    critic steps and PG gradient steps."""
+    table = []
+    for arm in ablation.arms:
+        jobs = [ablation.job(arm.name, task, seed) for seed in ablation.seeds]
+        cpu = []
+        for job in jobs if runs_dir is not None else ():
+            manifest = job.folder(runs_dir) / "manifest.json"
+            cpu.append(recorded_cpu_s(read_json_object(manifest, "the run's manifest")))
+        config = jobs[0].config
+        gens = series(rows, task, arm.name, "generation")[1]
+        pg = series(rows, task, arm.name, "pg_candidates")[1].sum(axis=1)
+        learns = config.spec.critic is not None
+        entry = {"arm": arm.name}
+        for key in ("evaluations", "env_steps", "wall_time_s"):
+            entry[key] = float(np.median(finals(rows, task, arm.name, key)))
+        entry["generations"] = float(np.median(gens[:, -1] + 1))
+        entry["critic_steps"] = (
+            float(np.median(gens[:, -1])) * config.rl.critic_steps if learns else 0.0
+        )
+        entry["pg_steps"] = float(np.median(pg)) * config.rl.pg_steps
+        entry["reward_offset"] = config.critic_reward_offset() if learns else None
+        known = [c for c in cpu if c is not None]
+        entry["cpu_s"] = float(np.median(known)) if known else None
+        entry["cpu_runs"] = (len(known), len(cpu))
+        table.append(entry)
+    return table
+
+
+def config_differences(ablation, task: str) -> dict[str, dict]:
+    """For each arm, the settings whose value differs from the baseline arm's
+    (dotted paths, seed 0's config): what the comparison with the baseline
+    varies. An empty dict is the baseline itself or an identical arm."""
+
+    def flat(config):
+        out = {}
+        for key, value in config.to_dict().items():
+            if isinstance(value, dict):
+                out |= {f"{key}.{k}": v for k, v in value.items()}
+            else:
+                out[key] = value
+        if config.spec.critic is not None:  # no critic: no reward transform
+            out["critic reward offset"] = config.critic_reward_offset()
+        return out
+
+    seed = ablation.seeds[0]
+    base = flat(ablation.job(ablation.baseline, task, seed).config)
+    diffs = {}
+    for arm in ablation.arms:
+        mine = flat(ablation.job(arm.name, task, seed).config)
+        diffs[arm.name] = {
+            k: (base.get(k), v) for k, v in mine.items() if base.get(k) != v
+        }
+    return diffs
+
+
+def offset_mismatch(ablation, task: str) -> str | None:
+    """A warning when the arms that train a critic do not all use the same
+    reward offset (then a comparison also varies the reward transform)."""
+    offsets = {}
+    for arm in ablation.arms:
+        config = ablation.job(arm.name, task, ablation.seeds[0]).config
+        if config.spec.critic is not None:
+            offsets[arm.name] = config.critic_reward_offset()
+    if len(set(offsets.values())) <= 1:
+        return None
+    shown = ", ".join(f"{a} {o:g}" for a, o in offsets.items())
+    return (
+        f"the arms that train a critic use different reward offsets ({shown}): "
+        "a difference between them is also a difference of reward transform"
+    )
+
+
+AFTER_START = tuple(op for op in (*OPERATORS, *CONDITIONED_OPERATORS) if op != "random")
+"""Every operator but the initial population's (``random``)."""
+
+
+def operator_table(rows, task: str) -> list[dict]:
+    """Per arm and operator with offspring: the evaluations it spent (summed
+    over the run) and the share of them that filled an empty cell or replaced
+    a worse elite, each the median over the seeds where it made any. It says
+    what an evaluation of each operator was worth, which the final metrics
+    alone do not."""
+    table = []
+    for arm in arms_of(rows, task):
+        for op in operators_used(rows, task, AFTER_START):
+            candidates, new, improved = (
+                series(rows, task, arm, f"{op}_{kind}")[1].sum(axis=1)
+                for kind in ("candidates", "new_cells", "improvements")
+            )
+            if not candidates.any():
+                continue
+            made = candidates > 0
+            table.append(
+                {
+                    "arm": arm,
+                    "operator": op,
+                    "seeds": int(made.sum()),
+                    "candidates": float(np.median(candidates[made])),
+                    "new_rate": float(np.median(new[made] / candidates[made])),
+                    "improved_rate": float(
+                        np.median(improved[made] / candidates[made])
+                    ),
+                }
+            )
+    return table
+
+
+def descriptor_error_table(rows, task: str) -> list[dict]:
+    """Per arm and targeted operator that had a target: each seed's mean
+    descriptor error ||target - achieved|| over the whole run and over its last
+    tenth of generations, as median [Q1, Q3] over the seeds that had one."""
+    table = []
+    for arm in arms_of(rows, task):
+        for op in TARGETED:
+            values = descriptor_errors(rows, task, arm, op)
+            if values is None:
+                continue
+            tail = values[:, int(0.9 * values.shape[1]) :]
+            entry = {"arm": arm, "operator": op}
+            for key, part in (("run", values), ("last_tenth", tail)):
+                per_seed = [
+                    np.mean(v[np.isfinite(v)]) for v in part if np.isfinite(v).any()
+                ]
+                quartiles = np.percentile(per_seed, [50, 25, 75]) if per_seed else None
+                entry[key] = None if quartiles is None else tuple(map(float, quartiles))
+                entry[f"{key}_seeds"] = len(per_seed)
+            table.append(entry)
+    return table
+
+
+REEVALUATED = {
+    "qd_score_recorded": ("recorded QD-score", "{:,.0f}"),
+    "qd_score_expected": ("expected QD-score", "{:,.0f}"),
+    "qd_score_corrected": ("corrected QD-score", "{:,.0f}"),
+    "qd_score_offset_corrected": ("corrected QD-score, offset", "{:,.0f}"),
+    "coverage_corrected": ("corrected coverage", "{:.3f}"),
+    "median_fitness_std": ("fitness std per elite", "{:,.1f}"),
+    "share_in_own_cell": ("rollouts in own cell", "{:.2f}"),
+}
+"""The columns of a re-evaluation table (:mod:`bdlab.reevaluation`)."""
+
+
+def reevaluation_rows(ablation, runs_dir: Path, task: str) -> list[dict]:
+    """One row per run of ``task`` with its re-evaluation summary, in the
+    shape :func:`baseline_tests` reads; empty unless every run has one with
+    the file's number of rollouts."""
+    from bdlab.reevaluation import load_summary, needs_reevaluation
+
+    rows = []
+    for job in ablation.jobs():
+        if job.task != task:
+            continue
+        if needs_reevaluation(job.folder(runs_dir), ablation.reevaluate):
+            return []
+        summary = load_summary(job.folder(runs_dir))
+        cost = summary["cost"]
+        rows.append(
+            {"arm": job.arm.name, "task": task, "seed": job.seed, "evaluations": 0}
+            | {key: float(summary[key]) for key in REEVALUATED}
+            | {f"cost_{k}": float(cost[k]) for k in ("episodes", "env_steps", "wall_s")}
+        )
+    return rows
+
+
+def headline(rows, tasks) -> dict:
+    """Median final QD-score and coverage per task and arm, arms in the file's
+    order (for reports/index.md)."""
+    return {
+        task: [
+            {
+                "arm": e["arm"],
+                "qd_score": e["qd_score"][0],
+                "coverage_frac": e["coverage_frac"][0],
+            }
+            for e in final_table(rows, task)
+        ]
+        for task in tasks
+    }

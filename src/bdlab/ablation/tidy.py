@@ -1,0 +1,149 @@
+"""The tidy table of an ablation's runs, and the series and values read off it.
+
+One row per (arm, task, seed, generation): every metrics.csv column plus
+``arm``, ``task`` and ``seed`` (:func:`collect`). Every other room of the
+report reads its numbers through the functions here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bdlab.io import read_json_object, read_metrics, write_bytes
+from bdlab.metrics import GROWING, complete_row
+
+NAMES = {
+    "qd_score": "QD-score",
+    "coverage_frac": "coverage",
+    "filled_cells": "cells",
+    "max_fitness": "max fitness",
+    "median_fitness": "median fitness",
+    "evaluations": "evaluations",
+    "env_steps": "env steps",
+    "wall_time_s": "wall time (s)",
+}
+"""Readable names of metrics.csv columns."""
+
+
+def collect(ablation, runs_dir: Path) -> list[dict]:
+    """The tidy table: one row per (arm, task, seed, generation), every
+    metrics.csv column plus ``arm``, ``task``, ``seed``. Runs made before the
+    conditioned actor's operators existed get their counts (0); their
+    descriptor errors stay absent (not recorded), per run."""
+    rows = []
+    for job in ablation.jobs():
+        path = job.folder(runs_dir) / "metrics.csv"
+        if not path.exists():
+            raise FileNotFoundError(
+                f"run {job.arm.name} {job.task} s{job.seed}: {path} missing"
+            )
+        status = read_json_object(
+            path.parent / "manifest.json", "the run's manifest"
+        ).get("status")
+        if status != "finished":
+            raise ValueError(
+                f"run {job.arm.name} {job.task} s{job.seed} in {path.parent} is "
+                f"{status!r}, not finished: a report compares finished runs only"
+            )
+        m = read_metrics(path)
+        for i in range(len(m["generation"])):
+            row = {"arm": job.arm.name, "task": job.task, "seed": job.seed}
+            row |= {k: float(v[i]) for k, v in m.items()}
+            rows.append(complete_row(row, errors=False))
+    return rows
+
+
+def write_table(path: Path, rows: list[dict]) -> None:
+    """Write the tidy table ``rows`` as a CSV file (``metrics.csv``)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    columns = list(dict.fromkeys(key for row in rows for key in row))  # runs of
+    # several bdlab versions: every column, empty where a run did not record it
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_bytes(path, buf.getvalue().encode())
+
+
+def series(rows, task, arm, metric):
+    """``(evaluations (G,), values (seeds, G))`` of one arm on one task."""
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    seeds = sorted({r["seed"] for r in mine})
+    per_seed = [[r for r in mine if r["seed"] == s] for s in seeds]
+    length = min(len(p) for p in per_seed)
+    evals = np.array([r["evaluations"] for r in per_seed[0][:length]])
+    values = np.array([[r[metric] for r in p[:length]] for p in per_seed])
+    return evals, values
+
+
+def finals(rows, task, arm, metric, fraction: float = 1.0) -> np.ndarray:
+    """The value of ``metric`` of each seed at the end of the first generation
+    that spent ``fraction`` of the arm's evaluations (1: the final value)."""
+    evals, values = series(rows, task, arm, metric)
+    return values[:, at_fraction(evals, fraction)]
+
+
+def at_fraction(evals: np.ndarray, fraction: float) -> int:
+    """Index of the first generation whose evaluations reach ``fraction`` of
+    the last one's (the budget, in a finished run)."""
+    return int(np.searchsorted(evals, fraction * evals[-1] - 1e-9))
+
+
+def arms_of(rows, task) -> list[str]:
+    """The arms of ``task`` in the table, in their order."""
+    return list(dict.fromkeys(r["arm"] for r in rows if r["task"] == task))
+
+
+def median_seed(rows, task: str, arm: str) -> int:
+    """The seed whose final QD-score is the median of the arm's (the lower of
+    the two middle ones for an even number of seeds; ties by seed)."""
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    final = {}
+    for r in mine:
+        final[int(r["seed"])] = r["qd_score"]  # rows are in generation order
+    ranked = sorted(final, key=lambda s: (final[s], s))
+    return ranked[(len(ranked) - 1) // 2]
+
+
+def operators_used(rows, task: str, operators=GROWING) -> list[str]:
+    """Those of ``operators`` that made offspring in some run of ``task``."""
+    return [
+        op
+        for op in operators
+        if any(r.get(f"{op}_candidates", 0) for r in rows if r["task"] == task)
+    ]
+
+
+def arms_without_errors(rows, task) -> list[str]:
+    """The arms of ``task`` with a run that lacks metrics.csv's
+    descriptor-error columns (made before they existed)."""
+    return [
+        arm
+        for arm in arms_of(rows, task)
+        if any(
+            "pg_descriptor_error" not in r
+            for r in rows
+            if r["task"] == task and r["arm"] == arm
+        )
+    ]
+
+
+def errors_recorded(rows, task) -> bool:
+    """Whether every run of the task has the descriptor-error columns."""
+    return not arms_without_errors(rows, task)
+
+
+def descriptor_errors(rows, task, arm, op) -> np.ndarray | None:
+    """``(seeds, G)`` descriptor errors of ``op`` in one arm (NaN where a
+    generation had no such offspring); None when no generation of any seed has
+    one (or the runs predate the column)."""
+    metric = f"{op}_descriptor_error"
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    if not mine or any(metric not in r for r in mine):
+        return None
+    values = series(rows, task, arm, metric)[1]
+    return values if np.isfinite(values).any() else None

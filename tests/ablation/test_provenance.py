@@ -1,0 +1,103 @@
+"""Where a report's runs came from (bdlab.ablation.provenance)."""
+
+import time
+
+import bdlab.ablation.provenance as provenance
+from bdlab.ablation import load_ablation
+from bdlab.ablation.provenance import (
+    provenance_markdown,
+    report_manifest,
+    reproduce_command,
+    run_machines,
+)
+from bdlab.io import strip_paths
+
+
+def test_the_reproduce_command_names_the_shipped_file_and_every_override(
+    monkeypatch, ablation_file
+):
+    from pathlib import Path
+
+    shipped = Path(__file__).parents[2] / "ablations" / "successors.toml"
+    ablation = load_ablation(shipped).with_overrides(
+        budget="demo", tasks=["ant-omni"], seeds=[0, 1, 2, 3, 4]
+    )
+    assert reproduce_command(ablation) == (
+        "bdlab ablate ablations/successors.toml --task ant-omni --budget demo --seeds 5"
+    )
+    # seeds that are not 0..N-1 are the file's own: no --seeds
+    odd = load_ablation(ablation_file(ablation_file.text.replace("[0, 1]", "[3, 7]")))
+    assert reproduce_command(odd) == (
+        "bdlab ablate ablation.toml --task point-omni --budget smoke"
+    )
+    from bdlab.cli import _parser
+
+    args = _parser().parse_args(reproduce_command(ablation).split()[1:])
+    assert (args.task, args.budget, args.seeds) == (["ant-omni"], "demo", 5)
+    # from an installed package (no checkout) a shipped file goes by its name
+    monkeypatch.setattr(provenance, "project_root", lambda: None)
+    assert reproduce_command(ablation).startswith("bdlab ablate successors --task")
+
+
+def test_report_texts_name_no_machine_path_not_even_another_checkouts_venv():
+    text = (
+        '"/tmp/x/wt/.venv/lib/python3.11/site-packages/tqdm/auto.py:21: Warning", '
+        "/work/main/.venv/lib/python3.11/site-packages/a.py /work/main/runs/r "
+        "/home/ann/notes"
+    )
+    out = strip_paths(text, ["/work/main"])
+    assert out == (
+        '"<env>/lib/python3.11/site-packages/tqdm/auto.py:21: Warning", '
+        "<env>/lib/python3.11/site-packages/a.py <here>/runs/r <home>/notes"
+    )
+
+
+def test_provenance_names_run_time_cpu_hours_and_every_commit():
+    runs = [
+        {
+            "git_sha": "a" * 40,
+            "git_dirty": False,
+            "duration_s": 5400.0,
+            "cpu_s": 1800.0,
+        },
+        {"git_sha": "b" * 40, "git_dirty": True, "duration_s": 1800.0, "cpu_s": 1800.0},
+    ]
+    text = provenance_markdown(runs)
+    assert text.startswith("2 runs, 2.00 h of run time in all (1.00 CPU-hours")
+    assert "2 commits (aaaaaaa, bbbbbbb)" in text and "1 of them" in text
+    runs[0]["cpu_s"] = None  # a run that predates the record: the others' total
+    text = provenance_markdown(runs)
+    assert "(0.50 CPU-hours in the 1 of 2 runs that recorded it" in text
+    runs[1]["cpu_s"] = None
+    assert "CPU-hours" not in provenance_markdown(runs)
+
+
+def test_provenance_names_the_machine_types_the_runs_computed_on(ablation_file):
+    intel = {
+        "cpu_model": "Intel(R) Xeon(R) Processor",
+        "torch_cpu_capability": "AVX512",
+    }
+    amd = {"cpu_model": "AMD EPYC", "torch_cpu_capability": "AVX2"}
+    assert run_machines({**amd, "resumed": [amd]}) == ["AMD EPYC (AVX2)"]
+    moved = {**intel, "resumed": [{"generation": 3, **amd}]}  # resumed elsewhere
+    assert run_machines(moved) == [
+        "Intel(R) Xeon(R) Processor (AVX512)",
+        "AMD EPYC (AVX2)",
+    ]
+    assert run_machines({"git_sha": "a"}) == ["unknown"]  # an older run
+    run = {"git_sha": "a" * 40, "git_dirty": False, "duration_s": 60.0, "cpu_s": 50.0}
+    one = [{**run, "machines": ["AMD EPYC (AVX2)"]}] * 2
+    assert provenance_markdown(one).endswith("; computed on AMD EPYC (AVX2).")
+    old = {**run, "machines": ["unknown"]}  # made before runs recorded it
+    text = provenance_markdown([one[0], old])
+    assert "computed on AMD EPYC (AVX2); 1 of them did not record" in text
+    two = [one[0], {**run, "machines": run_machines(moved)}]
+    text = provenance_markdown(two)
+    assert "on 2 machine types (AMD EPYC (AVX2), Intel(R) Xeon(R) Processor" in text
+    assert "machine types" not in provenance_markdown([one[0], old])
+    assert "two samples, not one result" in text
+    manifest = report_manifest(
+        load_ablation(ablation_file(ablation_file.text)), time.time(), {}, runs=two
+    )
+    assert manifest["runs_from_several_machines"] is True
+    assert manifest["run_machines"] == sorted(run_machines(moved))

@@ -1,0 +1,56 @@
+"""Report folders and the index (bdlab.ablation.publish)."""
+
+import json
+
+from bdlab.ablation import load_ablation
+from bdlab.ablation.publish import new_report_folder, update_index
+
+
+def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
+    def fake(name, finished, budget="small"):
+        folder = tmp_path / "abl" / name
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(json.dumps({
+            "ablation": "abl", "tasks": ["point-omni"], "budget": budget,
+            "seeds": [0, 1], "finished": finished}))  # fmt: skip
+        (folder / "headline.json").write_text(json.dumps(
+            {"point-omni": [{"arm": "z", "qd_score": 1.0, "coverage_frac": 0.5},
+                            {"arm": "a", "qd_score": 2.0, "coverage_frac": 0.6}]}))  # fmt: skip
+        return folder
+
+    fake("old", "2026-12-01T00:00:00+00:00")
+    fake("new", "2026-12-02T00:00:00+00:00")
+    fake("other", "2026-11-01T00:00:00+00:00", budget="demo")
+    update_index(tmp_path)
+    text = (tmp_path / "index.md").read_text()
+    lines = [line for line in text.splitlines() if line.startswith("- ")]
+    assert [line.split("/")[1].split("]")[0].strip() for line in lines] == [
+        "new",
+        "old",
+        "other",
+    ]
+    assert "(abl/new/index.html)" in lines[0] and "Superseded" not in lines[0]
+    assert "**Superseded by [new](abl/new/index.html).**" in lines[1]
+    assert "Superseded" not in lines[2]  # another budget: its own current report
+    assert "z 1 (0.50), a 2 (0.60)" in lines[0]  # the file's order, one format
+
+
+def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(
+    tmp_path, ablation_file
+):
+    """The report step fills a hidden partial folder that becomes the report
+    only when whole; one left by a stopped step is not a report (index.md
+    skips it) and the next step of that name starts it afresh."""
+    ablation = load_ablation(ablation_file(ablation_file.text))
+    reports = tmp_path / "reports"
+    final, partial = new_report_folder(reports, ablation)
+    assert partial.is_dir() and not final.exists()
+    assert partial.name == f".{final.name}.partial" and partial.parent == final.parent
+    (partial / "manifest.json").write_text("{half a report")  # stopped mid-step
+    update_index(reports)
+    assert final.name not in (reports / "index.md").read_text()
+    again, fresh = new_report_folder(reports, ablation)
+    assert (again, fresh) == (final, partial) and list(fresh.iterdir()) == []
+    fresh.rename(final)  # a finished report keeps its name: the next one is -2
+    third, _ = new_report_folder(reports, ablation)
+    assert third.name == f"{final.name}-2"

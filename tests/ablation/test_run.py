@@ -1,0 +1,218 @@
+"""Running an ablation end to end (bdlab.ablation.run)."""
+
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bdlab.ablation import load_ablation, run_ablation
+from bdlab.ablation.figures import (
+    FIGURES,
+    plot_archives,
+    plot_descriptor_errors,
+    plot_operators,
+)
+from bdlab.ablation.markdown import stats_markdown
+from bdlab.ablation.tidy import collect, median_seed, write_table
+from bdlab.cli import main
+
+
+@pytest.mark.slow
+def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
+    tmp_path, ablation_file
+):
+    path = ablation_file(ablation_file.text)
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    folder = run_ablation(
+        load_ablation(path), runs, reports, jobs=2, log=lambda *a: None
+    )
+    names = {p.name for p in folder.iterdir()}
+    for expected in ("ablation_report.ipynb", "index.html", "metrics.csv", "stats.md",
+                     "manifest.json", "figures", "notebooks"):  # fmt: skip
+        assert expected in names
+    figures = {p.name for p in (folder / "figures").iterdir()}
+    assert figures == {f"point-omni_{k}.png" for k in FIGURES}
+    notebook_text = (folder / "ablation_report.ipynb").read_text()
+    assert "image/png" not in notebook_text  # figures are stored once, as files
+    assert "figures/point-omni_curves.png" in (folder / "index.html").read_text()
+    assert len(list((folder / "notebooks").glob("*.ipynb"))) == 4
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["seeds"] == [0, 1] and manifest["budget"] == "smoke"
+    for key in (
+        "git_sha",
+        "git_dirty",
+        "lock_sha256",
+        "packages",
+        "machine_cores",
+        "duration_s",
+        "runs",
+        "run_commits",
+        "runs_from_several_commits",
+    ):
+        assert key in manifest
+    assert len(manifest["runs"]) == 4 and manifest["baseline"] == "me"
+    for run in manifest["runs"]:
+        assert run["status"] == "finished" and run["duration_s"] > 0
+        assert len(run["config_sha256"]) == 64 and "git_sha" in run
+    assert manifest["runs_from_several_commits"] is False
+    command = "bdlab ablate ablation.toml --task point-omni --budget smoke --seeds 2"
+    assert (
+        manifest["command"] == command and command in (folder / "stats.md").read_text()
+    )
+    for notebook in [
+        folder / "ablation_report.ipynb",
+        *(folder / "notebooks").iterdir(),
+    ]:
+        assert str(tmp_path) not in notebook.read_text()  # machine paths removed
+    html = (folder / "index.html").read_text()
+    assert "plot_curves" not in html  # exported without code
+    stats = (folder / "stats.md").read_text()
+    assert "| me | bd | 2 vs 2 |" in stats  # all pairs
+    assert "| QD-score | bd | 2 vs 1 |" not in stats
+    assert "| QD-score | bd | 2 vs 2 |" in stats  # against the baseline
+    assert "- **bd**: `algo` 'me' -> 'bd-pga'; `greedy_actors` 1 -> 2" in stats
+    index = (reports / "index.md").read_text()
+    assert folder.name in index and "bd " in index
+    # a second invocation reruns nothing and writes a new report beside the first
+    logs = []
+    second = run_ablation(load_ablation(path), runs, reports, jobs=2, log=logs.append)
+    assert "4 runs (4 finished already)" in logs[0]
+    assert second != folder and second.name.startswith(folder.name)
+    assert (folder / "stats.md").read_text() == stats  # the first is untouched
+    # each row of archives is its arm's median-QD seed at 1/10, 1/2 and the end
+    rows = collect(load_ablation(path), runs)
+    fig = plot_archives(load_ablation(path), runs, "point-omni")
+    titles = [ax.get_title().splitlines()[0] for ax in fig.axes if ax.get_title()]
+    seeds = {arm: median_seed(rows, "point-omni", arm) for arm in ("me", "bd")}
+    assert titles == [
+        f"{arm} (median seed {seeds[arm]}), {f}"
+        for arm in ("me", "bd")
+        for f in ("0.1 of budget", "0.5 of budget", "end")
+    ]
+    assert fig.axes[0].get_xlabel() == "x (m)"
+
+
+@pytest.mark.slow
+def test_bdlab_ablate_from_the_command_line(tmp_path, capsys, ablation_file):
+    path = ablation_file(ablation_file.text.replace("seeds = [0, 1]", "seeds = [0]"))
+    args = ["ablate", str(path), "--runs-dir", str(tmp_path / "runs")]
+    args += ["--reports-dir", str(tmp_path / "reports"), "--jobs", "2"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "2 runs (0 finished already)" in out and "report:" in out
+    assert main([*args, "--seeds", "1"]) == 0
+    assert "2 runs (2 finished already)" in capsys.readouterr().out
+    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 2
+
+
+def _metrics_without_time(folder):
+    from bdlab.io import read_metrics
+
+    m = read_metrics(folder / "metrics.csv")
+    return {k: v for k, v in m.items() if "time" not in k}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGINT])  # SIGTERM takes the same path
+def test_a_signal_stops_an_ablation_and_a_rerun_finishes_it_exactly(
+    signum, tmp_path, ablation_file
+):
+    """SIGINT/SIGTERM to bdlab ablate: queued runs never start, the running one
+    checkpoints and stops, no report, exit 130 with how to continue; the same
+    command then resumes it to the result of an undisturbed ablation."""
+    path = ablation_file(
+        ablation_file.text.replace(
+            'baseline = "me"', 'baseline = "me"\nevaluations = 600'
+        ).replace('algo = "me"', 'algo = "pga-me"')
+    )
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    args = [sys.executable, "-m", "bdlab.cli", "ablate", str(path), "--runs-dir",
+            str(runs), "--reports-dir", str(reports), "--jobs", "1"]  # fmt: skip
+    proc = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    first = runs / "tiny" / "point-omni" / "smoke" / "me" / "s0" / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (
+        not first.exists() or len(first.read_text().splitlines()) < 4
+    ):
+        time.sleep(0.2)
+    if not first.exists() or len(first.read_text().splitlines()) < 4:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"the first run wrote no 3 generations in 120 s:\n{out}\n{err}")
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    assert "run the same command again" in err
+    assert not reports.exists()  # no report of a partial ablation
+    assert not (runs / "tiny" / "point-omni" / "smoke" / "bd").exists()  # never started
+    assert (first.parent / "checkpoint" / "latest.json").exists()
+    # the same command continues: the stopped run resumes, the others start
+    assert subprocess.run(args, capture_output=True).returncode == 0
+    undisturbed = tmp_path / "undisturbed"
+    run_ablation(load_ablation(path), undisturbed, tmp_path / "r2", report=False,
+                 log=lambda *a: None)  # fmt: skip
+    for job in load_ablation(path).jobs():
+        a = _metrics_without_time(job.folder(runs))
+        b = _metrics_without_time(job.folder(undisturbed))
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_a_failed_run_stops_the_ablation_before_its_report(
+    tmp_path, monkeypatch, ablation_file
+):
+    import bdlab.ablation.run as ablation_module
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(ablation_module, "_run_job", fail)
+    with pytest.raises(RuntimeError, match="4 run\\(s\\) of tiny failed, no report"):
+        run_ablation(load_ablation(ablation_file(ablation_file.text)), tmp_path / "runs",
+                     tmp_path / "reports", log=lambda *a: None)  # fmt: skip
+    assert not (tmp_path / "reports").exists()
+
+
+@pytest.mark.slow
+def test_a_report_takes_runs_of_an_older_bdlab_beside_new_ones(tmp_path, ablation_file):
+    """An ablation copies finished runs of other ablations, some made before
+    metrics.csv had the conditioned actor's columns: the report reads both."""
+    import csv
+
+    from bdlab.runner import Runner
+
+    ablation = load_ablation(ablation_file(ablation_file.text.replace("[0, 1]", "[0]")))
+    runs = tmp_path / "runs"
+    for job in ablation.jobs():
+        Runner(dataclasses.replace(job.config, workers=1), job.folder(runs)).run()
+    old = ablation.jobs()[0].folder(runs) / "metrics.csv"  # arm me: made "before"
+    with open(old) as f:
+        table = list(csv.DictReader(f))
+    keep = [k for k in table[0] if not k.startswith(("ai_", "dc_"))
+            and not k.endswith("_descriptor_error")]  # fmt: skip
+    with open(old, "w", newline="") as f:
+        writer = csv.DictWriter(f, keep, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(table)
+    rows = collect(ablation, runs)
+    assert rows[0]["arm"] == "me" and rows[0]["dc_candidates"] == 0
+    assert "greedy_descriptor_error" not in rows[0]
+    write_table(tmp_path / "metrics.csv", rows)
+    with open(tmp_path / "metrics.csv") as f:
+        written = list(csv.DictReader(f))
+    assert written[0]["greedy_descriptor_error"] == ""  # not recorded
+    assert written[-1]["greedy_descriptor_error"] != ""
+    stats = stats_markdown(rows, ["point-omni"], ablation, runs)
+    assert "| bd | greedy actors (target: their own) | 1 |" in stats
+    assert "Not recorded for me: runs made before" in stats
+    assert "| bd | greedy | 1 |" in stats  # the operator table
+    for plot in (plot_operators, plot_descriptor_errors):
+        plot(rows, "point-omni")
