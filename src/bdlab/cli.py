@@ -390,13 +390,22 @@ def docs_with_settings_table(text: str) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from bdlab.tasks import TASKS
-
     parser = _Parser(prog="bdlab", description=_plain(__doc__.split("\n")[0]))
     parser.add_argument(
         "--version", action="version", version=f"bdlab {bdlab.__version__}"
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _run_parser(sub)
+    _ablate_parser(sub)
+    _rerun_parser(sub)
+    _reevaluate_parser(sub)
+    _slim_parser(sub)
+    _init_parser(sub)
+    return parser
+
+
+def _run_parser(sub) -> None:
+    """``bdlab run``: settings flags, --out, --resume, executor flags."""
     run = sub.add_parser(
         "run",
         help="run one algorithm on one task into a run folder",
@@ -430,6 +439,12 @@ def _parser() -> argparse.ArgumentParser:
     _strict_version(control, "the run's (with --resume)")
     _executor_flags(control, "evaluations")
     _add_settings(run)
+
+
+def _ablate_parser(sub) -> None:
+    """``bdlab ablate``: an ablation file and what overrides it."""
+    from bdlab.tasks import TASKS
+
     ablate = sub.add_parser(
         "ablate",
         help="run an ablation file's runs (papermill) and write its report",
@@ -474,6 +489,10 @@ def _parser() -> argparse.ArgumentParser:
         "--reports-dir reports)",
     )
     _executor_flags(ablate, "whole runs")
+
+
+def _rerun_parser(sub) -> None:
+    """``bdlab rerun``: a run folder's config again, into --out."""
     rerun = sub.add_parser(
         "rerun",
         help="run a run folder's config again into a new folder",
@@ -486,6 +505,10 @@ def _parser() -> argparse.ArgumentParser:
     _strict_version(rerun, "SOURCE's")
     for path in RESUMABLE:
         _add_setting(rerun, _setting(path))
+
+
+def _reevaluate_parser(sub) -> None:
+    """``bdlab reevaluate``: a finished run's elites rolled out again."""
     reevaluate = sub.add_parser(
         "reevaluate",
         help="roll a finished run's elites out again: how much of its QD-score is luck",
@@ -503,6 +526,10 @@ def _parser() -> argparse.ArgumentParser:
     reevaluate.add_argument(
         "--workers", type=int, default=1, help="evaluation processes (default 1)"
     )
+
+
+def _slim_parser(sub) -> None:
+    """``bdlab slim``: results-only copies of finished runs."""
     slim = sub.add_parser(
         "slim",
         help="copy finished runs without their policies: results only, ~1/700 "
@@ -520,6 +547,10 @@ def _parser() -> argparse.ArgumentParser:
         "src", type=_folder, help="a folder of runs (e.g. runs/ablations)"
     )
     slim.add_argument("dst", type=_folder, help="where the copies go")
+
+
+def _init_parser(sub) -> None:
+    """``bdlab init``: the notebooks and ablation files, to edit."""
     init = sub.add_parser(
         "init",
         help="copy the notebooks and ablation files into a working folder",
@@ -529,7 +560,6 @@ def _parser() -> argparse.ArgumentParser:
         "never overwritten.",
     )
     init.add_argument("dir", type=_folder, help="the working folder (created)")
-    return parser
 
 
 def _executor_flags(parser, what: str) -> None:

@@ -70,7 +70,7 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
     ]:
         assert str(tmp_path) not in notebook.read_text()  # machine paths removed
     html = (folder / "index.html").read_text()
-    assert "plot_curves" not in html  # exported without code
+    assert "write_figures(" not in html  # exported without code
     stats = (folder / "stats.md").read_text()
     assert "| me | bd | 2 vs 2 |" in stats  # all pairs
     assert "| QD-score | bd | 2 vs 1 |" not in stats

@@ -69,11 +69,22 @@ def _flat(values: np.ndarray) -> bool:
 
 
 def plot_arm_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
-    """``metrics`` against ``x`` (a metrics.csv column: evaluations, env_steps,
-    wall_time_s): median line and interquartile band over seeds, one colour
-    per arm. For time-like ``x`` each generation sits at its median over seeds.
-    A metric that every arm holds at one value (within :data:`FLAT` of its
-    size) says so instead of drawing a spread nobody could read off."""
+    """``metrics`` against ``x``, per arm: median line and interquartile band
+    over seeds, one colour per arm.
+
+    For time-like ``x`` each generation sits at its median over seeds. A metric
+    that every arm holds at one value (within :data:`FLAT` of its size) says so
+    instead of drawing a spread nobody could read off.
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        x: a metrics.csv column: evaluations, env_steps, wall_time_s.
+        metrics: the metrics.csv columns to draw, one panel each.
+
+    Returns:
+        The figure.
+    """
     arms = arms_of(rows, task)
     colour = colours(arms)
     fig, axes = plt.subplots(
@@ -293,8 +304,18 @@ def save_figure(fig, path: Path) -> None:
 
 
 def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Path]:
-    """Write every figure of the report once, as ``figures/<task>_<name>.png``;
-    returns their paths by ``<task>_<name>``."""
+    """Write every figure of the report once, as
+    ``figures/<task>_<name>.png`` (:data:`FIGURES`).
+
+    Args:
+        folder: the report folder.
+        ablation: the ablation.
+        rows: the tidy table.
+        runs_dir: the runs' folder (for the archives).
+
+    Returns:
+        The figures' paths by ``<task>_<name>``.
+    """
     figures = folder / "figures"
     figures.mkdir(exist_ok=True)
     paths = {}

@@ -17,8 +17,20 @@ from bdlab.ablation.file import AblationError, Job, job_config
 
 
 def job_state(job: Job, runs_dir: Path) -> str:
-    """'finished', 'resumable' (a checkpoint), 'new', or raises when the folder
-    holds a run of another config (it is never overwritten)."""
+    """The state of ``job``'s run folder.
+
+    Args:
+        job: the job.
+        runs_dir: the runs' folder.
+
+    Returns:
+        'finished', 'resumable' (a checkpoint), 'restart' (started, stopped
+        before its first checkpoint) or 'new'.
+
+    Raises:
+        AblationError: the folder holds a run of another config (it is never
+            overwritten), or its files cannot be read.
+    """
     folder = job.folder(runs_dir)
     wanted = json.loads(json.dumps(job_config(job).to_dict()))
     if not (folder / "config.json").exists():
@@ -52,8 +64,17 @@ def job_state(job: Job, runs_dir: Path) -> str:
 def find_donor(job: Job, runs_dir: Path) -> Path | None:
     """A finished run of another ablation under ``runs_dir`` with the same
     result-affecting config as ``job`` (same task, seed, budget and settings):
-    its results are the ones ``job`` would compute, so :func:`run_ablation`
-    copies it instead of running ``job`` again. None when there is none."""
+    its results are the ones ``job`` would compute, so
+    :func:`bdlab.ablation.run.run_ablation` copies it instead of running ``job``
+    again.
+
+    Args:
+        job: the job.
+        runs_dir: the runs' folder.
+
+    Returns:
+        The donor's folder, or None when there is none.
+    """
     from bdlab.checkpoint import comparable
     from bdlab.io import RunFolderError, read_json_object
 

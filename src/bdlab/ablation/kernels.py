@@ -31,7 +31,18 @@ def execute_notebook(
     papermill rewrites its output file after every cell, so it writes to a
     hidden partial file beside ``output``, moved into place once papermill is
     done (also when the notebook raised: that notebook shows the error). A
-    process killed mid-write leaves ``output`` as it was, never truncated."""
+    process killed mid-write leaves ``output`` as it was, never truncated.
+
+    Args:
+        name: the notebook's name in ``notebooks/``.
+        output: the executed notebook's path.
+        parameters: papermill's parameters.
+        attempts: kernel starts to try.
+        stop: a stop-request handler told each kernel's PID (None: none).
+
+    Raises:
+        papermill.PapermillExecutionError: the notebook raised.
+    """
     import nbformat
     import papermill
 

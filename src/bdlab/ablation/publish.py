@@ -28,13 +28,22 @@ from bdlab.manifest import git_state, project_root
 
 
 def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:
-    """``(final, partial)``: the name of a new report,
-    ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>`` (an existing
-    report is never reused: a ``-2``, ``-3`` ... suffix), and the hidden, empty
-    folder ``.<name>.partial`` beside it in which the report is built.
-    :func:`finalise_report` renames it to ``final`` once the report is whole,
-    so a stopped report step leaves no half-made report (its partial folder
-    is removed by the next report step of that name)."""
+    """A new report's name and the hidden folder it is built in.
+
+    The name is ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>``
+    (an existing report is never reused: a ``-2``, ``-3`` ... suffix); the
+    folder, ``.<name>.partial`` beside it, is created empty.
+    :func:`finalise_report` renames it to the name once the report is whole,
+    so a stopped report step leaves no half-made report (its partial folder is
+    removed by the next report step of that name).
+
+    Args:
+        reports_dir: where reports go.
+        ablation: the ablation.
+
+    Returns:
+        ``(final, partial)``.
+    """
     state = git_state(project_root())
     sha = (state["git_sha"] or "nogit")[:7] + ("-dirty" if state["git_dirty"] else "")
     date = datetime.now().strftime("%Y-%m-%d")
@@ -54,8 +63,17 @@ def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:
 def write_report_files(
     folder: Path, ablation, rows, runs_dir: Path, started, parameters
 ) -> None:
-    """Everything but the notebook's own outputs and the figures: tidy table,
-    stats, headline numbers and the manifest."""
+    """Write everything but the notebook's own outputs and the figures: the
+    tidy table (metrics.csv), stats.md, headline.json and the manifest.
+
+    Args:
+        folder: the report folder.
+        ablation: the ablation.
+        rows: the tidy table.
+        runs_dir: the runs' folder.
+        started: when the ablation started (Unix time).
+        parameters: the report notebook's parameters, for the manifest.
+    """
     runs = run_provenance(ablation, runs_dir)
     write_table(folder / "metrics.csv", rows)
     text = (
@@ -74,12 +92,23 @@ def write_report_files(
 
 
 def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
-    """Copy the runs' executed notebooks in (without their images), remove
-    machine paths from every notebook, export the report to HTML without code
-    (its figures are the report's PNG files, linked, so each is stored once),
-    rename the folder to ``final`` (a report built aside, see
-    :func:`new_report_folder`), and list the report in ``<reports>/index.md``.
-    Returns the report's folder."""
+    """Finish a report built aside.
+
+    Copy the runs' executed notebooks in (without their images), remove machine
+    paths from every notebook, export the report to HTML without code (its
+    figures are the report's PNG files, linked, so each is stored once), rename
+    the folder to ``final`` (see :func:`new_report_folder`), and list the report
+    in ``<reports>/index.md``.
+
+    Args:
+        folder: the (partial) report folder.
+        paths: machine paths to remove from the notebooks.
+        run_notebooks: the runs' executed notebooks.
+        final: the report's name (None: keep ``folder``).
+
+    Returns:
+        The report's folder.
+    """
     import nbformat
     from nbconvert import HTMLExporter
 

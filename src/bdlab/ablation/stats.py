@@ -42,13 +42,28 @@ TESTED = ("qd_score", "coverage_frac", "median_fitness")
 
 
 def a12(x, y) -> float:
-    """Vargha-Delaney A12: P(X > Y) + P(X = Y) / 2."""
+    """Vargha-Delaney A12: P(X > Y) + P(X = Y) / 2.
+
+    Args:
+        x: ``(n,)`` values of the first sample.
+        y: ``(m,)`` values of the second.
+
+    Returns:
+        The effect size in [0, 1]; 0.5 is no effect.
+    """
     x, y = np.asarray(x)[:, None], np.asarray(y)[None, :]
     return float((x > y).mean() + 0.5 * (x == y).mean())
 
 
 def holm(p_values) -> np.ndarray:
-    """Holm's step-down adjusted p-values (family-wise error), in input order."""
+    """Holm's step-down adjusted p-values (family-wise error), in input order.
+
+    Args:
+        p_values: ``(k,)`` raw p-values; a NaN (no test) counts as 1.
+
+    Returns:
+        ``(k,)`` adjusted p-values, each at most 1.
+    """
     p = np.asarray(p_values, dtype=float)
     p = np.where(np.isnan(p), 1.0, p)  # no test (e.g. NaN finals): no evidence
     order = np.argsort(p)
@@ -65,10 +80,19 @@ EXACT_LIMIT = 200_000
 
 
 def mann_whitney(x, y):
-    """Two-sided Mann-Whitney U and its p: exact without ties, an exact
-    permutation test with ties (up to EXACT_LIMIT arrangements), else the
-    normal approximation. Exact p-values can never go below
-    :func:`smallest_p`."""
+    """Two-sided Mann-Whitney U and its p.
+
+    Exact without ties, an exact permutation test with ties (up to
+    :data:`EXACT_LIMIT` arrangements), else the normal approximation. Exact
+    p-values can never go below :func:`smallest_p`.
+
+    Args:
+        x: ``(n,)`` values of the first sample.
+        y: ``(m,)`` values of the second.
+
+    Returns:
+        ``(U, p)``.
+    """
     from scipy.stats import PermutationMethod, mannwhitneyu
 
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -125,9 +149,21 @@ def _mwu(rows, task, a, b, metric, fraction: float = 1.0) -> dict:
 
 
 def baseline_tests(rows, task: str, baseline: str, metric: str = "qd_score"):
-    """Each arm against ``baseline`` on the final ``metric``: Mann-Whitney U
-    (two-sided), Holm over the k - 1 tests, A12 of the arm over the baseline,
-    and the smallest p (raw and after Holm) those seed counts allow."""
+    """Each arm against ``baseline`` on the final ``metric``.
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        baseline: the baseline arm's name.
+        metric: a metrics.csv column.
+
+    Returns:
+        One dict per other arm, in the table's order: ``a`` (the arm), ``b``
+        (the baseline), ``n_a``, ``n_b``, ``U`` and ``p`` (Mann-Whitney,
+        two-sided), ``p_holm`` (Holm over the k - 1 tests), ``a12`` (of the arm
+        over the baseline), ``p_min`` and ``p_holm_min`` (the smallest p, raw
+        and after Holm, those seed counts allow).
+    """
     others = [arm for arm in arms_of(rows, task) if arm != baseline]
     tests = [_mwu(rows, task, arm, baseline, metric) for arm in others]
     for t, adjusted in zip(tests, holm([t["p"] for t in tests]), strict=True):
@@ -139,9 +175,19 @@ def baseline_tests(rows, task: str, baseline: str, metric: str = "qd_score"):
 def pairwise_tests(
     rows, task: str, metric: str = "qd_score", fraction: float = 1.0
 ) -> list[dict]:
-    """Mann-Whitney U (two-sided) on the final ``metric`` of every pair of arms
-    (or its value once ``fraction`` of the budget was spent), Holm-corrected
-    over all pairs, with A12 (of the first arm over the second)."""
+    """Every pair of arms on the final ``metric`` (or its value once
+    ``fraction`` of the budget was spent).
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        metric: a metrics.csv column.
+        fraction: of the budget; 1 is the final value.
+
+    Returns:
+        One dict per pair, as :func:`baseline_tests`' (``p_holm``: Holm over all
+        pairs; ``a12``: of the first arm over the second).
+    """
     arms = arms_of(rows, task)
     pairs = itertools.combinations(arms, 2)
     tests = [_mwu(rows, task, a, b, metric, fraction) for a, b in pairs]
@@ -151,9 +197,21 @@ def pairwise_tests(
 
 
 def compute_table(ablation, rows, task: str, runs_dir=None) -> list[dict]:
-    """What each arm cost, median over seeds: evaluations, env steps, wall
-    seconds, CPU seconds (from the run manifests, where recorded), generations,
-    critic steps and PG gradient steps."""
+    """What each arm cost, median over seeds.
+
+    Args:
+        ablation: the ablation (its jobs' configs give the steps per generation).
+        rows: the tidy table.
+        task: the task.
+        runs_dir: the runs' folder, for the CPU seconds of the run manifests
+            (None: not read).
+
+    Returns:
+        One dict per arm: evaluations, env steps, wall seconds, CPU seconds
+        (where recorded; ``cpu_runs``: how many of how many runs recorded it),
+        generations, critic steps, PG gradient steps and the critic's reward
+        offset (None without a critic).
+    """
     table = []
     for arm in ablation.arms:
         jobs = [ablation.job(arm.name, task, seed) for seed in ablation.seeds]

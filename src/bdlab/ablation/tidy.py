@@ -28,10 +28,23 @@ NAMES = {
 
 
 def collect(ablation, runs_dir: Path) -> list[dict]:
-    """The tidy table: one row per (arm, task, seed, generation), every
-    metrics.csv column plus ``arm``, ``task``, ``seed``. Runs made before the
-    conditioned actor's operators existed get their counts (0); their
-    descriptor errors stay absent (not recorded), per run."""
+    """The tidy table of an ablation's finished runs.
+
+    Runs made before the conditioned actor's operators existed get their counts
+    (0); their descriptor errors stay absent (not recorded), per run.
+
+    Args:
+        ablation: the ablation whose jobs' runs are read.
+        runs_dir: the runs' folder.
+
+    Returns:
+        One row per (arm, task, seed, generation): every metrics.csv column
+        plus ``arm``, ``task`` and ``seed``.
+
+    Raises:
+        FileNotFoundError: a run has no metrics.csv.
+        ValueError: a run is not finished.
+    """
     rows = []
     for job in ablation.jobs():
         path = job.folder(runs_dir) / "metrics.csv"
@@ -70,7 +83,18 @@ def write_table(path: Path, rows: list[dict]) -> None:
 
 
 def series(rows, task, arm, metric):
-    """``(evaluations (G,), values (seeds, G))`` of one arm on one task."""
+    """One metric of one arm on one task, per seed and generation.
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        arm: the arm's name.
+        metric: a metrics.csv column.
+
+    Returns:
+        ``(evaluations (G,), values (seeds, G))``, seeds in increasing order,
+        cut to the shortest seed's G generations.
+    """
     mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
     seeds = sorted({r["seed"] for r in mine})
     per_seed = [[r for r in mine if r["seed"] == s] for s in seeds]
@@ -82,7 +106,18 @@ def series(rows, task, arm, metric):
 
 def finals(rows, task, arm, metric, fraction: float = 1.0) -> np.ndarray:
     """The value of ``metric`` of each seed at the end of the first generation
-    that spent ``fraction`` of the arm's evaluations (1: the final value)."""
+    that spent ``fraction`` of the arm's evaluations.
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        arm: the arm's name.
+        metric: a metrics.csv column.
+        fraction: of the budget; 1 is the final value.
+
+    Returns:
+        ``(seeds,)`` values.
+    """
     evals, values = series(rows, task, arm, metric)
     return values[:, at_fraction(evals, fraction)]
 
