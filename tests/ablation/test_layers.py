@@ -3,6 +3,8 @@ them: every import points to a lower floor (no circle, no upward import)."""
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).parents[2]
@@ -60,3 +62,11 @@ def test_every_import_points_to_a_lower_floor():
         if table[other][0] >= floor
     ]
     assert not upward
+
+
+def test_importing_the_package_loads_no_plotting_library():
+    code = "import sys, bdlab.ablation; print('matplotlib' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert result.stdout.strip() == "False"
