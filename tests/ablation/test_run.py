@@ -216,3 +216,17 @@ def test_a_report_takes_runs_of_an_older_bdlab_beside_new_ones(tmp_path, ablatio
     assert "| bd | greedy | 1 |" in stats  # the operator table
     for plot in (plot_operators, plot_descriptor_errors):
         plot(rows, "point-omni")
+
+
+@pytest.mark.slow
+def test_the_run_notebook_runs_the_config_it_is_sent_whole(ablation_file, tmp_path):
+    """bdlab ablate sends a job's config as one JSON parameter; the run it
+    makes has exactly that config (with the workers it was given)."""
+    from bdlab.ablation.run import _run_job
+
+    job = load_ablation(ablation_file()).jobs()[-1]  # bd-pga, 2 greedy actors
+    _run_job(job, tmp_path / "runs", workers=1, state="new")
+    written = json.loads((job.folder(tmp_path / "runs") / "config.json").read_text())
+    sent = dataclasses.replace(job.config, workers=1).to_dict()
+    assert written == json.loads(json.dumps(sent))
+    assert written["greedy_actors"] == 2 and written["algo"] == "bd-pga"
