@@ -2,7 +2,7 @@
 
 import json
 
-from bdlab.ablation import job_config, load_ablation
+from bdlab.ablation import load_ablation
 from bdlab.config import BUDGETS, make_config
 from bdlab.runner import Runner
 
@@ -36,7 +36,7 @@ def test_a_budgets_snapshots_are_the_archives_a_run_saves(tmp_path):
 
 def test_thesis_1e5_runs_three_seeds_of_its_arms_at_large():
     ablation = load_ablation("ablations/thesis_1e5.toml")
-    configs = {(job.arm.name, job.seed): job_config(job) for job in ablation.jobs()}
+    configs = {(job.arm.name, job.seed): job.config for job in ablation.jobs()}
     assert sorted({seed for _, seed in configs}) == [0, 1, 2]
     assert {config.evaluations for config in configs.values()} == {100_000}
     raw, default = configs["pga-me-raw", 0], configs["pga-me", 0]

@@ -119,7 +119,7 @@ def test_the_pages_name_paths():
 
 def _test_names() -> set[str]:
     names = set()
-    for path in (ROOT / "tests").glob("test_*.py"):
+    for path in (ROOT / "tests").rglob("test_*.py"):
         names |= set(re.findall(r"^def (test_\w+)", path.read_text(), re.M))
     return names
 

@@ -11,10 +11,10 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
+from bdlab.ablation.stats import holm
 from bdlab.archive import kmeans
 from bdlab.evaluation import make_pool
 from bdlab.plotting import voronoi_cells
-from bdlab.report import holm
 
 
 def _p_values(rng, n):

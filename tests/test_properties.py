@@ -2,6 +2,7 @@
 setting is either accepted and runs, or refused with one line naming it,
 never a traceback."""
 
+import dataclasses
 import itertools
 import json
 import math
@@ -77,7 +78,7 @@ def test_any_arm_is_loaded_and_runs_or_refused_in_one_line(arm, tmp_path):
     except Exception as err:  # a traceback: the property fails
         pytest.fail(f"{type(err).__name__} for {arm}: {err}")
     (job,) = ablation.jobs()
-    config = job.config(workers=1)
+    config = dataclasses.replace(job.config, workers=1)
     driver = Algorithm(config)
     for _ in range(3):  # the initial population and two generations
         if driver.finished:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from bdlab.ablation import load_ablation, run_ablation
-from bdlab.report import collect
+from bdlab.ablation.tidy import collect
 
 FILE = """\
 name = "soak"
@@ -129,7 +129,7 @@ def test_an_ablation_survives_random_kills_and_reports_as_if_undisturbed(tmp_pat
         collect(ablation, undisturbed)
     )
     rows = collect(ablation, undisturbed)
-    from bdlab.report import headline as make_headline
+    from bdlab.ablation.stats import headline as make_headline
 
     assert headline == json.loads(json.dumps(make_headline(rows, ablation.tasks)))
 
