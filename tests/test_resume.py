@@ -1,5 +1,6 @@
 """Checkpoint and resume: a run killed at any generation continues to the same end."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -240,3 +241,30 @@ def test_rerun_reproduces_a_run_folder(tmp_path, capsys):
     assert json.loads((tmp_path / "b" / "config.json").read_text()) == json.loads(
         (tmp_path / "a" / "config.json").read_text()
     )
+
+
+def test_runner_rerun_runs_a_folders_config_again_and_compares_the_code(
+    tmp_path, capsys
+):
+    from bdlab.io import RunFolderError
+
+    config = make_config("smoke", task="point-omni", algo="pga-me", progress=False)
+    run(config, tmp_path / "a")
+    again = Runner.rerun(tmp_path / "a", tmp_path / "b", workers=1)
+    assert again.config == dataclasses.replace(config, workers=1)
+    again.run()
+    assert_same_run(tmp_path / "a", tmp_path / "b")
+    assert capsys.readouterr().err == ""  # same code, same machine
+    manifest = tmp_path / "a" / "manifest.json"
+    recorded = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**recorded, "git_sha": "0" * 40}))
+    with pytest.raises(RunFolderError, match=r"^--strict-version: git_sha was '0{40}'"):
+        Runner.rerun(tmp_path / "a", tmp_path / "c", strict_version=True)
+    assert not (tmp_path / "c").exists()  # refused before the folder is claimed
+    Runner.rerun(tmp_path / "a", tmp_path / "d").close()
+    assert "git_sha was '0000" in capsys.readouterr().err
+    manifest.unlink()
+    Runner.rerun(tmp_path / "a", tmp_path / "e").close()
+    assert "has no manifest.json" in capsys.readouterr().err
+    with pytest.raises(RunFolderError, match="holds no run to rerun"):
+        Runner.rerun(tmp_path / "nothing", tmp_path / "f")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bdlab import migrate
 from bdlab.io import RunFolderError, atomic_path, read_json_object, write_json
 
 SCHEMA = 1
@@ -146,8 +147,25 @@ def save_failure(folder: str | Path, state: dict) -> Path:
     return path
 
 
-def load(folder: str | Path, config: dict) -> dict:
-    """The newest checkpoint of run ``folder``, checked against ``config``."""
+def load(folder: str | Path, config: dict, run_manifest: dict | None = None) -> dict:
+    """The newest checkpoint of run ``folder``, checked against ``config``,
+    as today's bdlab writes it (one of an older bdlab is upgraded by
+    :func:`bdlab.migrate.checkpoint_state`).
+
+    Args:
+        folder: the run folder.
+        config: the run's config as a dict (:meth:`RunConfig.to_dict`).
+        run_manifest: the run's manifest.json (an older checkpoint's CPU
+            seconds are read from it).
+
+    Returns:
+        The state (see :meth:`bdlab.runner.Runner.state_dict`), its archive
+        and buffer as numpy arrays.
+
+    Raises:
+        CheckpointError: no checkpoint, or one that is damaged, of another
+            schema or of another config.
+    """
     folder = Path(folder)
     latest = folder / "checkpoint" / "latest.json"
     if not latest.exists():
@@ -197,4 +215,4 @@ def load(folder: str | Path, config: dict) -> dict:
         )
     state["archive"] = _arrays(state["archive"])
     state["buffer"] = _arrays(state["buffer"])
-    return state
+    return migrate.checkpoint_state(state, run_manifest)

@@ -20,6 +20,8 @@ import re
 import textwrap
 from dataclasses import dataclass, field
 
+from bdlab import migrate
+
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
@@ -107,6 +109,33 @@ class ConfigError(ValueError):
     """A configuration value that bdlab cannot use."""
 
 
+def one_of(default, allowed):
+    """A dataclass field whose value must be one of ``allowed``: a tuple, or
+    a function returning one (for names another module defines, such as the
+    tasks). Checked by :func:`check_choices`, read by :func:`allowed_values`.
+
+    Args:
+        default: the field's default (None: None is allowed too).
+        allowed: the allowed values, or a function of no argument giving them.
+
+    Returns:
+        A ``dataclasses.field`` with ``metadata["choices"] = allowed``.
+    """
+    return field(default=default, metadata={"choices": allowed})
+
+
+def _task_names() -> tuple[str, ...]:
+    from bdlab.tasks import TASKS
+
+    return tuple(sorted(TASKS))
+
+
+def _simulators() -> tuple[str, ...]:
+    from bdlab.tasks import SIMULATORS
+
+    return tuple(SIMULATORS)
+
+
 @dataclass(frozen=True)
 class Budget:
     """A budget preset: evaluations plus the archive and batch sizes that fit them."""
@@ -189,7 +218,7 @@ BUDGETS = {
 class VariationConfig:
     """The GA operator and its settings."""
 
-    operator: str = "iso_line_dd"
+    operator: str = one_of("iso_line_dd", GA_OPERATORS)
     """GA operator: 'iso_line_dd' (Iso+LineDD) or 'gaussian'."""
     sigma_iso: float = 0.005
     """Iso+LineDD isotropic noise (PGA-ME 2022 re-analysis and thesis Fig. 4.3)."""
@@ -202,7 +231,7 @@ class VariationConfig:
     """Standard deviation of plain Gaussian mutation."""
 
     def __post_init__(self):
-        _choice("variation.operator", self.operator, GA_OPERATORS)
+        check_choices(self, "variation.")
         for name in ("sigma_iso", "sigma_line", "sigma_gauss"):
             _nonnegative(self, "variation", name)
         _bool("variation.line_per_tensor", self.line_per_tensor)
@@ -254,7 +283,7 @@ class RLConfig:
     """Replay buffer capacity in transitions."""
     explore_share: float = 0.5
     """bd-pga-explore: share of PG offspring conditioned on a nearby empty cell."""
-    negatives: str | None = None
+    negatives: str | None = one_of(None, NEGATIVES)
     """Contrastive critics: 'synthetic' (thesis Algorithm 6) or 'intended'
     (DCRL-ME); None: the algorithm's (synthetic for bd-pga, intended for
     dcg-me and dcrl-me)."""
@@ -272,6 +301,7 @@ class RLConfig:
     run equals a CPU run up to float rounding (not bit for bit)."""
 
     def __post_init__(self):
+        check_choices(self, "rl.")
         _widths("rl.critic_hidden", self.critic_hidden)
         for name in ("critic_lr", "greedy_lr", "pg_lr", "length_scale"):
             _positive(f"rl.{name}", getattr(self, name))
@@ -302,8 +332,6 @@ class RLConfig:
                 "(the tasks' offsets are 0 to 3.24 per step)"
             )
         _bool("rl.reward_clip", self.reward_clip)
-        if self.negatives is not None:
-            _choice("rl.negatives", self.negatives, NEGATIVES)
         if not _is_number(self.actor_rollouts) or not 0 <= self.actor_rollouts <= 10:
             raise ConfigError(
                 f"rl.actor_rollouts = {self.actor_rollouts!r} must be a number in "
@@ -319,12 +347,12 @@ class RunConfig:
     Build it with :func:`make_config`, which fills the budget's numbers in.
     """
 
-    task: str = "ant-omni"
+    task: str = one_of("ant-omni", _task_names)
     """Task name: one of bdlab.tasks.TASKS ('walker', 'ant', 'ant-omni',
     'halfcheetah', 'hopper', 'point-omni')."""
-    algo: str = "me"
+    algo: str = one_of("me", ALGORITHMS)
     """Algorithm: one of ALGORITHMS."""
-    budget: str = "demo"
+    budget: str = one_of("demo", (*BUDGETS, "custom"))
     """Budget preset the numbers below came from ('smoke', 'teach', 'demo', 'small',
     'paper'); recorded, the numbers themselves are what counts."""
     seed: int = 0
@@ -335,7 +363,7 @@ class RunConfig:
     """Offspring per generation."""
     initial_population: int = BUDGETS["demo"].initial_population
     """Random genomes evaluated in generation 0."""
-    archive: str = "cvt"
+    archive: str = one_of("cvt", ARCHIVES)
     """Archive kind: 'cvt' (Voronoi cells) or 'grid'."""
     n_cells: int = BUDGETS["demo"].n_cells
     """Number of archive cells (for 'grid': a perfect power, resolution^d)."""
@@ -345,7 +373,7 @@ class RunConfig:
     """Seed of the CVT; shared by all run seeds so their archives compare."""
     descriptor_bounds: tuple[tuple[float, float], ...] | None = None
     """Raw (low, high) bounds per descriptor dimension; None keeps the task's."""
-    simulator: str = "fast"
+    simulator: str = one_of("fast", _simulators)
     """Locomotion tasks: 'fast' (bdlab's batched pybullet calls) or 'reference'
     (pybullet_envs_gymnasium). Bit-identical episodes, so never changes results."""
     policy_hidden: tuple[int, ...] = (128, 128)
@@ -356,16 +384,16 @@ class RunConfig:
     """Greedy actors M, each offered to the archive every generation (algorithms
     with a critic; M > 1 needs a BD-aware one). Their target descriptors are the
     M centroids of a CVT of the descriptor space; M = 1 is its centre."""
-    greedy_slots: str = "shared"
+    greedy_slots: str = one_of("shared", GREEDY_SLOTS)
     """Where M greedy actors' evaluations come from: 'shared' takes them out of
     the batch (batch_size = M + GA + PG, so more actors mean fewer GA and PG
     offspring), 'extra' keeps the GA and PG counts of M = 1 and grows the
     batch by M - 1. Either way every evaluation counts against the budget."""
-    greedy_kind: str | None = None
+    greedy_kind: str | None = one_of(None, GREEDY_KINDS)
     """The actor trained with the critic: 'greedy' (M greedy actors with target
     descriptors, the thesis) or 'conditioned' (one pi(s | d), DCG-ME's; BD-aware
     critics only); None: the algorithm's ('conditioned' for dcg-me and dcrl-me)."""
-    schedule: str = "sync"
+    schedule: str = one_of("sync", SCHEDULES)
     """When the critic and greedy actors train (algorithms with a critic).
     'sync' (Algorithm 1 as the thesis writes it): before each generation's
     variation, on every transition so far. 'pipelined' (the original
@@ -397,13 +425,19 @@ class RunConfig:
     """Show a progress bar."""
 
     def __post_init__(self):
-        from bdlab.tasks import SIMULATORS, TASKS, TaskError, get_task
+        check_choices(self)
+        self._check_counts()
+        self._check_shapes()
+        self._check_actor_kind()
+        self._check_greedy_actors()
+        self._check_negatives()
+        self._check_task()
 
-        _choice("task", self.task, sorted(TASKS))
-        _choice("simulator", self.simulator, SIMULATORS)
-        _choice("algo", self.algo, ALGORITHMS)
-        _choice("budget", self.budget, [*BUDGETS, "custom"])
-        _choice("archive", self.archive, ARCHIVES)
+    # ------------------------------------------------------------ checks
+    def _check_counts(self) -> None:
+        """Counts are integers in their ranges (:data:`LIMITS`), the other
+        numbers and switches of their type; the initial population fits the
+        budget."""
         _int("seed", self.seed, minimum=0)
         for name in ("evaluations", "batch_size", "initial_population", "n_cells"):
             _int(name, getattr(self, name), minimum=1)
@@ -419,6 +453,10 @@ class RunConfig:
                 f"initial_population = {self.initial_population} exceeds the budget "
                 f"of {self.evaluations} evaluations"
             )
+        _int("greedy_actors", self.greedy_actors, minimum=1)
+
+    def _check_shapes(self) -> None:
+        """Widths, snapshot fractions and the nested configs have their form."""
         _widths("policy_hidden", self.policy_hidden)
         if (
             not isinstance(self.snapshots, tuple)
@@ -432,38 +470,36 @@ class RunConfig:
             raise ConfigError("variation must be a VariationConfig")
         if not isinstance(self.rl, RLConfig):
             raise ConfigError("rl must be an RLConfig")
-        _int("greedy_actors", self.greedy_actors, minimum=1)
-        _choice("greedy_slots", self.greedy_slots, GREEDY_SLOTS)
-        _choice("schedule", self.schedule, SCHEDULES)
-        spec = ALGORITHM_SPECS[self.algo]
-        if self.greedy_kind is not None:
-            _choice("greedy_kind", self.greedy_kind, GREEDY_KINDS)
-            if self.greedy_kind == "conditioned" and not spec.descriptor_aware:
-                raise ConfigError(
-                    f"greedy_kind = 'conditioned' needs a BD-aware critic; algo "
-                    f"{self.algo!r} has {'no critic' if spec.critic is None else 'a plain one'}"
-                )
-            if self.greedy_kind == "greedy" and spec.actor == "conditioned":
-                raise ConfigError(
-                    f"algo {self.algo!r} is built on the conditioned actor "
-                    "(greedy_kind = 'greedy' would leave it nothing to inject or "
-                    "roll out); use bd-pga for greedy actors"
-                )
+
+    def _check_actor_kind(self) -> None:
+        """The conditioned actor needs a BD-aware critic and is one actor; an
+        algorithm built on it cannot have greedy actors instead."""
+        spec = self.spec
+        if self.greedy_kind == "conditioned" and not spec.descriptor_aware:
+            raise ConfigError(
+                f"greedy_kind = 'conditioned' needs a BD-aware critic; algo "
+                f"{self.algo!r} has {_critic_words(spec)}"
+            )
+        if self.greedy_kind == "greedy" and spec.actor == "conditioned":
+            raise ConfigError(
+                f"algo {self.algo!r} is built on the conditioned actor "
+                "(greedy_kind = 'greedy' would leave it nothing to inject or "
+                "roll out); use bd-pga for greedy actors"
+            )
         if self.actor_kind() == "conditioned" and self.greedy_actors != 1:
             raise ConfigError(
                 f"greedy_actors = {self.greedy_actors} has no effect with the "
                 "conditioned actor (one pi(s | d) for every target); leave it at 1"
             )
-        if self.rl.negatives is not None and spec.critic != "contrastive":
-            raise ConfigError(
-                f"rl.negatives = {self.rl.negatives!r} applies to contrastive "
-                f"critics only; algo {self.algo!r} has "
-                f"{'no critic' if spec.critic is None else repr(spec.critic)}"
-            )
+
+    def _check_greedy_actors(self) -> None:
+        """M > 1 greedy actors need a BD-aware critic, and M shared slots
+        must leave room in the batch for GA and PG offspring."""
+        spec = self.spec
         if self.greedy_actors > 1 and not spec.descriptor_aware:
             raise ConfigError(
                 f"greedy_actors = {self.greedy_actors} needs a BD-aware critic; "
-                f"algo {self.algo!r} has {'no critic' if spec.critic is None else 'a plain one'}"
+                f"algo {self.algo!r} has {_critic_words(spec)}"
                 " (use bd-input, bd-pga or bd-pga-explore, or greedy_actors = 1)"
             )
         if (
@@ -476,6 +512,22 @@ class RunConfig:
                 f"{self.batch_size} offspring with greedy_slots = 'shared'; use at "
                 f"most {self.batch_size - 1}, or greedy_slots = 'extra'"
             )
+
+    def _check_negatives(self) -> None:
+        """``rl.negatives`` is for contrastive critics only."""
+        spec = self.spec
+        if self.rl.negatives is not None and spec.critic != "contrastive":
+            raise ConfigError(
+                f"rl.negatives = {self.rl.negatives!r} applies to contrastive "
+                f"critics only; algo {self.algo!r} has "
+                f"{'no critic' if spec.critic is None else repr(spec.critic)}"
+            )
+
+    def _check_task(self) -> None:
+        """The task accepts the descriptor bounds and simulator; a grid's cell
+        count is a perfect power of the descriptor dimension."""
+        from bdlab.tasks import TaskError, get_task
+
         try:
             task = get_task(self.task, self.descriptor_bounds, self.simulator)
         except TaskError as err:
@@ -544,10 +596,21 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> RunConfig:
-        """The config of a ``config.json``. One written before the single
-        reward policy (no ``rl.reward_clip``) is read as it ran: no clip, and
-        the task's offset for contrastive critics only."""
-        data = dict(data)
+        """The config of a ``config.json`` object, one an older bdlab wrote
+        included (upgraded by :func:`bdlab.migrate.config`; fields added since
+        get their defaults, as such runs ran).
+
+        Args:
+            data: the JSON object (lists where the config holds tuples).
+
+        Returns:
+            The config.
+
+        Raises:
+            ConfigError: an unknown key, or a value bdlab cannot use.
+            TypeError: a value of the wrong type where no check names it.
+        """
+        data = dict(migrate.config(data))
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ConfigError(f"unknown config keys {sorted(unknown)}")
@@ -555,17 +618,6 @@ class RunConfig:
             data["variation"] = VariationConfig(**data["variation"])
         if "rl" in data and isinstance(data["rl"], dict):
             rl = dict(data["rl"])
-            if "reward_clip" not in rl:  # written before one reward policy
-                rl["reward_clip"] = False
-                if rl.get("reward_offset") is None:
-                    from bdlab.tasks import TASKS
-
-                    task = TASKS.get(data.get("task"))
-                    contrastive = ALGORITHM_SPECS.get(data.get("algo"))
-                    contrastive = contrastive and contrastive.critic == "contrastive"
-                    rl["reward_offset"] = (
-                        task.reward_offset if task and contrastive else 0.0
-                    )
             if isinstance(rl.get("critic_hidden"), list):
                 rl["critic_hidden"] = tuple(rl["critic_hidden"])
             data["rl"] = RLConfig(**rl)
@@ -769,6 +821,61 @@ def _widths(name, value) -> None:
         or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in value)
     ):
         raise ConfigError(f"{name} = {value!r} must be positive integers")
+
+
+def _critic_words(spec: AlgorithmSpec) -> str:
+    """'no critic' or 'a plain one' (a critic that takes no descriptor)."""
+    return "no critic" if spec.critic is None else "a plain one"
+
+
+def _allowed(f: dataclasses.Field) -> tuple | None:
+    """The values field ``f`` allows (:func:`one_of`), None where any."""
+    allowed = f.metadata.get("choices")
+    if callable(allowed):
+        allowed = allowed()
+    return None if allowed is None else tuple(allowed)
+
+
+def check_choices(config, prefix: str = "") -> None:
+    """Check every :func:`one_of` field of dataclass ``config`` (a field
+    whose default is None also allows None).
+
+    Args:
+        config: a RunConfig, RLConfig or VariationConfig.
+        prefix: its dotted path for the message ('rl.', 'variation.', '').
+
+    Raises:
+        ConfigError: naming the field, the value and the allowed values.
+    """
+    for f in dataclasses.fields(config):
+        allowed = _allowed(f)
+        value = getattr(config, f.name)
+        if allowed is None or (value is None and f.default is None):
+            continue
+        _choice(prefix + f.name, value, allowed)
+
+
+def allowed_values() -> dict[str, tuple]:
+    """The allowed values of every setting that has a fixed set of them, by
+    its dotted path, as the fields declare them (:func:`one_of`): what the
+    CLI offers as choices and the docs' tables list.
+
+    >>> allowed_values()["rl.negatives"]
+    ('synthetic', 'intended')
+
+    Returns:
+        dotted path ('algo', 'rl.negatives', 'variation.operator') -> values.
+        'budget' holds the presets and 'custom' (recorded only, for configs
+        built without a preset).
+    """
+    found = {}
+    for section, cls in (("", RunConfig), ("rl", RLConfig),
+                         ("variation", VariationConfig)):  # fmt: skip
+        for f in dataclasses.fields(cls):
+            allowed = _allowed(f)
+            if allowed is not None:
+                found[f"{section}.{f.name}" if section else f.name] = allowed
+    return found
 
 
 def _choice(name, value, allowed) -> None:

@@ -24,6 +24,8 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from bdlab import migrate
+
 PACKAGES = (
     "bdlab",
     "numpy",
@@ -113,19 +115,17 @@ def process_cpu_s() -> float:
 
 
 def recorded_cpu_s(run_manifest: dict) -> float | None:
-    """A run manifest's ``cpu_s``, or None where it is missing or known to be
-    short. Since checkpoints carry the CPU spent to reach them, each resume
-    records it as ``cpu_s_before`` (None: unknown, and so is the total).
-    Resumes by an older bdlab lack that key and counted the sessions before
-    only when they stopped cleanly (status "interrupted"); after a kill or a
-    failure they started again from 0."""
-    cpu = run_manifest.get("cpu_s")
-    for record in run_manifest.get("resumed") or []:
-        if "cpu_s_before" in record:
-            if record["cpu_s_before"] is None:
-                return None
-        elif record.get("previous_status") != "interrupted":
-            return None
+    """A run's CPU seconds, all its sessions together.
+
+    Args:
+        run_manifest: the JSON object of its manifest.json, as written (read
+            through :func:`bdlab.migrate.manifest`).
+
+    Returns:
+        Its ``cpu_s``, or None where it is missing or known to be short (a
+        resume lost the CPU seconds before it).
+    """
+    cpu = migrate.manifest(run_manifest).get("cpu_s")
     return None if cpu is None else float(cpu)
 
 

@@ -63,7 +63,16 @@ def save_final_archive(archive, folder: Path, evaluations: int) -> None:
     """Write ``archive_final.npz``: a hard link to the snapshot of the same
     evaluation count where there is one (it holds the same archive, so the
     folder stores it once), else the archive saved anew (also where the file
-    system has no hard links)."""
+    system has no hard links).
+
+    Args:
+        archive: the run's :class:`bdlab.archive.Archive`.
+        folder: the run folder.
+        evaluations: the evaluations the archive holds (names its snapshot).
+
+    Raises:
+        OSError: the archive cannot be written.
+    """
     final = folder / "archive_final.npz"
     snapshot = folder / f"archive_{evaluations}.npz"
     if snapshot.is_file():
@@ -81,9 +90,19 @@ def save_final_archive(archive, folder: Path, evaluations: int) -> None:
 class Runner:
     """One run of ``config``: its :attr:`algorithm` and its run folder.
 
-    ``out``: run folder to write (None writes nothing). ``executor``: a
-    ``concurrent.futures.Executor`` for evaluations instead of a local pool.
-    :meth:`resume` continues a run folder from its checkpoint.
+    A run starts three ways: ``Runner(config, out)`` (a new run),
+    :meth:`resume` (a run folder continued from its checkpoint) and
+    :meth:`rerun` (a run folder's config run again from scratch).
+
+    Args:
+        config: the run's settings.
+        out: run folder to create and write (None writes nothing).
+        executor: a ``concurrent.futures.Executor`` for evaluations instead of
+            a local pool of worker processes.
+
+    Raises:
+        RunFolderError: ``out`` holds a run or anything else, or is in use.
+        OSError: ``out`` cannot be written.
 
     Life cycle of a run folder: it is claimed (:class:`bdlab.io.RunLock`)
     before any work and held until the run ends: finished, failed or
@@ -145,12 +164,24 @@ class Runner:
 
     @property
     def config(self) -> RunConfig:
+        """The run's settings (a resume's with its ``workers`` and ``progress``)."""
         return self.algorithm.config
 
     # ------------------------------------------------------------ steps
     def step(self) -> dict:
         """One generation of the algorithm, then its files: the metrics row,
-        snapshots and checkpoint when due. Returns the metrics row."""
+        snapshots and checkpoint when due.
+
+        Returns:
+            The generation's metrics row (column -> value, metrics.csv's).
+
+        Raises:
+            RuntimeError: the run failed before (resume it instead).
+            NonFiniteError: the critic's numbers became non-finite; the
+                message says what was kept and how to go on.
+            EvaluationError: the evaluation workers keep failing (likewise).
+            OSError: a file of the run folder cannot be written.
+        """
         if self._failure is not None:
             raise RuntimeError(
                 f"this run failed ({self._failure}); continue it with Runner.resume"
@@ -183,8 +214,16 @@ class Runner:
         """Generations until the budget is spent; then the final files.
 
         SIGINT or SIGTERM stops the run at the end of the current generation,
-        after writing a checkpoint (a second SIGINT stops it at once), and
-        raises :class:`RunInterrupted`.
+        after writing a checkpoint (a second SIGINT stops it at once). The run
+        folder is released however the run ends.
+
+        Returns:
+            This runner, finished.
+
+        Raises:
+            RunInterrupted: stopped by SIGINT or SIGTERM, checkpoint written.
+            KeyboardInterrupt: a second SIGINT (the last checkpoint stays).
+            NonFiniteError, EvaluationError, OSError: as :meth:`step`.
         """
         config, algorithm = self.config, self.algorithm
         bar = tqdm(
@@ -247,7 +286,8 @@ class Runner:
 
     def close(self) -> None:
         """Stop the evaluation workers and learning threads and release the
-        run folder (a runner stepped by hand; :meth:`run` does this itself)."""
+        run folder (a runner stepped by hand; :meth:`run` does this itself).
+        Closing again does nothing."""
         if self.algorithm is not None:
             self.algorithm.close()
         self._release()
@@ -256,7 +296,13 @@ class Runner:
     def state_dict(self) -> dict:
         """The algorithm's state, which archive snapshots are still due, and
         the CPU seconds the run has spent to reach it (a resume starts its
-        count there, however the run stopped)."""
+        count there, however the run stopped).
+
+        Returns:
+            What :func:`bdlab.checkpoint.save` writes: the algorithm's
+            :meth:`~bdlab.algorithms.Algorithm.state_dict` plus
+            ``snapshot_due`` (evaluation counts) and ``cpu_s`` (None: unknown).
+        """
         return {
             **self.algorithm.state_dict(),
             "snapshot_due": list(self._snapshot_due),
@@ -265,7 +311,15 @@ class Runner:
 
     def checkpoint(self) -> Path:
         """Write the run's checkpoint now (atomically; the previous one is kept
-        until this one is complete)."""
+        until this one is complete).
+
+        Returns:
+            The checkpoint file's path.
+
+        Raises:
+            RuntimeError: the run has no folder.
+            OSError: the checkpoint cannot be written.
+        """
         if self.folder is None:
             raise RuntimeError("this run has no folder to checkpoint into")
         return checkpoint.save(self.folder, self.state_dict())
@@ -388,7 +442,7 @@ class Runner:
         )
         write_json(self.folder / "manifest.json", self._manifest)
 
-    # ------------------------------------------------------------ resume
+    # ------------------------------------------------------------ restarts
     @classmethod
     def resume(
         cls,
@@ -407,6 +461,23 @@ class Runner:
         ``strict_version`` a refusal; another CPU model or torch CPU capability
         is a warning (results may differ in the last digits). Each resume is
         recorded in manifest.json's ``resumed`` with the code and machine.
+
+        Args:
+            folder: the run folder.
+            executor: as for a new :class:`Runner`.
+            workers: the run's cores now (None: the config's).
+            progress: show a progress bar (None: the config's).
+            strict_version: refuse another code version instead of warning.
+
+        Returns:
+            The runner, at the checkpoint's generation, holding the folder.
+
+        Raises:
+            RunFolderError: no run there, the run is finished or still going,
+                its config or manifest is damaged, or (``strict_version``) the
+                code differs.
+            CheckpointError: no usable checkpoint (missing, damaged, of
+                another config or schema).
         """
         folder = Path(folder)
         if not (folder / "config.json").is_file():
@@ -427,6 +498,65 @@ class Runner:
             raise
 
     @classmethod
+    def rerun(
+        cls,
+        source: str | Path,
+        out: str | Path,
+        executor: Executor | None = None,
+        workers: int | None = None,
+        progress: bool | None = None,
+        strict_version: bool = False,
+    ) -> Runner:
+        """A new run of the config.json of run folder ``source``, from
+        scratch, into ``out``: the same seed and settings give the same
+        metrics and archive. The code and machine are compared with
+        ``source``'s manifest as for :meth:`resume` (warnings; with
+        ``strict_version`` another code version is refused); ``source`` is
+        only read.
+
+        Args:
+            source: the run folder whose config to run again.
+            out: the new run folder (see :class:`Runner`).
+            executor: as for a new :class:`Runner`.
+            workers: the new run's cores (None: ``source``'s).
+            progress: show a progress bar (None: ``source``'s).
+            strict_version: refuse another code version instead of warning.
+
+        Returns:
+            The new runner, not started, holding ``out``.
+
+        Raises:
+            RunFolderError: no run in ``source``, its config or manifest is
+                damaged, (``strict_version``) the code differs, or ``out``
+                cannot be claimed.
+        """
+        source = Path(source)
+        if not (source / "config.json").is_file():
+            raise RunFolderError(
+                f"{str(source)!r} holds no run to rerun (no config.json there)"
+            )
+        config = _folder_config(source, workers, progress)
+        recorded = {}
+        if (source / "manifest.json").exists():
+            try:
+                recorded = read_json_object(
+                    source / "manifest.json", "the run's manifest"
+                )
+            except RunFolderError as err:
+                raise RunFolderError(
+                    f"{err}; cannot compare the code and machine versions"
+                ) from None
+        else:
+            _warn(
+                f"{source} has no manifest.json: the code and machine it ran on "
+                "are unknown; results may differ"
+            )
+        _, warnings = _compare_code(recorded, config, source, strict_version)
+        for line in warnings:
+            _warn(line)
+        return cls(config, out, executor)
+
+    @classmethod
     def _resume(cls, folder, lock, executor, workers, progress, strict_version):
         hint = "; it cannot be resumed: start the run again with a new --out"
         run_manifest = read_json_object(
@@ -435,26 +565,13 @@ class Runner:
         status = run_manifest.get("status")
         if status == "finished":
             raise RunFolderError(f"the run in {str(folder)!r} is already finished")
-        raw = read_json_object(folder / "config.json", "the run's config", hint)
-        try:
-            config = RunConfig.from_dict(raw)
-        except (ConfigError, TypeError, ValueError) as err:
-            raise RunFolderError(
-                f"{folder / 'config.json'} is not a bdlab config: {err}{hint}"
-            ) from None
-        changes = {"workers": workers, "progress": progress}
-        config = dataclasses.replace(
-            config, **{k: v for k, v in changes.items() if v is not None}
-        )
-        here = manifest(config.to_dict(), config.n_workers())
-        code, machine_ = differences(run_manifest, here, str(folder))
-        if code and strict_version:
-            raise RunFolderError(
-                f"--strict-version: {'; '.join(code)}; resume it with the run's "
-                "code, or without --strict-version"
-            )
-        state = checkpoint.load(folder, config.to_dict())
-        for line in [lock.stale_message(), *code, *machine_]:  # no refusal now
+        config = _folder_config(folder, workers, progress, hint)
+        here, warnings = _compare_code(
+            run_manifest, config, folder, strict_version,
+            "; resume it with the run's code, or without --strict-version",
+        )  # fmt: skip
+        state = checkpoint.load(folder, config.to_dict(), run_manifest)
+        for line in [lock.stale_message(), *warnings]:  # no refusal now
             _warn(line)
         record = {
             "at": now(),
@@ -471,20 +588,59 @@ class Runner:
             run_manifest["resumed"] = []
         run_manifest["resumed"].append(record)
         run_manifest["status"] = "running"
-        # CPU seconds of the work the checkpoint holds; a checkpoint of an
-        # older bdlab lacks them, and only a clean stop wrote them down then
-        before = state.get("cpu_s")
-        if before is None and status == "interrupted":
-            before = run_manifest.get("cpu_s")
-        record["cpu_s_before"] = before
-        run_manifest["cpu_s_before_resume"] = before
+        # CPU seconds of the work the checkpoint holds (None: unknown)
+        record["cpu_s_before"] = state["cpu_s"]
+        run_manifest["cpu_s_before_resume"] = state["cpu_s"]
         runner = cls.__new__(cls)
         runner._open(config, lock, executor, state, run_manifest)
         return runner
 
 
+def _folder_config(folder: Path, workers, progress, hint: str = "") -> RunConfig:
+    """The config.json of run ``folder``, with ``workers`` and ``progress``
+    where given (they never change results); a config that cannot be read
+    is a :class:`RunFolderError` ending in ``hint``."""
+    raw = read_json_object(folder / "config.json", "the run's config", hint)
+    try:
+        config = RunConfig.from_dict(raw)
+    except (ConfigError, TypeError, ValueError) as err:
+        raise RunFolderError(
+            f"{folder / 'config.json'} is not a bdlab config: {err}{hint}"
+        ) from None
+    changes = {"workers": workers, "progress": progress}
+    return dataclasses.replace(
+        config, **{k: v for k, v in changes.items() if v is not None}
+    )
+
+
+def _compare_code(
+    recorded: dict, config: RunConfig, folder: Path, strict: bool, advice: str = ""
+) -> tuple[dict, list[str]]:
+    """``(here, warnings)``: this process's manifest for ``config`` and a line
+    for each code and machine difference from ``recorded`` (a run's
+    manifest); with ``strict``, a code difference is a
+    :class:`RunFolderError` instead, ending in ``advice``."""
+    here = manifest(config.to_dict(), config.n_workers())
+    code, machine_ = differences(recorded, here, str(folder))
+    if code and strict:
+        raise RunFolderError(f"--strict-version: {'; '.join(code)}{advice}")
+    return here, code + machine_
+
+
 def run(
     config: RunConfig, out: str | Path | None = None, executor: Executor | None = None
 ) -> Runner:
-    """Run ``config`` to the end, writing the run folder ``out``."""
+    """Run ``config`` to the end, writing the run folder ``out``.
+
+    Args:
+        config: the run's settings.
+        out: the run folder (None writes nothing).
+        executor: as for :class:`Runner`.
+
+    Returns:
+        The finished runner (its :attr:`Runner.algorithm` holds the archive).
+
+    Raises:
+        As :class:`Runner` and :meth:`Runner.run`.
+    """
     return Runner(config, out, executor).run()
