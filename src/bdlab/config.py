@@ -302,6 +302,17 @@ class RLConfig:
 
     def __post_init__(self):
         check_choices(self, "rl.")
+        self._check_training()
+        self._check_reward()
+        if not _is_number(self.actor_rollouts) or not 0 <= self.actor_rollouts <= 10:
+            raise ConfigError(
+                f"rl.actor_rollouts = {self.actor_rollouts!r} must be a number in "
+                "[0, 10] (rollouts per generation as a share of batch_size)"
+            )
+        _device("rl.device", self.device)
+
+    def _check_training(self) -> None:
+        """Widths, rates, shares, noises and step counts lie in their ranges."""
         _widths("rl.critic_hidden", self.critic_hidden)
         for name in ("critic_lr", "greedy_lr", "pg_lr", "length_scale"):
             _positive(f"rl.{name}", getattr(self, name))
@@ -320,6 +331,9 @@ class RLConfig:
         for name in ("critic_steps", "pg_steps"):
             _int(f"rl.{name}", getattr(self, name), minimum=0)
         _int("rl.buffer_capacity", self.buffer_capacity, minimum=self.critic_batch)
+
+    def _check_reward(self) -> None:
+        """The reward offset is None or a moderate finite number; the clip a bool."""
         if self.reward_offset is not None and (
             not _is_number(self.reward_offset) or not math.isfinite(self.reward_offset)
         ):
@@ -332,12 +346,6 @@ class RLConfig:
                 "(the tasks' offsets are 0 to 3.24 per step)"
             )
         _bool("rl.reward_clip", self.reward_clip)
-        if not _is_number(self.actor_rollouts) or not 0 <= self.actor_rollouts <= 10:
-            raise ConfigError(
-                f"rl.actor_rollouts = {self.actor_rollouts!r} must be a number in "
-                "[0, 10] (rollouts per generation as a share of batch_size)"
-            )
-        _device("rl.device", self.device)
 
 
 @dataclass(frozen=True)

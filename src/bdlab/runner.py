@@ -12,6 +12,7 @@ of what a generation does; the algorithm knows nothing of files.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -57,6 +58,35 @@ class RunInterrupted(RuntimeError):
 def _warn(message: str | None) -> None:
     if message:
         print(f"bdlab: warning: {message}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _stop_requests():
+    """While inside, SIGINT and SIGTERM ask the run to stop: each appends its
+    name to the list yielded (the run stops after its generation), and a
+    second SIGINT raises KeyboardInterrupt at once. The previous handlers are
+    restored on leaving. Only the main thread can take signals: in another,
+    nothing is installed and the list stays empty."""
+    stop: list[str] = []
+    previous = {}
+
+    def request_stop(signum, frame):
+        if stop and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop.append(signal.Signals(signum).name)
+        print(
+            f"\nbdlab: {stop[-1]}: stopping after this generation (checkpoint first)",
+            file=sys.stderr,
+        )
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, request_stop)
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def save_final_archive(archive, folder: Path, evaluations: int) -> None:
@@ -233,38 +263,22 @@ class Runner:
             unit="eval",
             desc=f"{config.algo} {config.task}",
         )
-        stop: list[str] = []
-        previous = {}
-
-        def request_stop(signum, frame):
-            if stop and signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            stop.append(signal.Signals(signum).name)
-            print(
-                f"\nbdlab: {stop[-1]}: stopping after this generation "
-                "(checkpoint first)",
-                file=sys.stderr,
-            )
-
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, request_stop)
         try:
-            try:
-                while not algorithm.finished:
-                    if stop:
-                        self._interrupt(stop[0])
-                    evaluations = algorithm.evaluations
-                    row = self.step()
-                    bar.update(algorithm.evaluations - evaluations)
-                    bar.set_postfix(
-                        cov=f"{row['coverage_frac']:.2f}", qd=f"{row['qd_score']:.4g}"
-                    )
-            finally:
-                bar.close()
-                algorithm.close()
-                for sig, handler in previous.items():
-                    signal.signal(sig, handler)
+            with _stop_requests() as stop:
+                try:
+                    while not algorithm.finished:
+                        if stop:
+                            self._interrupt(stop[0])
+                        evaluations = algorithm.evaluations
+                        row = self.step()
+                        bar.update(algorithm.evaluations - evaluations)
+                        bar.set_postfix(
+                            cov=f"{row['coverage_frac']:.2f}",
+                            qd=f"{row['qd_score']:.4g}",
+                        )
+                finally:
+                    bar.close()
+                    algorithm.close()
             try:
                 self._finish()
             except OSError as err:
