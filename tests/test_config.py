@@ -24,7 +24,7 @@ EXPECTED = {
     "simulator": ("fast", "reference"),
     "algo": ("me", "pga-me", "bd-input", "bd-pga", "bd-pga-explore", "dcg-me",
              "dcrl-me"),
-    "budget": ("smoke", "teach", "demo", "small", "paper", "custom"),
+    "budget": ("smoke", "teach", "demo", "small", "large", "paper", "custom"),
     "archive": ("cvt", "grid"),
     "greedy_slots": ("shared", "extra"),
     "schedule": ("sync", "pipelined"),
@@ -85,13 +85,13 @@ def test_the_recorded_budget_allows_custom_and_make_config_the_presets():
     with pytest.raises(
         ConfigError,
         match=r"budget = 'huge' is not known; choose one "
-        r"of \['smoke', 'teach', 'demo', 'small', 'paper', 'custom'\]",
+        r"of \['smoke', 'teach', 'demo', 'small', 'large', 'paper', 'custom'\]",
     ):
         dataclasses.replace(good, budget="huge")
     with pytest.raises(
         ConfigError,
         match=r"budget = 'custom' is not known; choose "
-        r"one of \['smoke', 'teach', 'demo', 'small', 'paper'\]$",
+        r"one of \['smoke', 'teach', 'demo', 'small', 'large', 'paper'\]$",
     ):
         make_config("custom")  # fmt: skip
 
