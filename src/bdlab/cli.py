@@ -26,13 +26,11 @@ exits with 1.
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
 import functools
 import inspect
 import re
 import sys
-import textwrap
 import types
 import typing
 from datetime import datetime
@@ -47,6 +45,7 @@ from bdlab.config import (
     RLConfig,
     RunConfig,
     VariationConfig,
+    allowed_values,
     field_docs,
     make_config,
 )
@@ -150,34 +149,6 @@ class Setting:
         return text.replace("%", "%%")
 
 
-def _allowed_values() -> dict[str, tuple]:
-    """What config.py checks with ``_choice(name, value, allowed)``, by path:
-    the ``allowed`` expressions of the dataclasses' own source, evaluated in
-    config.py's namespace (and bdlab.tasks', which ``__post_init__`` imports)."""
-    import bdlab.config
-    import bdlab.tasks
-
-    namespace = {**vars(bdlab.tasks), **vars(bdlab.config)}
-    found = {}
-    for _, cls in SECTIONS:
-        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-        for node in ast.walk(tree):
-            if (
-                isinstance(node, ast.Call)
-                and isinstance(node.func, ast.Name)
-                and node.func.id == "_choice"
-                and len(node.args) == 3
-                and isinstance(node.args[0], ast.Constant)
-            ):
-                expr = ast.Expression(node.args[2])
-                code = compile(expr, bdlab.config.__file__, "eval")
-                try:  # config.py's own source, never user input
-                    found[node.args[0].value] = tuple(eval(code, namespace))  # noqa: S307
-                except NameError:  # a name local to the check: config.py still checks
-                    continue
-    return found
-
-
 def _kind(annotation) -> tuple[type | None, str]:
     """(kind, count) of a field's annotation; ``X | None`` reads as X; a type
     that a flag cannot give is (None, 'none')."""
@@ -227,10 +198,8 @@ def settings() -> tuple[Setting, ...]:
     """Every field of :class:`RunConfig`, :class:`RLConfig` and
     :class:`VariationConfig` as a :class:`Setting`, in the dataclasses' order.
     A nested field whose name another field has too is ``--<section>-<name>``."""
-    allowed = _allowed_values()
-    allowed["budget"] = tuple(
-        BUDGETS
-    )  # make_config's presets ('custom' is recorded only)
+    # make_config's presets ('custom' is recorded only)
+    allowed = {**allowed_values(), "budget": tuple(BUDGETS)}
     fields = []
     for section, cls in SECTIONS:
         hints = typing.get_type_hints(cls)
@@ -733,47 +702,19 @@ def _execute_on(make_runner, args, parser) -> int:
 
 
 def _rerun(args, parser, argv: list[str]) -> int:
-    from bdlab.io import read_json_object
-    from bdlab.manifest import differences, manifest
     from bdlab.runner import Runner
 
-    source = args.source
-    if not (source / "config.json").is_file():
-        parser.error(f"{str(source)!r} holds no run to rerun (no config.json there)")
-    try:
-        raw = read_json_object(source / "config.json", "the run's config")
-        config = RunConfig.from_dict(raw)
-        given = _given(args, argv, parser)
-        changes = {
-            "workers": given.get("workers"),
-            "progress": given.get("progress", True),
-        }
-        config = dataclasses.replace(
-            config, **{k: v for k, v in changes.items() if v is not None}
-        )
-    except RunFolderError as err:
-        parser.error(str(err))
-    except (ConfigError, TypeError, ValueError) as err:
-        parser.error(f"{source / 'config.json'} is not a bdlab config: {err}")
-    recorded = {}
-    if (source / "manifest.json").exists():
-        try:
-            recorded = read_json_object(source / "manifest.json", "the run's manifest")
-        except RunFolderError as err:
-            parser.error(f"{err}; cannot compare the code and machine versions")
-    else:
-        print(
-            f"bdlab: warning: {source} has no manifest.json: the code and "
-            "machine it ran on are unknown; results may differ",
-            file=sys.stderr,
-        )
-    here = manifest(config.to_dict(), config.n_workers())
-    code, machine = differences(recorded, here, str(source))
-    if code and args.strict_version:
-        parser.error(f"--strict-version: {'; '.join(code)}")
-    for line in code + machine:
-        print(f"bdlab: warning: {line}", file=sys.stderr)
-    return _execute(lambda: Runner(config, args.out), parser)
+    given = _given(args, argv, parser)
+    return _execute(
+        lambda: Runner.rerun(
+            args.source,
+            args.out,
+            workers=given.get("workers"),
+            progress=given.get("progress", True),
+            strict_version=args.strict_version,
+        ),
+        parser,
+    )
 
 
 def _ablate(args, parser) -> int:

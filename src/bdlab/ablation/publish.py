@@ -14,6 +14,7 @@ import shutil
 from datetime import datetime
 from pathlib import Path
 
+from bdlab import migrate
 from bdlab.ablation.markdown import stats_markdown
 from bdlab.ablation.provenance import (
     provenance_markdown,
@@ -138,8 +139,6 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
 def _headline_text(head) -> str:
     parts = []
     for task, arms in head.items():
-        if isinstance(arms, dict):  # reports written before arms kept their order
-            arms = [{"arm": k, **v} for k, v in arms.items()]
         shown = ", ".join(
             f"{a['arm']} {a['qd_score']:,.0f} ({a['coverage_frac']:.2f})" for a in arms
         )
@@ -162,6 +161,7 @@ def update_index(reports_dir: Path) -> None:
         m = json.loads(manifest_path.read_text())
         head_path = folder / "headline.json"
         head = json.loads(head_path.read_text()) if head_path.exists() else {}
+        head = migrate.headline(head)
         arms = tuple(a.get("name", "") for a in m.get("arms", []))
         group = (m["ablation"], tuple(m["tasks"]), m["budget"], tuple(m["seeds"]), arms)
         entries.append((m.get("finished", ""), group, folder, m, head))

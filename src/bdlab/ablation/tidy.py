@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bdlab import migrate
 from bdlab.io import read_json_object, read_metrics, write_bytes
-from bdlab.metrics import GROWING, complete_row
+from bdlab.metrics import GROWING
 
 NAMES = {
     "qd_score": "QD-score",
@@ -64,7 +65,7 @@ def collect(ablation, runs_dir: Path) -> list[dict]:
         for i in range(len(m["generation"])):
             row = {"arm": job.arm.name, "task": job.task, "seed": job.seed}
             row |= {k: float(v[i]) for k, v in m.items()}
-            rows.append(complete_row(row, errors=False))
+            rows.append(migrate.metrics_row(row, errors=False))
     return rows
 
 
