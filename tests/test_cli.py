@@ -460,3 +460,25 @@ def test_a_successful_ablation_prints_no_error_or_warning_line(tmp_path):
     assert len(notebooks) >= 4
     for path in notebooks:
         assert not _noise(_notebook_outputs(path)), path.name
+
+
+def test_render_writes_a_gif_of_a_runs_best_elite_and_refuses_bad_flags(
+    tmp_path, capsys
+):
+    from PIL import Image
+
+    run = tmp_path / "run"
+    args = ["--task", "point-omni", "--budget", "smoke", "--workers", "1"]
+    assert main(["run", *args, "--no-progress", "--out", str(run)]) == 0
+    gif = tmp_path / "best.gif"
+    argv = ["render", str(run), "--out", str(gif), "--size", "96", "96"]
+    assert main([*argv, "--every", "20"]) == 0
+    assert f"wrote {gif}" in capsys.readouterr().out
+    with Image.open(gif) as image:
+        assert image.n_frames > 1 and image.size[0] == 96
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--every", "0"])
+    assert exc.value.code == 2
+    assert "--every 0: must be >= 1" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "nothing-here")]) == 1
+    assert "nothing-here" in capsys.readouterr().err

@@ -374,6 +374,7 @@ def _parser() -> argparse.ArgumentParser:
     _rerun_parser(sub)
     _reevaluate_parser(sub)
     _slim_parser(sub)
+    _render_parser(sub)
     _init_parser(sub)
     return parser
 
@@ -499,6 +500,45 @@ def _reevaluate_parser(sub) -> None:
     )
     reevaluate.add_argument(
         "--workers", type=int, default=1, help="evaluation processes (default 1)"
+    )
+
+
+def _render_parser(sub) -> None:
+    """``bdlab render``: a finished run's elites as one annotated GIF."""
+    render = sub.add_parser(
+        "render",
+        help="watch elites: a finished run's best or chosen elites as one annotated GIF",
+        description="Roll elites of RUN's final archive out again with rendering on "
+        "and write them side by side as one GIF, each frame captioned with the task, "
+        "cell, step, fitness and the descriptor (its names, units and meaning). On "
+        "point-omni and ant-omni the replay is the episode the run evaluated (the "
+        "archive's fitness and descriptor, bit for bit); on the stochastic tasks it "
+        "is the cell's first re-evaluation rollout (another draw of the initial "
+        "joints; both fitnesses are written). A results-only copy (bdlab slim) "
+        "renders the elites it kept.",
+    )
+    render.add_argument(
+        "run", type=_folder,
+        help="a finished run's folder (or one of its archive_*.npz snapshots)",
+    )
+    render.add_argument(
+        "--cells", nargs="+", default=["best"], metavar="best|N|ID",
+        help="which elites: 'best' (default), N (the best elite of each of N "
+        "far-apart regions of the archive) or two or more cell ids (cell:ID for one)",
+    )
+    render.add_argument(
+        "--out", type=Path, default=None, metavar="FILE.gif",
+        help="the GIF to write (default: <run folder's name>_<cells>.gif in the "
+        "current folder)",
+    )
+    render.add_argument(
+        "--every", type=int, default=None, metavar="K",
+        help="env steps per frame (default: about 15 frames per second of real "
+        "time: 4 on the pybullet tasks, 1 on point-omni)",
+    )
+    render.add_argument(
+        "--size", type=int, nargs=2, default=None, metavar=("WIDTH", "HEIGHT"),
+        help="frame size in pixels (default 240 180; 240 240 on point-omni)",
     )
 
 
@@ -797,6 +837,26 @@ def _reevaluate(args, parser) -> int:
     return 0
 
 
+def _render(args, parser) -> int:
+    """Write a GIF of a finished run's elites."""
+    from bdlab.render import RenderError, parse_cells, render_run
+
+    if args.every is not None and args.every < 1:
+        parser.error(f"--every {args.every}: must be >= 1")
+    if args.size is not None and min(args.size) < 16:
+        parser.error(f"--size {args.size[0]} {args.size[1]}: each must be >= 16")
+    width, height = args.size or (None, None)
+    try:
+        cells = parse_cells(args.cells)
+        path = render_run(
+            args.run, cells, args.out, every=args.every, width=width, height=height
+        )
+    except RenderError as err:
+        return _fail(str(err))
+    print(f"wrote {path}")
+    return 0
+
+
 def _init(args, parser) -> int:
     """Copy the notebooks and ablation files into a working folder."""
     import shutil
@@ -852,6 +912,8 @@ def main(argv: list[str] | None = None) -> int:
         return _reevaluate(args, sub)
     if args.command == "slim":
         return _slim(args, sub)
+    if args.command == "render":
+        return _render(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
