@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 import warnings
+import zipfile
 from types import SimpleNamespace
 
 import gymnasium
@@ -17,10 +19,12 @@ from PIL import Image, ImageSequence
 import bdlab  # noqa: F401  (registers the gymnasium ids)
 from bdlab import render
 from bdlab.archive import Archive, CVTArchive
+from bdlab.cli import main
 from bdlab.config import RunConfig, make_config
 from bdlab.policy import policy_shape_for
 from bdlab.reevaluation import ARRAYS, reevaluate
 from bdlab.runner import Runner
+from bdlab.slim import KEPT, SHOWN
 from bdlab.tasks import TASKS, get_task, make_env
 
 
@@ -270,3 +274,136 @@ def test_descriptors_are_written_with_their_names_and_units():
     for task in TASKS.values():
         assert task.descriptor_meaning
         assert len(task.descriptor_units) == task.descriptor_dim
+
+
+# ---------------------------------------------------------------- slimmed runs
+
+
+def _slim(run, dest):
+    """``bdlab slim RUN DEST``: the run's results-only copy."""
+    assert main(["slim", str(run), str(dest)]) == 0
+    return dest
+
+
+def _members(npz):
+    """An ``.npz``'s arrays as the bytes of its members (zip dates aside)."""
+    with zipfile.ZipFile(npz) as z:
+        return {name: z.read(name) for name in z.namelist()}
+
+
+def test_slim_keeps_the_shown_elites_policies_and_changes_nothing_else(
+    point_run, tmp_path
+):
+    slim = _slim(point_run, tmp_path / "slim")
+    archive = Archive.load(point_run / "archive_final.npz")
+    cells = render.select_cells(archive, 4)
+    assert len(cells) == 4
+    with np.load(slim / SHOWN) as shown:
+        assert shown["cells"].tolist() == cells
+        assert shown["genomes"].dtype == np.float32
+        assert np.array_equal(shown["genomes"], archive.genomes[cells])
+        assert np.array_equal(shown["fitness"], archive.fitness[cells])
+        assert np.array_equal(shown["descriptors"], archive.descriptors[cells])
+    manifest = json.loads((slim / "manifest.json").read_text())
+    record = manifest["slimmed"].pop("elites_shown")
+    assert record == {
+        "cells": cells,
+        "file": SHOWN,
+        "sha256": hashlib.sha256((slim / SHOWN).read_bytes()).hexdigest(),
+    }
+    # the rest is what slim wrote before it kept any policy
+    full = json.loads((point_run / "manifest.json").read_text())
+    full["slimmed"] = {
+        "archive_final_sha256": hashlib.sha256(
+            (point_run / "archive_final.npz").read_bytes()
+        ).hexdigest()
+    }
+    assert manifest == full
+    snapshots = sorted(p.name for p in point_run.glob("archive_*.npz"))
+    kept = [name for name in KEPT if (point_run / name).is_file()]
+    assert sorted(p.name for p in slim.iterdir()) == sorted(
+        [*kept, *snapshots, "manifest.json", SHOWN]
+    )
+    for name in kept:
+        assert (slim / name).read_bytes() == (point_run / name).read_bytes()
+    for name in snapshots:
+        Archive.load(point_run / name).save(tmp_path / name, genomes=False)
+        assert _members(slim / name) == _members(tmp_path / name)
+
+
+@pytest.mark.parametrize("which", ["point", "ant"])
+def test_a_slimmed_runs_kept_elites_replay_their_recorded_episodes(
+    which, point_run, ant_run, tmp_path
+):
+    run = point_run if which == "point" else ant_run
+    slim = _slim(run, tmp_path / "slim")
+    archive = Archive.load(slim / "archive_final.npz")
+    assert archive.results_only
+    manifest = json.loads((slim / "manifest.json").read_text())
+    kept = manifest["slimmed"]["elites_shown"]["cells"]
+    assert render.select_cells(archive, "best") == kept[:1]
+    for cell in kept if which == "point" else kept[:1]:
+        result = render.rollout(slim, cell, every=1000, width=32, height=24)
+        # deterministic tasks: the archive's episode, bit for bit
+        assert result.fitness == archive.fitness[cell]
+        assert np.array_equal(result.descriptor, archive.descriptors[cell])
+        full = render.rollout(run, cell, every=1000, width=32, height=24)
+        assert np.array_equal(result.frames, full.frames)
+
+
+def test_a_slimmed_run_renders_its_kept_elites_and_names_them_for_another(
+    point_run, tmp_path
+):
+    slim = _slim(point_run, tmp_path / "slim")
+    kept = render.select_cells(Archive.load(point_run / "archive_final.npz"), 4)
+    best = render.render_run(
+        slim, "best", tmp_path / "b.gif", every=50, width=32, height=32
+    )
+    assert best.is_file() and len(_gif_frames(best)[0]) == 3
+    gif = render.render_run(
+        slim, 9, tmp_path / "all.gif", every=50, width=32, height=32
+    )
+    assert _gif_frames(gif)[0][0].size[0] == 4 * 32  # N = 9: the four kept
+    archive = Archive.load(slim / "archive_final.npz")
+    assert render.select_cells(archive, 4, among=kept) == kept
+    others = archive.filled & ~np.isin(np.arange(archive.n_cells), kept)
+    other = int(np.flatnonzero(others)[0])
+    ids = " ".join(str(c) for c in kept)
+    for call in (
+        lambda: render.rollout(slim, other),
+        lambda: render.render_run(slim, [kept[0], other], tmp_path / "x.gif"),
+    ):
+        with pytest.raises(render.RenderError) as err:
+            call()
+        message = str(err.value)
+        assert f"keeps the policies of cells {ids.replace(' ', ', ')} only" in message
+        assert f"not of cell {other}" in message and "bdlab rerun" in message
+    assert not (tmp_path / "x.gif").exists()
+    snapshot = min(slim.glob("archive_[0-9]*.npz"))
+    with pytest.raises(
+        render.RenderError, match="the final archive's cells .*: render"
+    ):
+        render.rollout(snapshot, kept[0])
+
+
+def test_a_copy_of_a_slimmed_run_keeps_its_shown_elites(point_run, tmp_path):
+    slim = _slim(point_run, tmp_path / "slim")
+    again = _slim(slim, tmp_path / "again")
+    assert (again / SHOWN).read_bytes() == (slim / SHOWN).read_bytes()
+    records = [
+        json.loads((f / "manifest.json").read_text())["slimmed"] for f in (slim, again)
+    ]
+    assert records[0] == records[1]
+    (best,) = render.select_cells(Archive.load(again / "archive_final.npz"), "best")
+    result = render.rollout(again, best, every=1000, width=32, height=24)
+    assert result.fitness == result.recorded_fitness
+
+
+def test_a_kept_file_that_does_not_match_the_archive_is_refused(point_run, tmp_path):
+    slim = _slim(point_run, tmp_path / "slim")
+    with np.load(slim / SHOWN) as shown:
+        arrays = dict(shown)
+    arrays["fitness"] = arrays["fitness"] + 1.0
+    np.savez(slim / SHOWN, **arrays)
+    with pytest.raises(render.RenderError, match="does not match archive_final"):
+        render.rollout(slim, int(arrays["cells"][0]))

@@ -14,6 +14,11 @@
   behaviour on one fresh draw of its initial joints, whose fitness may differ
   from the recorded best draw. Both are written on the frames.
 
+A results-only copy made by ``bdlab slim`` has no genomes in its snapshots,
+but keeps those of the elites :func:`select_cells` shows for ``cells=4`` (its
+``elites_shown.npz``, see :func:`bdlab.slim.keep_shown`): those render as
+from the full run, and only those.
+
 The episode's actions are computed as evaluation computes them (one policy's
 matrix products on the locomotion tasks, the batched ones on ``point-omni``),
 and rendering only reads the simulation, so nothing of the episode changes.
@@ -38,6 +43,7 @@ from bdlab.archive import Archive
 from bdlab.io import RunFolderError, read_json_object
 from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.reevaluation import reevaluation_seeds
+from bdlab.slim import SHOWN, read_shown
 from bdlab.tasks import Task, make_env
 
 GIF_FPS = 15
@@ -81,6 +87,28 @@ class _Source:
     shape: PolicyShape
     archive: Archive
     run_seed: int
+    home: str
+    """The run folder (or ``"the archive"``), for messages."""
+    kept: dict[int, np.ndarray] | None = None
+    """A results-only copy's kept genomes by cell; None: the archive's."""
+
+    def check_kept(self, cells: list[int]) -> None:
+        """Refuse, in one message, the cells whose policies a results-only
+        copy did not keep."""
+        missing = [c for c in cells if self.kept is not None and c not in self.kept]
+        if missing:
+            raise RenderError(
+                f"{self.home} is a results-only copy (made by `bdlab slim`): "
+                f"it keeps the policies of cells {_short(list(self.kept))} only "
+                f"({SHOWN}), not of cell {_short(missing)}. Render one of "
+                f"those, or rebuild every genome with `bdlab rerun {self.home} "
+                "--out NEW_FOLDER` (the same config and seed give the same "
+                "archive)"
+            )
+
+    def genome(self, cell: int) -> np.ndarray:
+        self.check_kept([cell])
+        return self.archive.genomes[cell] if self.kept is None else self.kept[cell]
 
 
 def _config_from(path: Path):
@@ -100,7 +128,9 @@ def _config_from(path: Path):
 def _source(run_or_archive, config=None) -> _Source:
     """Task, policy shape, archive (with genomes) and run seed of a run
     folder, an ``archive_*.npz`` in one, an algorithm (``.archive`` and
-    ``.config``) or an :class:`Archive` with its ``config``."""
+    ``.config``) or an :class:`Archive` with its ``config``; of a
+    results-only copy, the genomes it kept."""
+    kept = None
     if isinstance(run_or_archive, Archive) or hasattr(run_or_archive, "archive"):
         archive = getattr(run_or_archive, "archive", run_or_archive)
         config = config or getattr(run_or_archive, "config", None)
@@ -109,7 +139,7 @@ def _source(run_or_archive, config=None) -> _Source:
                 "rendering an Archive needs its run's config: rollout(archive, "
                 "cell, config=RunConfig(...))"
             )
-        where = "the archive"
+        where = home = "the archive"
     else:
         path = Path(run_or_archive)
         if path.suffix == ".npz":
@@ -127,6 +157,8 @@ def _source(run_or_archive, config=None) -> _Source:
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
             raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
         if archive.results_only:
+            kept = _kept(folder, npz, archive)
+        if archive.results_only and kept is None:
             raise RenderError(
                 f"{folder} is a results-only copy (made by `bdlab slim`): "
                 f"{npz.name} holds no genomes, so there is no policy to roll "
@@ -135,7 +167,7 @@ def _source(run_or_archive, config=None) -> _Source:
                 "NEW_FOLDER` (the same config and seed give the same archive), "
                 "then render NEW_FOLDER"
             )
-        where = str(npz)
+        where, home = str(npz), str(folder)
     task = config.task_spec()
     if archive.descriptor_dim != task.descriptor_dim:
         raise RenderError(
@@ -148,7 +180,37 @@ def _source(run_or_archive, config=None) -> _Source:
             f"{where} holds genomes of {archive.genome_dim} numbers, but the "
             f"config's policy {shape.layer_sizes} has {shape.n_params}"
         )
-    return _Source(task, shape, archive, int(config.seed))
+    return _Source(task, shape, archive, int(config.seed), home, kept)
+
+
+def _kept(folder: Path, npz: Path, archive: Archive) -> dict[int, np.ndarray] | None:
+    """The genomes a results-only copy kept (``elites_shown.npz``), by cell;
+    None when it has none. They belong to the final archive's elites, so a
+    snapshot of another moment is refused."""
+    try:
+        shown = read_shown(folder)
+    except RunFolderError as err:
+        raise RenderError(str(err)) from None
+    if shown is None:
+        return None
+    cells = [int(c) for c in shown["cells"]]
+    if npz.name != "archive_final.npz":
+        raise RenderError(
+            f"{npz} is a results-only snapshot; {folder}'s {SHOWN} keeps the "
+            f"policies of the final archive's cells {_short(cells)}: render "
+            f"{folder} (its archive_final.npz)"
+        )
+    if (
+        shown["genomes"].shape != (len(cells), archive.genome_dim)
+        or not archive.filled[cells].all()
+        or not np.array_equal(shown["fitness"], archive.fitness[cells])
+        or not np.array_equal(shown["descriptors"], archive.descriptors[cells])
+    ):
+        raise RenderError(
+            f"{folder / SHOWN} does not match {npz.name}: its cells "
+            f"{_short(cells)} hold other elites (or genomes of another size)"
+        )
+    return dict(zip(cells, shown["genomes"], strict=True))
 
 
 def episode_seed(run_seed: int, cell: int, rollout: int = 0) -> int:
@@ -215,7 +277,9 @@ def rollout(
 
     Raises:
         RenderError: the folder is no finished run, its archive has no
-            genomes (a ``bdlab slim`` copy), or ``cell`` is empty.
+            genomes (a ``bdlab slim`` copy without ``elites_shown.npz``),
+            ``cell`` is empty, or ``cell`` is not one a ``bdlab slim`` copy
+            kept the policy of.
     """
     source = run_or_archive
     if not isinstance(source, _Source):
@@ -226,7 +290,7 @@ def rollout(
     if every < 1:
         raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
     size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
-    genome = archive.genomes[cell]
+    genome = source.genome(cell)
     if task.vectorised:  # evaluation steps a batch: the batched products
 
         def act(obs):
@@ -287,7 +351,7 @@ def _short(cells: np.ndarray, n: int = 12) -> str:
 # ------------------------------------------------------------------ which elites
 
 
-def select_cells(archive: Archive, cells="best") -> list[int]:
+def select_cells(archive: Archive, cells="best", among=None) -> list[int]:
     """The cells to show.
 
     Args:
@@ -297,6 +361,9 @@ def select_cells(archive: Archive, cells="best") -> list[int]:
             the centroids from the fittest one, each filled cell joining the
             nearest of them; the fittest elite of each region, fittest region
             first), or a list of cell ids.
+        among: ``"best"`` and ``N`` choose among these cells only (default:
+            every filled cell), e.g. those whose policies a results-only copy
+            kept; cell ids are taken as given.
 
     Returns:
         Cell indices, without repeats.
@@ -305,6 +372,8 @@ def select_cells(archive: Archive, cells="best") -> list[int]:
         RenderError: the archive is empty, N < 1, or a cell holds no elite.
     """
     filled = np.flatnonzero(archive.filled)
+    if among is not None:
+        filled = np.intersect1d(filled, np.asarray(among, dtype=np.int64))
     if len(filled) == 0:
         raise RenderError("the archive is empty: there is no elite to show")
     fitness = archive.fitness[filled]
@@ -543,7 +612,9 @@ def render_run(
 
     Args:
         run: a run folder (or one of its ``archive_*.npz`` snapshots).
-        cells: which elites (see :func:`select_cells`).
+        cells: which elites (see :func:`select_cells`); of a results-only
+            copy, ``"best"`` and ``N`` choose among the elites it kept the
+            policies of (``N`` = 4 or more: all of them).
         out: the ``.gif`` to write (default ``<run folder's name>_<cells>.gif``
             in the current folder).
         every: env steps per frame (default :func:`default_every`).
@@ -558,7 +629,9 @@ def render_run(
         RenderError: see :func:`rollout` and :func:`select_cells`.
     """
     source = _source(run)
-    chosen = select_cells(source.archive, cells)
+    among = None if source.kept is None else list(source.kept)
+    chosen = select_cells(source.archive, cells, among)
+    source.check_kept(chosen)
     results = [
         rollout(source, c, every=every, width=width, height=height) for c in chosen
     ]

@@ -15,16 +15,24 @@ folder under ``DST`` with
   hard link to the last snapshot where the run's was;
 * the executed run notebook beside the folder without its images and machine
   paths, as a report writes it;
+* ``elites_shown.npz`` (:data:`SHOWN`): the policies of the few elites
+  ``bdlab render`` shows, the final archive's cells that
+  :func:`bdlab.render.select_cells` picks for ``cells=4`` (the best elite and
+  the best of three far-apart regions), with their cell ids, fitness and
+  descriptors (four float32 policies, deflated: about 260 kB on point-omni,
+  320 kB on ant-omni);
 * ``manifest.json`` with a ``slimmed`` record: the sha256 of the run's own
   ``archive_final.npz`` (the archive a re-evaluation measured; a copy of a
-  copy keeps the first record).
+  copy keeps the first record), and ``elites_shown``: the file, its cells and
+  its sha256.
 
 ``bdlab ablate --runs-dir DST`` counts a slimmed run as finished: it is not run
 again, and the report is made from it with the same numbers and figures. So a
 folder of slimmed runs is small enough to keep, copy or commit beside the
 report it made, and a later session can put it back under its runs folder and
 go on with the runs still missing. What a slimmed run cannot do is what needs
-the policies: be re-evaluated, resumed or rolled out. So a run on a
+all the policies: be re-evaluated or resumed; only its shown elites can be
+rolled out (:func:`bdlab.render.rollout`, ``bdlab render``). So a run on a
 stochastic task that an ablation with ``reevaluate = N`` will re-evaluate must
 be re-evaluated before it is slimmed: ``bdlab ablate`` refuses such a copy
 before any compute (:func:`needs_policies`), and ``slim_runs`` says how many
@@ -42,10 +50,13 @@ import shutil
 import zipfile
 from pathlib import Path
 
+import numpy as np
+
 from bdlab.archive import Archive
 from bdlab.io import (
     RunFolderError,
     read_json_object,
+    save_npz,
     strip_paths,
     without_images,
     write_bytes,
@@ -68,6 +79,11 @@ NOTEBOOK = ".run_experiment.ipynb"
 """The suffix of a run's executed notebook, which lies beside its folder."""
 RUN_DEPTH = 5
 """A run's folder below the runs folder: ablation/task/budget/arm/seed."""
+SHOWN = "elites_shown.npz"
+"""The file of a slimmed copy that keeps the policies of the elites shown."""
+SHOWN_CELLS = 4
+"""How many elites' policies a slimmed copy keeps: those that
+``bdlab.render.select_cells(archive, SHOWN_CELLS)`` shows."""
 
 
 class SlimError(ValueError):
@@ -122,6 +138,61 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def keep_shown(archive: Archive, path) -> None:
+    """Write the policies of the elites ``bdlab render`` shows to ``path``.
+
+    Args:
+        archive: a run's final archive, with its genomes and at least one elite.
+        path: the ``.npz`` to write: ``cells`` ``(k,)`` int64 (the cells
+            :func:`bdlab.render.select_cells` picks for ``cells=``
+            :data:`SHOWN_CELLS`, fittest first; k is fewer when the archive
+            holds fewer elites), ``genomes`` ``(k, genome_dim)`` float32,
+            ``fitness`` ``(k,)`` and ``descriptors`` ``(k, d)`` float64, the
+            archive's own numbers.
+    """
+    from bdlab.render import select_cells
+
+    cells = np.array(select_cells(archive, SHOWN_CELLS), dtype=np.int64)
+    save_npz(
+        path,
+        cells=cells,
+        genomes=archive.genomes[cells],
+        fitness=archive.fitness[cells],
+        descriptors=archive.descriptors[cells],
+    )
+
+
+def read_shown(folder) -> dict[str, np.ndarray] | None:
+    """The kept policies of a slimmed copy (see :func:`keep_shown`), or None
+    when ``folder`` has no :data:`SHOWN` file.
+
+    Returns:
+        ``cells`` ``(k,)``, ``genomes`` ``(k, genome_dim)``, ``fitness``
+        ``(k,)`` and ``descriptors`` ``(k, d)``.
+
+    Raises:
+        RunFolderError: the file is not such an ``.npz``.
+    """
+    path = Path(folder) / SHOWN
+    if not path.is_file():
+        return None
+    names = ("cells", "genomes", "fitness", "descriptors")
+    try:
+        with np.load(path) as data:
+            return {name: data[name].copy() for name in names}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise RunFolderError(f"{path} cannot be read: {err}") from None
+
+
+def _shown_record(path: Path) -> dict:
+    import hashlib
+
+    with np.load(path) as data:
+        cells = [int(c) for c in data["cells"]]
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return {"cells": cells, "file": path.name, "sha256": digest}
+
+
 def slim_run(folder: Path, dest: Path, root: Path) -> None:
     """Write the results-only copy of the finished run ``folder`` to ``dest``
     (which must not exist), atomically; ``root``: the folder of runs it lies
@@ -140,6 +211,7 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
             shutil.copy2(folder / name, partial / name)
     final = folder / "archive_final.npz"
     snapshots = sorted(folder.glob("archive_*.npz"), key=lambda p: p == final)
+    last = None  # the final archive, as loaded
     for snapshot in snapshots:  # archive_final last, to link it to its twin
         twin = next(
             (s for s in snapshots if s != snapshot and _same_file(s, snapshot)), None
@@ -147,7 +219,14 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
         if snapshot == final and twin is not None:
             os.link(partial / twin.name, partial / final.name)
         else:
-            Archive.load(snapshot).save(partial / snapshot.name, genomes=False)
+            archive = Archive.load(snapshot)
+            archive.save(partial / snapshot.name, genomes=False)
+            if snapshot == final or _same_file(snapshot, final):
+                last = archive
+    if last is not None and not last.results_only and last.filled.any():
+        keep_shown(last, partial / SHOWN)
+    elif (folder / SHOWN).is_file():  # a copy of a copy
+        shutil.copy2(folder / SHOWN, partial / SHOWN)
     manifest = read_json_object(folder / "manifest.json", "the run's manifest")
     origin = manifest.get("copied_from")
     if origin and Path(origin).is_absolute():
@@ -158,6 +237,8 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     manifest["slimmed"] = {  # a copy of a copy: the digest its source recorded
         "archive_final_sha256": archive_digest(folder) if final.is_file() else None
     }
+    if (partial / SHOWN).is_file():
+        manifest["slimmed"]["elites_shown"] = _shown_record(partial / SHOWN)
     write_json(partial / "manifest.json", manifest)
     executed = folder.with_name(folder.name + NOTEBOOK)
     staged = partial / ("." + NOTEBOOK.lstrip("."))
