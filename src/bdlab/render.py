@@ -97,10 +97,11 @@ class _Source:
         copy did not keep."""
         missing = [c for c in cells if self.kept is not None and c not in self.kept]
         if missing:
+            which = "cell" if len(missing) == 1 else "cells"
             raise RenderError(
                 f"{self.home} is a results-only copy (made by `bdlab slim`): "
                 f"it keeps the policies of cells {_short(list(self.kept))} only "
-                f"({SHOWN}), not of cell {_short(missing)}. Render one of "
+                f"({SHOWN}), not of {which} {_short(missing)}. Render one of "
                 f"those, or rebuild every genome with `bdlab rerun {self.home} "
                 "--out NEW_FOLDER` (the same config and seed give the same "
                 "archive)"
@@ -202,6 +203,7 @@ def _kept(folder: Path, npz: Path, archive: Archive) -> dict[int, np.ndarray] | 
         )
     if (
         shown["genomes"].shape != (len(cells), archive.genome_dim)
+        or not all(0 <= c < archive.n_cells for c in cells)
         or not archive.filled[cells].all()
         or not np.array_equal(shown["fitness"], archive.fitness[cells])
         or not np.array_equal(shown["descriptors"], archive.descriptors[cells])
@@ -614,7 +616,7 @@ def render_run(
         run: a run folder (or one of its ``archive_*.npz`` snapshots).
         cells: which elites (see :func:`select_cells`); of a results-only
             copy, ``"best"`` and ``N`` choose among the elites it kept the
-            policies of (``N`` = 4 or more: all of them).
+            policies of (``N`` at least their number: all of them).
         out: the ``.gif`` to write (default ``<run folder's name>_<cells>.gif``
             in the current folder).
         every: env steps per frame (default :func:`default_every`).
