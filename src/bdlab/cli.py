@@ -546,12 +546,13 @@ def _slim_parser(sub) -> None:
     """``bdlab slim``: results-only copies of finished runs."""
     slim = sub.add_parser(
         "slim",
-        help="copy finished runs without their policies: results only, ~1/700 "
-        "of the size",
+        help="copy finished runs without their policies: results and the four "
+        "shown elites only, ~1/250 of the size",
         description="Copy every finished run under SRC to the same place under "
         "DST without the genomes of its archive snapshots (config, manifest, "
-        "metrics and each snapshot's cells, fitness and descriptors): about "
-        "130 kB where a point-omni run at small takes ~95 MB. bdlab ablate "
+        "metrics and each snapshot's cells, fitness and descriptors, and the "
+        "policies of the four elites bdlab render shows): about 390 kB where a "
+        "point-omni run at small takes ~95 MB. bdlab ablate "
         "--runs-dir DST counts them as finished and makes its report from "
         "them; they cannot be "
         "re-evaluated or resumed. Unfinished runs are skipped; a run already "
