@@ -21,7 +21,7 @@
 # | --- | --- |
 # | Sample $N$ transitions $(s, a, r, s')$ from $\mathcal{B}$ | `buffer.sample(N, rng)` |
 # | $\epsilon \sim \text{clip}(\mathcal{N}(0, \tilde\sigma), -c, c)$, $\tilde a = \pi_{\phi'_c}(s') + \epsilon$ | `greedy.act(s', target=True)`, `smoothed_actions` |
-# | $y \leftarrow r + \gamma \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$ | `critic.q(s', ã, target=True)`, `td3_target`; all of it: `ActorCritic.targets(batch)` |
+# | $y \leftarrow r + \gamma \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$ | `critic.q(s', ã, target=True)`, `td3_target`; all of it: `ActorCritic.td_targets(batch)` |
 # | $\theta_i \leftarrow \arg\min_{\theta_i} \frac{1}{N}\sum_n (y_n - Q_{\theta_i}(s_n, a_n))^2$ | `ActorCritic.step(batch)` |
 #
 # Every computation is a call into `bdlab`; this notebook only orchestrates,
@@ -104,7 +104,7 @@ print(
 # $$y = r + \gamma \, \text{not\_done} \, \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$$
 #
 # The noise comes from the learner's own torch generator; we draw from a copy
-# of it, so that our $\epsilon$ is the one `ActorCritic.targets` draws next.
+# of it, so that our $\epsilon$ is the one `ActorCritic.td_targets` draws next.
 
 # %%
 noise = torch.Generator().set_state(learner.generator.get_state())
@@ -130,21 +130,21 @@ print(f"y - r: {float((y_hand - batch.reward).abs().max()):.3f} at most")
 # the critic learns that rewards keep coming.
 
 # %% [markdown]
-# ### Check: the hand-made $y$ equals `td3_target` and `ActorCritic.targets`
+# ### Check: the hand-made $y$ equals `td3_target` and `ActorCritic.td_targets`
 
 # %%
 td3_target_equal = bool(
     torch.equal(y_hand, td3_target(batch.reward, batch.not_done, next_q, rl.gamma))
 )
-# ActorCritic.targets draws the same epsilon, from the learner's own generator
-goal, y_api = learner.targets(batch)
+# ActorCritic.td_targets draws the same epsilon, from the learner's own generator
+goal, y_api = learner.td_targets(batch)
 target_equal = bool(torch.equal(y_hand, y_api))
 assert td3_target_equal, "the hand-made y differs from td3_target"
-assert target_equal, "the hand-made y differs from ActorCritic.targets"
+assert target_equal, "the hand-made y differs from ActorCritic.td_targets"
 print(
     "y by hand == td3_target:",
     td3_target_equal,
-    "== ActorCritic.targets:",
+    "== ActorCritic.td_targets:",
     target_equal,
     "(goal:",
     goal,
@@ -168,7 +168,7 @@ print(
 
 # %%
 state = learner.generator.get_state()
-_, y = learner.targets(batch)  # the y step() computes (checked above) ...
+_, y = learner.td_targets(batch)  # the y step() computes (checked above) ...
 learner.generator.set_state(state)  # ... once the noise stream is rewound
 with torch.no_grad():
     q = learner.critic.q(batch.obs, batch.action)  # (2, N): Q_1 and Q_2
@@ -275,7 +275,9 @@ gap = float(np.abs(offspring_hand - offspring[0]).max())
 pg_equal = gap <= 1e-5  # float32 rounding: see below
 assert pg_equal, f"the hand-made PG offspring differs from Algorithm.pg's by {gap}"
 print(f"n_grad = {rl.pg_steps}, alpha = {rl.pg_lr}, N = {rl.pg_batch}")
-print(f"offspring of parent 0 by hand == Algorithm.pg: {pg_equal} (max |d| = {gap:.1e})")
+print(
+    f"offspring of parent 0 by hand == Algorithm.pg: {pg_equal} (max |d| = {gap:.1e})"
+)
 
 # %% [markdown]
 # **You should see** `True`: `Algorithm.pg` takes the same steps for a whole

@@ -34,7 +34,7 @@
 # | $y_p$, $y_n$ | `critic.q(..., target=True)`, `td3_target` |
 # | update the critics | `learner.step(batch)` |
 #
-# and check each against `ActorCritic.targets(batch)` and
+# and check each against `ActorCritic.td_targets(batch)` and
 # `ActorCritic.step(batch)`. Then **one goal-conditioned PG offspring by hand**
 # (Algorithm 5), checked against `Algorithm.pg`. Last, `bd-pga` against
 # PGA-ME on the same budget.
@@ -61,13 +61,8 @@ import torch
 from bdlab import seeding
 from bdlab.algorithms import Algorithm, offspring_split
 from bdlab.config import make_config
-from bdlab.critic import (
-    contrastive_goals,
-    critic_descriptor,
-    kernel,
-    smoothed_actions,
-    td3_target,
-)
+from bdlab.critic import contrastive_goals, kernel, smoothed_actions, td3_target
+from bdlab.nets import critic_descriptor
 from bdlab.plotting import plot_curves
 
 config = make_config(
@@ -203,7 +198,7 @@ plt.show()
 # "regional expert" gives the next action in the TD target.
 
 # %%
-targets = greedy.targets  # (M, d)
+targets = greedy.target_descriptors  # (M, d)
 which = torch.linalg.vector_norm(goal[:, None, :] - targets[None], dim=-1).argmin(dim=1)
 closest_equal = bool(torch.equal(which, greedy.closest(goal)))
 assert closest_equal, "the hand-made closest actors differ from GreedyActors.closest"
@@ -235,7 +230,7 @@ print(
 #
 # $\epsilon$ is drawn from the learner's own noise stream
 # (`learner.generator`): we draw from a copy of it, so that
-# `learner.targets(batch)` afterwards draws the very same $\epsilon$.
+# `learner.td_targets(batch)` afterwards draws the very same $\epsilon$.
 
 # %%
 saved = learner.generator.get_state()
@@ -250,10 +245,10 @@ y_n = td3_target(
 )
 y = torch.cat([y_p, y_n])
 
-goal_api, y_api = learner.targets(batch)
+goal_api, y_api = learner.td_targets(batch)
 targets_equal = bool(torch.equal(y, y_api) and torch.equal(goal, goal_api))
 assert targets_equal, (
-    f"hand-made targets differ from ActorCritic.targets: max |dy| = {(y - y_api).abs().max()}"
+    f"hand-made targets differ from ActorCritic.td_targets: max |dy| = {(y - y_api).abs().max()}"
 )
 print(f"y_p: mean {y_p.mean():.1f}; y_n: mean {y_n.mean():.1f}")
 print(
@@ -261,7 +256,7 @@ print(
 )
 
 # %% [markdown]
-# **You should see** the hand-made targets equal `ActorCritic.targets(batch)`
+# **You should see** the hand-made targets equal `ActorCritic.td_targets(batch)`
 # bit for bit, and $y_n$ well below $y_p$ on average: the negatives' rewards
 # $\delta r_n$ are nearly 0, while the positives keep $r_p \approx 0.9$.
 # (Both are small against the value they would converge to, about

@@ -85,7 +85,7 @@ for m in (1, 4, 16):
     actors[m] = learner.greedy
 targets_equal = all(
     np.array_equal(
-        g.targets.numpy(),
+        g.target_descriptors.numpy(),
         target_descriptors(m, d, config.centroid_seed).astype(np.float32),
     )
     for m, g in actors.items()
@@ -94,7 +94,10 @@ assert targets_equal, (
     "the greedy actors' targets are not target_descriptors(M, d, centroid_seed)"
 )
 print(
-    {m: g.targets.double().numpy().round(2).tolist()[:2] for m, g in actors.items()},
+    {
+        m: g.target_descriptors.double().numpy().round(2).tolist()[:2]
+        for m, g in actors.items()
+    },
     "...",
 )
 
@@ -121,14 +124,16 @@ closest_equal = True
 fig, axes = plt.subplots(1, 3, figsize=(13, 4))
 for ax, (m, g) in zip(axes, actors.items(), strict=True):
     by_hand = torch.linalg.vector_norm(
-        probe[:, None, :] - g.targets[None], dim=-1
+        probe[:, None, :] - g.target_descriptors[None], dim=-1
     ).argmin(dim=1)
     closest = g.closest(probe)
     closest_equal &= bool(torch.equal(by_hand, closest))
     ax.imshow(
         closest.reshape(101, 101).T, origin="lower", extent=(0, 1, 0, 1), cmap="tab20"
     )
-    ax.scatter(*g.targets.T[:2], c="k", marker="x", label="target descriptors")
+    ax.scatter(
+        *g.target_descriptors.T[:2], c="k", marker="x", label="target descriptors"
+    )
     ax.set(title=f"M = {m}: region of each actor", xlabel="goal, descriptor 1",
            ylabel="goal, descriptor 2")  # fmt: skip
 axes[0].legend(fontsize=8, loc="lower left")
@@ -203,7 +208,7 @@ plt.show()
 fig, axes = plt.subplots(1, len(actor_counts), figsize=(4.6 * len(actor_counts), 4.2))
 miss = {}
 for ax, m in zip(np.atleast_1d(axes), actor_counts, strict=True):
-    targets = runs[m].learner.greedy.targets.numpy()
+    targets = runs[m].learner.greedy.target_descriptors.numpy()
     ax.scatter(*targets.T[:2], marker="x", c="k", label="target descriptors")
     ax.scatter(*reached[m].T[:2], c="r", s=14, label="where they end")
     for t, r in zip(targets, reached[m], strict=True):
@@ -282,7 +287,7 @@ with torch.no_grad():
     by_hand = torch.stack(
         [
             -critic.q1(
-                s, greedy.act(s, torch.full((len(s),), m)), greedy.targets[m]
+                s, greedy.act(s, torch.full((len(s),), m)), greedy.target_descriptors[m]
             ).mean()
             for m in range(greedy.m)
         ]
@@ -326,10 +331,10 @@ print(
 # Answer
 stored = torch.from_numpy(buffer.descriptor[: len(buffer)])
 count = torch.bincount(greedy.closest(stored), minlength=greedy.m)
-centre = torch.linalg.vector_norm(greedy.targets - 0.5, dim=1)
+centre = torch.linalg.vector_norm(greedy.target_descriptors - 0.5, dim=1)
 for m in count.argsort(descending=True)[:3].tolist():
     print(
-        f"actor {m}: {int(count[m])} transitions, target {greedy.targets[m].numpy().round(2)}"
+        f"actor {m}: {int(count[m])} transitions, target {greedy.target_descriptors[m].numpy().round(2)}"
     )
 print("correlation of count with the target's distance to the centre:",
       round(float(np.corrcoef(count.numpy(), centre.numpy())[0, 1]), 2))  # fmt: skip

@@ -31,7 +31,7 @@
 #
 # | step | equation | call |
 # | --- | --- | --- |
-# | critic target, intended negatives | $y = S\,r + \gamma (1 - done) \min_i Q'_i(s', \pi_{\phi'}(s' \mid d') + \epsilon, d')$ | `learner.targets(batch)` |
+# | critic target, intended negatives | $y = S\,r + \gamma (1 - done) \min_i Q'_i(s', \pi_{\phi'}(s' \mid d') + \epsilon, d')$ | `learner.td_targets(batch)` |
 # | DC-actor update | $\mathcal{L}(\phi) = -\frac{1}{N}\sum Q_1(s, \pi_\phi(s \mid d'), d')$ | `actor.losses`, `actor.update` |
 # | actor injection | $W_{eq} = W_{:, :n_s}$, $b_{eq} = b + W_{:, n_s:} \hat d$ | `actor.inject(d)` |
 # | descriptor error | $\frac{1}{K}\sum_k \lVert d_k - d_k^{achieved} \rVert$ | `metrics.descriptor_errors` |
@@ -131,7 +131,7 @@ print(
 # Every row is its own goal $d'$: a transition that missed its target is a
 # negative for that target (small $S$), one that hit it a positive
 # ($S \approx 1$). We draw $\epsilon$ from a copy of the learner's noise
-# stream so that `learner.targets(batch)` draws the same.
+# stream so that `learner.td_targets(batch)` draws the same.
 
 # %%
 N, ls, gamma = rl.critic_batch, rl.length_scale, rl.gamma
@@ -151,12 +151,12 @@ with torch.no_grad():
     q_next = critic.q(batch.next_obs, a_tilde, d_prime, target=True)  # (2, N)
 y = S * batch.reward + gamma * batch.not_done * q_next.min(dim=0).values
 
-goal_api, y_api = learner.targets(batch)
+goal_api, y_api = learner.td_targets(batch)
 kernel_equal = bool(torch.equal(S, kernel(d_prime, d, ls)))
 targets_equal = bool(torch.equal(y, y_api) and torch.equal(goal_api, d_prime))
 assert kernel_equal, "the hand-made S differs from bdlab.critic.kernel"
 assert targets_equal, (
-    f"hand-made targets differ from ActorCritic.targets: max |dy| = {(y - y_api).abs().max()}"
+    f"hand-made targets differ from ActorCritic.td_targets: max |dy| = {(y - y_api).abs().max()}"
 )
 missed = (d_prime != d).any(dim=1)
 print(
@@ -176,7 +176,7 @@ plt.show()
 
 # %% [markdown]
 # **You should see** the hand-made $S$ and $y$ equal `kernel` and
-# `ActorCritic.targets(batch)` bit for bit, and about half of the minibatch
+# `ActorCritic.td_targets(batch)` bit for bit, and about half of the minibatch
 # aimed elsewhere than it ended (about 116: PG and AI offspring are half of
 # every generation after the first). Their $S$ spreads over $[0, 1]$ (a
 # median of about 0.4), with peaks at both ends: near 1 the hits (mostly AI
@@ -375,7 +375,7 @@ error_api = descriptor_errors(np.array(["ai"] * K), targets, achieved)[
 error_equal = bool(np.isclose(error_hand, error_api, rtol=1e-12, atol=0))
 ai = offspring.operators == "ai"  # the run's last generation
 row_hand = float(
-    np.linalg.norm(offspring.targets[ai] - results.descriptors[ai], axis=1).mean()
+    np.linalg.norm(offspring.intended[ai] - results.descriptors[ai], axis=1).mean()
 )
 row_error_equal = bool(
     np.isclose(row_hand, last_row["ai_descriptor_error"], rtol=1e-12, atol=0)

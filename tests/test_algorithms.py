@@ -417,22 +417,79 @@ def test_the_pipelined_critic_is_one_generation_stale():
     expected = sync.ask()  # trains for generation 1 on generation 0's transitions
     offspring = pipelined.ask()  # the same, and starts generation 2's
     np.testing.assert_array_equal(offspring.genomes, expected.genomes)
-    assert pipelined._ahead is not None
+    assert pipelined.pipeline.training is not None
+    assert pipelined.pipeline.trained_for == 1
     pipelined.tell(offspring, pipelined.evaluate(offspring.genomes, 1))
+    assert pipelined.pipeline.training is None
+    assert pipelined.pipeline.trained_for == 2
     sync._train(2)  # on the buffer without generation 1's transitions
     for a, b in zip(_learner_state(sync), _learner_state(pipelined), strict=True):
         np.testing.assert_array_equal(a, b)
     # generation 2 comes from that critic, while generation 3's trains on
     critic = pipelined.learner.critic
     before = [p.clone() for p in critic.params]
-    pipelined.ask()
-    assert pipelined._ahead is not None
-    with pytest.raises(RuntimeError, match=r"ask\(\) again before tell\(\)"):
-        pipelined.ask()  # two trainings at once would race
-    pipelined._catch_up()
+    offspring = pipelined.ask()
+    assert pipelined.pipeline.training is not None
+    with pytest.raises(RuntimeError, match=r"train_critic\(\) again before tell\(\)"):
+        pipelined.train_critic(2)  # two trainings at once would race
+    pipelined.tell(offspring, pipelined.evaluate(offspring.genomes, 2))
     assert any((p != q).any() for p, q in zip(before, critic.params, strict=True))
     sync.close()
     pipelined.close()
+
+
+@pytest.mark.parametrize("schedule", ["sync", "pipelined"])
+def test_ask_twice_without_tell_is_refused_and_trains_nothing(schedule):
+    """As pyribs refuses it: a second ask() would train the critic again (sync)
+    or race two trainings (pipelined). The refusal changes no state, and the
+    pending offspring can still be told."""
+    driver = Algorithm(_algorithm_config("bd-pga", schedule=schedule, workers=1))
+    first = driver.ask()  # generation 0
+    with pytest.raises(RuntimeError, match=r"ask\(\) was called twice without tell"):
+        driver.ask()
+    driver.tell(first, driver.evaluate(first.genomes, 0))
+    offspring = driver.ask()  # generation 1: trains the critic
+    assert driver.pending is offspring
+    state = _learner_state(driver)
+    with pytest.raises(RuntimeError, match="generation 1's offspring are pending"):
+        driver.ask()
+    for a, b in zip(state, _learner_state(driver), strict=True):
+        np.testing.assert_array_equal(a, b)
+    row = driver.tell(offspring, driver.evaluate(offspring.genomes, 1))
+    assert row["generation"] == 1 and driver.pending is None
+    driver.close()
+
+
+@pytest.mark.parametrize("schedule", ["sync", "pipelined"])
+def test_tell_without_ask_is_refused(schedule):
+    driver = Algorithm(_algorithm_config("bd-pga", schedule=schedule, workers=1))
+    population = driver.initial_population()  # a line, not an ask()
+    results = driver.evaluate(population.genomes, 0)
+    with pytest.raises(RuntimeError, match=r"tell\(\) was called without ask\(\)"):
+        driver.tell(population, results)
+    assert driver.generation == -1 and driver.archive.filled_cells == 0
+    asked = driver.ask()
+    with pytest.raises(ValueError, match="not the last ask"):
+        driver.tell(population, results)  # other offspring than the pending
+    driver.tell(asked, results)  # the same genomes: the same episodes
+    with pytest.raises(RuntimeError, match=r"tell\(\) was called without ask\(\)"):
+        driver.tell(asked, results)  # told once already
+    assert driver.generation == 0 and len(driver.rows) == 1
+    driver.close()
+
+
+def test_elapsed_seconds_grow_and_survive_a_checkpoint():
+    driver = Algorithm(_algorithm_config("me", workers=1))
+    driver.step()
+    before = driver.elapsed_s
+    assert 0 < before <= driver.elapsed_s
+    state = driver.state_dict()
+    again = Algorithm(driver.config)
+    again.load_state_dict(state)
+    assert again.elapsed_s >= state["elapsed_s"] >= before
+    assert again.pending is None and again.pipeline.training is None
+    driver.close()
+    again.close()
 
 
 def test_pipelined_runs_repeat_and_differ_from_sync():

@@ -10,7 +10,6 @@ from bdlab.critic import (
     ActorCritic,
     Critic,
     contrastive_goals,
-    critic_descriptor,
     kernel,
     smoothed_actions,
     td3_target,
@@ -94,7 +93,7 @@ def test_contrastive_targets_match_algorithm_6_by_hand():
     batch = _batch()
     # the same noise the learner will draw
     noise_gen = torch.Generator().manual_seed(1)
-    goal, y = learner.targets(batch)
+    goal, y = learner.td_targets(batch)
     half = 3
     b = batch.descriptor
     expected_goal = torch.cat([b[:half], b[:half]])
@@ -103,7 +102,7 @@ def test_contrastive_targets_match_algorithm_6_by_hand():
     dist = (2 * expected_goal[half:] - 2 * b[half:]).norm(dim=1)
     delta[half:] = torch.exp(-dist / 0.3)
     # closest greedy actor per goal, its *target* network, smoothed
-    closest = (expected_goal - learner.greedy.targets.T).abs().argmin(dim=1)
+    closest = (expected_goal - learner.greedy.target_descriptors.T).abs().argmin(dim=1)
     actions = torch.stack(
         [
             nets.forward(
@@ -126,17 +125,17 @@ def test_contrastive_targets_match_algorithm_6_by_hand():
 def test_positives_targets_use_each_samples_own_descriptor():
     learner = _learner("positives", 1)
     batch = _batch()
-    goal, y = learner.targets(batch)
+    goal, y = learner.td_targets(batch)
     torch.testing.assert_close(goal, batch.descriptor)
     contrast = _learner("contrastive", 1)
-    _, y_contrastive = contrast.targets(batch)
+    _, y_contrastive = contrast.td_targets(batch)
     # same networks (same seeds); the positives keep their rewards unweighted
     torch.testing.assert_close(y[:3], y_contrastive[:3])
 
 
 def test_td3_mode_has_no_goal_and_needs_a_plain_critic():
     learner = _learner("td3", 0)
-    goal, _ = learner.targets(_batch())
+    goal, _ = learner.td_targets(_batch())
     assert goal is None
     with pytest.raises(ValueError, match="does not fit"):
         _learner("td3", 1)
@@ -177,7 +176,11 @@ def test_vectorised_greedy_update_equals_one_actor_at_a_time():
     shape = learner.greedy.shape
     for m in range(4):
         single = GreedyActors(
-            before[m : m + 1], shape, 1e-3, 0.005, learner.greedy.targets[m : m + 1]
+            before[m : m + 1],
+            shape,
+            1e-3,
+            0.005,
+            learner.greedy.target_descriptors[m : m + 1],
         )
         single.update(learner.critic, obs)
         np.testing.assert_allclose(single.genomes()[0], together[m], atol=1e-6)
@@ -185,7 +188,8 @@ def test_vectorised_greedy_update_equals_one_actor_at_a_time():
 
 def test_critic_descriptor_maps_unit_box_to_minus_one_one():
     torch.testing.assert_close(
-        critic_descriptor(torch.tensor([0.0, 0.5, 1.0])), torch.tensor([-1.0, 0.0, 1.0])
+        nets.critic_descriptor(torch.tensor([0.0, 0.5, 1.0])),
+        torch.tensor([-1.0, 0.0, 1.0]),
     )
 
 
@@ -276,7 +280,7 @@ def test_intended_negatives_weight_rewards_by_similarity_by_hand():
     batch = _batch()
     batch.intended = torch.tensor([[0.1], [0.5], [0.9], [0.3], [0.7], [0.2]])
     noise_gen = torch.Generator().manual_seed(1)
-    goal, y = learner.targets(batch)
+    goal, y = learner.td_targets(batch)
     torch.testing.assert_close(goal, batch.intended)
     similarity = torch.exp(
         -(2 * batch.intended - 2 * batch.descriptor).norm(dim=1) / 0.3
@@ -294,7 +298,7 @@ def test_intended_negatives_weight_rewards_by_similarity_by_hand():
     torch.testing.assert_close(y, expected)
     # a transition that reached its target keeps its whole reward
     batch.intended = batch.descriptor.clone()
-    _, y_same = _conditioned_learner(length_scale=0.3, gamma=0.9).targets(batch)
+    _, y_same = _conditioned_learner(length_scale=0.3, gamma=0.9).td_targets(batch)
     assert (y_same > y).any()
 
 

@@ -127,5 +127,27 @@ def test_the_conditioned_actor_climbs_the_critic_at_each_goal():
     assert max(moved) > 0
     with pytest.raises(ValueError, match="needs the goal descriptor"):
         actor.act(obs)
-    with pytest.raises(TypeError, match="use inject"):
-        actor.genomes()
+
+
+def test_the_two_actors_share_only_what_both_do():
+    """A conditioned actor is no greedy actor: it has no genomes (its input
+    holds the goal; inject makes archive policies), no target descriptors and
+    no closest actor; both bootstrap the TD target and update alike."""
+    from bdlab.greedy import Actor, ConditionedActor
+
+    task, shape, actor = _conditioned("point-omni")
+    greedy = GreedyActors(shape.init(2, np.random.default_rng(0)), shape, 1e-3, 0.005)
+    assert isinstance(actor, Actor) and isinstance(greedy, Actor)
+    assert not isinstance(actor, GreedyActors)
+    assert not isinstance(greedy, ConditionedActor)
+    for name in ("genomes", "target_descriptors", "closest"):
+        assert hasattr(greedy, name) and not hasattr(actor, name)
+    obs = torch.zeros(4, task.obs_dim)
+    goal = torch.full((4, task.descriptor_dim), 0.5)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            actor.next_actions(obs, goal), actor.act(obs, goal, target=True)
+        )
+        torch.testing.assert_close(
+            greedy.next_actions(obs, None), greedy.act(obs, target=True)
+        )

@@ -24,11 +24,17 @@ Its methods are the lines of Algorithms 1-6 of the thesis, one call each:
 =================================  ==========================================
 
 :meth:`Algorithm.ask` is those lines up to the offspring, :meth:`~Algorithm.tell`
-adds their evaluations, :meth:`~Algorithm.step` is ask, evaluate, tell. An
-:class:`Offspring` carries everything from ask to tell; nothing passes between
-the calls through hidden attributes. The algorithms (``me``, ``pga-me``,
-``bd-pga``, ...) are named configurations (:data:`bdlab.config.ALGORITHM_SPECS`);
-every place where they differ is marked ``# SWITCH(<setting>)``: grep for it.
+adds their evaluations, :meth:`~Algorithm.step` is ask, evaluate, tell. Each
+ask() needs its tell() before the next ask() (each ask() trains the critic, so
+a second one would train it again) and a tell() needs its ask(): both refuse
+otherwise, as pyribs' do. What passes from ask to tell is in the open: the
+:class:`Offspring` (:attr:`Algorithm.pending` until told) and, with the
+pipelined schedule, the :class:`Pipeline` (:attr:`Algorithm.pipeline`).
+
+The algorithms (``me``, ``pga-me``, ``bd-pga``, ...) are named configurations
+(:data:`bdlab.config.ALGORITHM_SPECS`); every place where they differ is marked
+``# SWITCH(<setting>)``, one name per switch (``tests/test_switches.py``
+derives the switches from the specs and finds each marker): grep for it.
 
     >>> from bdlab.config import make_config
     >>> algorithm = Algorithm(make_config("smoke", task="point-omni", algo="bd-pga"))
@@ -51,12 +57,14 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+import torch
 
 from bdlab import checkpoint, seeding
 from bdlab.archive import REJECTED, Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
-from bdlab.critic import NonFiniteError
+from bdlab.critic import ActorCritic, Critic, NonFiniteError
 from bdlab.evaluation import EvaluationError, Evaluations, Evaluator
+from bdlab.greedy import ConditionedActor, GreedyActors, target_descriptors
 from bdlab.metrics import (
     CONDITIONED_OPERATORS,
     archive_metrics,
@@ -66,11 +74,22 @@ from bdlab.metrics import (
     operator_counts,
 )
 from bdlab.policy import PolicyShape, policy_shape_for
+from bdlab.replay import ReplayBuffer
 from bdlab.variation import gaussian, iso_line_dd, pg_variation
 
 
 def make_archive(config: RunConfig, genome_dim: int) -> Archive:
-    """The empty archive a config asks for."""
+    """The empty archive a config asks for.
+
+    Args:
+        config: the run's config (``archive``, ``n_cells``, ``cvt_samples``,
+            ``centroid_seed`` and the task's descriptor dimension d).
+        genome_dim: parameters of one policy (``PolicyShape.n_params``).
+
+    Returns:
+        A :class:`~bdlab.archive.GridArchive` of ``n_cells ** (1 / d)`` cells
+        a side, or a :class:`~bdlab.archive.CVTArchive` of ``n_cells`` cells.
+    """
     d = config.task_spec().descriptor_dim
     if config.archive == "grid":
         return GridArchive(round(config.n_cells ** (1 / d)), d, genome_dim)
@@ -80,19 +99,25 @@ def make_archive(config: RunConfig, genome_dim: int) -> Archive:
     return CVTArchive(centroids, genome_dim)
 
 
-def make_actor_critic(config: RunConfig, shape: PolicyShape):
-    """The critic, greedy actors and replay buffer a config asks for (or None).
+def make_actor_critic(
+    config: RunConfig, shape: PolicyShape
+) -> tuple[ActorCritic | None, ReplayBuffer | None]:
+    """The critic, greedy actors and replay buffer a config asks for.
 
     Every initial value comes from the run's seed tree (stream 'torch').
+
+    Args:
+        config: the run's config.
+        shape: the archive policies' shape (greedy actors share it; the
+            conditioned actor widens its input by the descriptor).
+
+    Returns:
+        ``(learner, buffer)``: an :class:`~bdlab.critic.ActorCritic` and a
+        :class:`~bdlab.replay.ReplayBuffer`, or ``(None, None)`` for an
+        algorithm without a critic (``me``).
     """
-    import torch
-
-    from bdlab.critic import ActorCritic, Critic
-    from bdlab.greedy import ConditionedActor, GreedyActors, target_descriptors
-    from bdlab.replay import ReplayBuffer
-
     spec, rl, task = config.spec, config.rl, config.task_spec()
-    if spec.critic is None:
+    if spec.critic is None:  # SWITCH(critic): me learns nothing
         return None, None
     torch.set_num_threads(rl.torch_threads)
     d = task.descriptor_dim
@@ -100,7 +125,7 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
     critic = Critic(
         task.obs_dim,
         task.action_dim,
-        d if spec.descriptor_aware else 0,
+        d if spec.descriptor_aware else 0,  # SWITCH(descriptor_aware): Q(s, a, b)
         rl.critic_hidden,
         init,
         rl.device,
@@ -112,15 +137,15 @@ def make_actor_critic(config: RunConfig, shape: PolicyShape):
             wide.init(1, actor_init)[0], shape, d, rl.greedy_lr, rl.tau, rl.device
         )
     else:
-        targets = None
-        if spec.descriptor_aware:
-            targets = target_descriptors(config.greedy_actors, d, config.centroid_seed)
+        goals = None  # PGA-ME's one actor has no target descriptor
+        if spec.descriptor_aware:  # SWITCH(descriptor_aware)
+            goals = target_descriptors(config.greedy_actors, d, config.centroid_seed)
         genomes = shape.init(config.greedy_actors, actor_init)
-        greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, targets, rl.device)
+        greedy = GreedyActors(genomes, shape, rl.greedy_lr, rl.tau, goals, rl.device)
     noise = torch.Generator().manual_seed(seeding.torch_seed(config.seed, 2))
-    learner = ActorCritic(
-        critic, greedy, spec.critic, rl, noise, config.critic_negatives()
-    )
+    mode = spec.critic  # SWITCH(critic): 'td3', 'positives' or 'contrastive'
+    negatives = config.critic_negatives()  # SWITCH(rl.negatives)
+    learner = ActorCritic(critic, greedy, mode, rl, noise, negatives)
     offset = config.critic_reward_offset()
     buffer = ReplayBuffer(
         rl.buffer_capacity, task.obs_dim, task.action_dim, d, offset, rl.reward_clip
@@ -147,22 +172,44 @@ def offspring_split(config: RunConfig, n: int) -> Split:
     + 50; dcrl-me: 50 GA + 25 PG + 25 AI). A full generation has
     ``config.generation_size()`` evaluations, so with ``greedy_slots =
     'extra'`` the GA and PG counts are those of M = 1 (115 = 16 + 49 + 50)
-    and dcg-me's 125 are 25 rollouts + 50 + 50."""
-    if config.spec.critic is None:
+    and dcg-me's 125 are 25 rollouts + 50 + 50.
+
+    Args:
+        config: the run's config.
+        n: the generation's evaluations (a full one's, or what is left of
+            the budget).
+
+    Returns:
+        The :class:`Split`; its counts sum to ``n``.
+    """
+    if config.spec.critic is None:  # SWITCH(critic): me's offspring are all GA
         return Split(0, n, 0)
-    greedy = 0 if config.actor_kind() == "conditioned" else min(config.greedy_actors, n)
-    rollouts = config.actor_rollouts()  # the last, short generation cuts them first
+    greedy = min(config.greedy_actors, n)
+    if config.actor_kind() == "conditioned":  # SWITCH(greedy_kind): never archived
+        greedy = 0
+    # the last, short generation cuts dcg-me's rollouts first
+    rollouts = config.actor_rollouts()  # SWITCH(actor_rollouts): 0 but for dcg-me
     dc = max(0, min(rollouts, n - (config.generation_size() - rollouts)))
     rest = n - greedy - dc
     ga = int(rest * (1 - config.rl.pg_share))
     pg = rest - ga
-    ai = int(pg * config.rl.injection_share) if config.spec.injection else 0
+    ai = 0
+    if config.spec.injection:  # SWITCH(injection): dcrl-me's share of the PG slots
+        ai = int(pg * config.rl.injection_share)
     return Split(greedy, ga, pg - ai, ai, dc)
 
 
 def nearest_empty_cells(archive: Archive, descriptors: np.ndarray) -> np.ndarray:
-    """For each descriptor, the centroid of the nearest empty cell (itself if
-    none is empty): the goal of bd-pga-explore's exploring PG offspring."""
+    """The goal of bd-pga-explore's exploring PG offspring.
+
+    Args:
+        archive: the archive whose empty cells are aimed at.
+        descriptors: ``(n, d)`` in [0, 1], the offspring's parents'.
+
+    Returns:
+        ``(n, d)``: for each descriptor, the centroid of the nearest empty
+        cell; the descriptors themselves (as float64) if none is empty.
+    """
     empty = archive.centroids[~archive.filled]
     if len(empty) == 0:
         return np.asarray(descriptors, dtype=np.float64)
@@ -171,7 +218,17 @@ def nearest_empty_cells(archive: Archive, descriptors: np.ndarray) -> np.ndarray
 
 
 def check_finite(generation: int, results: Evaluations) -> None:
-    """Refuse evaluation results holding NaN or infinity, naming what and where."""
+    """Refuse evaluation results holding NaN or infinity, naming what and where.
+
+    Args:
+        generation: the generation the results are of (named in the message).
+        results: its evaluations (fitness, descriptors and, if kept,
+            transitions).
+
+    Raises:
+        NonFiniteError: a value is NaN or infinite; the message names the
+            component, the value and its index.
+    """
     parts = {"fitness": results.fitness, "descriptors": results.descriptors}
     t = results.transitions
     if t is not None:
@@ -195,36 +252,85 @@ class Offspring:
     """One generation's offspring, from :meth:`Algorithm.ask` to :meth:`Algorithm.tell`."""
 
     generation: int
-    genomes: np.ndarray  # (n, n_params) float32
-    operators: np.ndarray  # (n,) 'random' | 'greedy' | 'ga' | 'pg'
+    genomes: np.ndarray
+    """``(n, n_params)`` float32: the policies to evaluate."""
+    operators: np.ndarray
+    """``(n,)`` str: the operator that made each (``'random'``, ``'greedy'``,
+    ``'ga'``, ``'pg'``, ``'ai'``, ``'dc'``; counted by :mod:`bdlab.metrics`)."""
     learning: dict = field(default_factory=learning_columns)
     """Diagnostics of the critic training these offspring came from."""
     timings: dict = field(default_factory=dict)
     """Seconds of critic training and of variation (``time_critic_s``, ``time_variation_s``)."""
-    targets: np.ndarray | None = None
-    """(n, d): the descriptor each offspring was meant to reach (a PG
-    offspring's goal, a greedy actor's target, the conditioned actor's
-    target), NaN where none; None: none had one."""
+    intended: np.ndarray | None = None
+    """``(n, d)``: the descriptor each offspring was meant to reach (a PG
+    offspring's goal, a greedy actor's target descriptor, the conditioned
+    actor's goal), NaN where none; None: none had one."""
 
 
 @dataclass
 class Trained:
     """What :meth:`Algorithm.train_critic` gives the generation's variation."""
 
-    critic: object  # the bdlab.critic.Critic the PG offspring climb
-    greedy: np.ndarray  # (M, n_params): the greedy actors, as genomes (M = 0
-    # for the conditioned actor, no archive policy)
-    learning: dict  # the training's diagnostics (losses, Q values)
-    greedy_targets: np.ndarray | None = None  # (M, d) their target descriptors
-    actor: object = None  # the conditioned actor, a frozen copy (else None)
+    critic: Critic
+    """The critic the PG offspring climb (a frozen copy with ``schedule =
+    'pipelined'``)."""
+    greedy: np.ndarray
+    """``(M, n_params)``: the greedy actors, as genomes (M = 0 for the
+    conditioned actor, which is no archive policy)."""
+    learning: dict
+    """The training's diagnostics (``critic_loss``, ``mean_q``, ``actor_loss``)."""
+    target_descriptors: np.ndarray | None = None
+    """``(M, d)`` float64: the greedy actors' target descriptors (None:
+    PGA-ME's one actor has none)."""
+    actor: ConditionedActor | None = None
+    """The conditioned actor, a frozen copy (None for greedy actors)."""
+
+
+@dataclass
+class Pipeline:
+    """The pipelined schedule's state (``schedule = 'pipelined'``; unused by
+    'sync'): the critic for generation g + 1 trains on a thread while
+    generation g is varied and evaluated.
+
+    :meth:`Algorithm.train_critic` for g starts that training
+    (:attr:`training`); :meth:`Algorithm.tell` of g waits for it and records
+    it (:attr:`trained_for` = g + 1, :attr:`learning`). A checkpoint keeps
+    :attr:`trained_for` and :attr:`learning` (its ``pipeline`` entry); it is
+    written between generations, when nothing is in flight.
+    """
+
+    trained_for: int = 0
+    """The generation the critic's last finished training is for (0: none
+    yet); :meth:`Algorithm.train_critic` trains now for any other."""
+    learning: dict = field(default_factory=learning_columns)
+    """That training's diagnostics."""
+    training: Future | None = None
+    """The training in flight, for generation ``trained_for + 1``: started
+    by train_critic, awaited by tell; None between generations."""
 
 
 class Algorithm:
     """State and lines of one run of one of bdlab's algorithms (module docstring).
 
-    ``executor``: a ``concurrent.futures.Executor`` for evaluations instead of
-    a local pool of ``config.workers`` processes. :meth:`close` stops the
-    evaluation workers and learning threads.
+    Args:
+        config: the run's config (task, algorithm, budget, seed, settings).
+        executor: a ``concurrent.futures.Executor`` for evaluations instead
+            of a local pool of ``config.workers`` processes.
+
+    Attributes:
+        config: the run's config.
+        archive: the :class:`~bdlab.archive.Archive` (cells, elites).
+        learner: the :class:`~bdlab.critic.ActorCritic` (None for ``me``).
+        buffer: the :class:`~bdlab.replay.ReplayBuffer` (None for ``me``).
+        generation: the last generation told (-1 before the first).
+        evaluations: episodes evaluated so far, rollouts included.
+        env_steps: environment steps so far.
+        rows: one metrics row (a ``metrics.csv`` line) per generation told.
+        pending: the offspring of the last :meth:`ask`, until :meth:`tell`
+            takes them (None between generations).
+        pipeline: the pipelined schedule's :class:`Pipeline`.
+
+    :meth:`close` stops the evaluation workers and learning threads.
     """
 
     def __init__(self, config: RunConfig, executor: Executor | None = None):
@@ -244,24 +350,33 @@ class Algorithm:
         self.evaluations = 0
         self.env_steps = 0
         self.rows: list[dict] = []  # one metrics row per generation
+        self.pending: Offspring | None = None
+        self.pipeline = Pipeline()
         self._start = time.perf_counter()
         # learning threads: the PG offspring's shares, and (pipelined) the
         # critic's training for the next generation; made when first needed
         self._pg_threads: ThreadPoolExecutor | None = None
         self._critic_thread: ThreadPoolExecutor | None = None
-        # pipelined schedule: the training in flight, the generation the
-        # critic is trained for, and that training's diagnostics
-        self._ahead: Future | None = None
-        self._trained_for = 0
-        self._learning_ahead = learning_columns()
 
     @property
     def finished(self) -> bool:
+        """True once the budget (``config.evaluations``) is spent."""
         return self.evaluations >= self.config.evaluations
+
+    @property
+    def elapsed_s(self) -> float:
+        """Wall-clock seconds of this run so far, those before a resume
+        included (a checkpoint's ``elapsed_s``)."""
+        return time.perf_counter() - self._start
 
     # ------------------------------------------------------------ the lines
     def initial_population(self) -> Offspring:
-        """Algorithm 1, line 2: K random solutions (K = ``initial_population``)."""
+        """Algorithm 1, line 2: K random solutions (K = ``initial_population``).
+
+        Returns:
+            Generation 0's offspring: ``min(initial_population,
+            evaluations)`` random genomes (stream 'init'), operator 'random'.
+        """
         n = min(self.config.initial_population, self.config.evaluations)
         genomes = self.shape.init(n, seeding.generator(self.config.seed, "init"))
         return Offspring(
@@ -279,59 +394,91 @@ class Algorithm:
         contrastive BD-aware critic, of Algorithm 6 (half positives, half
         negatives weighted by delta = exp(-||b_goal - b_n|| / l), each goal's
         closest greedy actor for the next action); see
-        :meth:`bdlab.critic.ActorCritic.train`. ``last``: g is the run's last
-        generation (the pipelined schedule trains no successor).
+        :meth:`bdlab.critic.ActorCritic.train`.
 
         # SWITCH(schedule): 'sync' trains now, on every transition so far.
         'pipelined' uses the training done while g - 1 was varied and
         evaluated, on the buffer before g - 1's transitions (generation 1
-        trains now: nothing could overlap), and starts g + 1's on a thread,
-        while g's offspring are made (from a frozen copy of this critic) and
-        evaluated; :meth:`tell` waits for it before adding g's transitions.
+        trains now: nothing could overlap), and starts g + 1's on a thread
+        (:attr:`pipeline`), while g's offspring are made (from a frozen copy
+        of this critic) and evaluated; :meth:`tell` waits for it before
+        adding g's transitions.
+
+        Args:
+            g: the generation (>= 1) whose offspring the critic makes.
+            last: g is the run's last generation (the pipelined schedule
+                trains no successor).
+
+        Returns:
+            The :class:`Trained` critic and actors.
+
+        Raises:
+            RuntimeError: pipelined, a training is still in flight (tell()
+                the last offspring first).
+            NonFiniteError: a critic loss is not finite.
         """
         learner = self.learner
-        if self.config.schedule == "sync":
+        if self.config.schedule == "sync":  # SWITCH(schedule)
             learning = self._train(g)
             return self._trained(learner.critic, learning)
-        if self._ahead is not None:
+        pipeline = self.pipeline
+        if pipeline.training is not None:
             raise RuntimeError(
-                "ask() again before tell(): with schedule = 'pipelined' the next "
-                "critic is training on; tell() the offspring of the last ask() first"
+                "train_critic() again before tell(): with schedule = 'pipelined' "
+                "the next critic is training on; tell() the last offspring first"
             )
-        if self._trained_for != g:
-            self._learning_ahead = self._train(g)
-            self._trained_for = g
-        trained = self._trained(learner.critic.frozen(), self._learning_ahead)
+        if pipeline.trained_for != g:
+            pipeline.learning = self._train(g)
+            pipeline.trained_for = g
+        trained = self._trained(learner.critic.frozen(), pipeline.learning)
         if not last:  # the last generation's successor is never used
             if self._critic_thread is None:
                 self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
-            self._ahead = self._critic_thread.submit(self._train, g + 1)
+            pipeline.training = self._critic_thread.submit(self._train, g + 1)
         return trained
 
-    def _trained(self, critic, learning: dict) -> Trained:
-        """The greedy actors (as genomes, with their targets) or a frozen copy
-        of the conditioned actor, beside ``critic``."""
+    def _trained(self, critic: Critic, learning: dict) -> Trained:
+        """The greedy actors (as genomes, with their target descriptors) or a
+        frozen copy of the conditioned actor, beside ``critic``."""
         actor = self.learner.greedy
-        if self.config.actor_kind() == "conditioned":
+        if self.config.actor_kind() == "conditioned":  # SWITCH(greedy_kind)
             empty = np.empty((0, self.shape.n_params), np.float32)
             return Trained(critic, empty, learning, actor=actor.frozen())
-        targets = None
-        if actor.targets is not None:
-            targets = actor.targets.cpu().numpy().astype(np.float64)
-        return Trained(critic, actor.genomes(), learning, targets)
+        goals = None
+        if actor.target_descriptors is not None:
+            goals = actor.target_descriptors.cpu().numpy().astype(np.float64)
+        return Trained(critic, actor.genomes(), learning, goals)
 
     def greedy(self, trained: Trained, n: int) -> np.ndarray:
         """The first ``n`` greedy actors (Algorithms 4 and 6 train them), as
         offspring: evaluated and offered to the archive like any other.
 
-        # SWITCH(greedy_actors): M = 1 for PGA-ME; M target descriptors spread
-        over the space for the BD-aware variants (:mod:`bdlab.greedy`).
+        M = 1 for PGA-ME; M target descriptors spread over the space for the
+        BD-aware variants (``greedy_actors``, :mod:`bdlab.greedy`).
+
+        Args:
+            trained: this generation's :meth:`train_critic`.
+            n: how many (``Split.greedy``).
+
+        Returns:
+            ``(n, n_params)`` genomes.
         """
         return trained.greedy[:n]
 
     def select(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """Algorithm 1, line 6: ``n`` archive cells drawn uniformly among the
-        filled ones (with replacement); their indices."""
+        """Algorithm 1, line 6: uniform selection.
+
+        Args:
+            n: how many cells.
+            rng: the generation's 'selection' stream.
+
+        Returns:
+            ``(n,)`` indices of filled archive cells, drawn uniformly with
+            replacement.
+
+        Raises:
+            ValueError: the archive is empty.
+        """
         return self.archive.sample(n, rng)
 
     def ga(
@@ -340,14 +487,23 @@ class Algorithm:
         """Algorithm 1, line 8: the GA offspring of the cells ``parents``.
 
         Iso+LineDD: phi' = phi_i + sigma_1 N(0, I) + sigma_2 (phi_j - phi_i) N(0, 1),
-        with phi_j from the cells ``others``.
+        with phi_j from the cells ``others``; 'gaussian' is
+        phi' = phi_i + sigma N(0, I) (``others`` unused).
 
-        # SWITCH(variation.operator): 'gaussian' is phi' = phi_i + sigma N(0, I)
-        (``others`` unused).
+        Args:
+            parents: ``(n,)`` cell indices of the parents.
+            others: ``(n,)`` cell indices of the second parents (Iso+LineDD),
+                or None (Gaussian).
+            rng: the generation's 'variation' stream.
+
+        Returns:
+            ``(n, n_params)`` float32 offspring genomes.
         """
         v, genomes = self.config.variation, self.archive.genomes
-        if v.operator == "iso_line_dd":
-            sizes = self.shape.tensor_sizes if v.line_per_tensor else None
+        if v.operator == "iso_line_dd":  # SWITCH(variation.operator)
+            sizes = None
+            if v.line_per_tensor:  # SWITCH(variation.line_per_tensor): PGA-ME's
+                sizes = self.shape.tensor_sizes
             return iso_line_dd(
                 genomes[parents], genomes[others], rng, v.sigma_iso, v.sigma_line, sizes
             )
@@ -355,23 +511,28 @@ class Algorithm:
 
     def pg_goals(self, parents: np.ndarray) -> np.ndarray | None:
         """Algorithm 5's input b: the descriptor each PG offspring's critic is
-        conditioned on, its parent's; None for a plain critic (Algorithm 3).
+        conditioned on, its parent's; bd-pga-explore's first
+        ``explore_share`` of the offspring aim at the nearest empty cell
+        instead.
 
-        # SWITCH(descriptor_aware): None for pga-me.
-        # SWITCH(explore): bd-pga-explore's first ``explore_share`` of the
-        offspring aim at the nearest empty cell instead.
+        Args:
+            parents: ``(n,)`` cell indices of the PG parents.
+
+        Returns:
+            ``(n, d)`` goals in [0, 1], or None for a plain critic
+            (Algorithm 3: pga-me).
         """
         spec = self.config.spec
-        if not spec.descriptor_aware:
+        if not spec.descriptor_aware:  # SWITCH(descriptor_aware): none for pga-me
             return None
         goals = self.archive.descriptors[parents].copy()
-        if spec.explore:
+        if spec.explore:  # SWITCH(explore): bd-pga-explore
             k = round(self.config.rl.explore_share * len(parents))
             goals[:k] = nearest_empty_cells(self.archive, goals[:k])
         return goals
 
     def pg(
-        self, parents: np.ndarray, goals: np.ndarray | None, critic, g: int
+        self, parents: np.ndarray, goals: np.ndarray | None, critic: Critic, g: int
     ) -> np.ndarray:
         """Algorithm 3 (or 5 with ``goals``): each parent ``n_grad`` Adam steps
         up grad_phi (1/N) sum Q1(s, pi_phi(s)[, b]) on minibatches of N replay
@@ -379,6 +540,15 @@ class Algorithm:
         The offspring are split into min(``workers``, P // 2) shares on as
         many threads (none below 4 offspring); each offspring's computation is
         its own, so the split changes nothing (see :func:`pg_variation`).
+
+        Args:
+            parents: ``(P,)`` cell indices of the parents.
+            goals: ``(P, d)`` in [0, 1] (:meth:`pg_goals`), or None.
+            critic: the critic to climb (``Trained.critic``).
+            g: the generation (names the states' random stream).
+
+        Returns:
+            ``(P, n_params)`` float32 offspring genomes.
         """
         rl, threads = self.config.rl, self.config.n_workers()
         if threads > 1 and self._pg_threads is None:
@@ -402,17 +572,36 @@ class Algorithm:
         ``cells``, as plain archive policies (DCRL-ME's actor injection): the
         descriptor's part of the first layer folds into its bias,
         W_eq = W[:, :obs_dim], b_eq = b + W[:, obs_dim:] d_hat
-        (:meth:`bdlab.greedy.ConditionedActor.inject`).
+        (:meth:`bdlab.greedy.ConditionedActor.inject`). dcrl-me's 'ai'
+        offspring enter the archive; dcg-me's 'dc' rollouts are only
+        evaluated.
 
-        # SWITCH(injection): dcrl-me's 'ai' offspring enter the archive;
-        # SWITCH(actor_rollouts): dcg-me's 'dc' rollouts are only evaluated.
+        Args:
+            trained: this generation's :meth:`train_critic` (its ``actor``).
+            cells: ``(K,)`` indices of filled archive cells.
+
+        Returns:
+            ``(K, n_params)`` float32 genomes.
         """
         return trained.actor.inject(self.archive.descriptors[cells])
 
     def evaluate(self, genomes: np.ndarray, g: int) -> Evaluations:
         """Algorithm 1, line 9: one episode of each genome of generation ``g``,
         episode i from reset seed ``seeding.episode_seeds(seed, g, n)[i]``
-        (whichever worker runs it); transitions are kept when a critic learns."""
+        (whichever worker runs it).
+
+        Args:
+            genomes: ``(n, n_params)`` policies.
+            g: their generation.
+
+        Returns:
+            Their :class:`~bdlab.evaluation.Evaluations`: fitness ``(n,)``,
+            descriptors ``(n, d)`` in [0, 1] and, when a critic learns
+            (``buffer`` is not None), every transition.
+
+        Raises:
+            EvaluationError: an episode failed or the workers hung.
+        """
         seeds = seeding.episode_seeds(self.config.seed, g, len(genomes))
         return self.evaluator(genomes, seeds, collect=self.buffer is not None)
 
@@ -421,37 +610,68 @@ class Algorithm:
         genomes: np.ndarray,
         results: Evaluations,
         operators: np.ndarray | None = None,
-        targets: np.ndarray | None = None,
+        intended: np.ndarray | None = None,
     ) -> np.ndarray:
         """Algorithm 1, lines 10-17: each genome goes to its cell if the cell is
         empty or it is fitter than the cell's elite (dcg-me's rollouts, operator
         'dc', do not); every transition goes to the replay buffer with its
         episode's final descriptor and the one it was meant to reach
-        (``targets``; a greedy actor's, a GA or random genome's: the achieved
-        one). Returns each genome's status (:meth:`bdlab.archive.Archive.add`;
-        'rejected' for a rollout)."""
-        keep = slice(None) if operators is None else operators != "dc"
+        (``intended``; a greedy actor's, a GA or random genome's: the
+        achieved one).
+
+        Args:
+            genomes: ``(n, n_params)`` the evaluated policies.
+            results: their evaluations (:meth:`evaluate`).
+            operators: ``(n,)`` the operator of each (None: all archived).
+            intended: ``(n, d)`` the descriptor each was meant to reach, NaN
+                where none (None: none had one).
+
+        Returns:
+            ``(n,)`` int8 status of each genome
+            (:meth:`bdlab.archive.Archive.add`; 'rejected' for a rollout).
+        """
+        keep = slice(None)
+        if operators is not None:  # SWITCH(actor_rollouts): 'dc' is never archived
+            keep = operators != "dc"
         status = np.full(len(genomes), REJECTED, dtype=np.int8)
         status[keep] = self.archive.add(
             genomes[keep], results.descriptors[keep], results.fitness[keep]
         )
         if self.buffer is not None and results.transitions is not None:
-            intended = None
-            if targets is not None:
-                intended = np.array(targets, dtype=np.float64)
+            stored = None
+            if intended is not None:
+                stored = np.array(intended, dtype=np.float64)
                 if operators is not None:
-                    intended[operators == "greedy"] = np.nan
-            self.buffer.add(results.transitions, results.descriptors, intended)
+                    stored[operators == "greedy"] = np.nan
+            self.buffer.add(results.transitions, results.descriptors, stored)
         return status
 
     # ------------------------------------------------------------ ask / tell
     def ask(self) -> Offspring:
         """The next generation's offspring: with a critic, M greedy actors + GA
         share + PG share (PGA-ME: 100 = 1 + 49 + 50; :func:`offspring_split`),
-        from a critic trained first, so that they use the freshest one."""
+        from a critic trained first, so that they use the freshest one.
+        Generation 0 is :meth:`initial_population`.
+
+        Returns:
+            The :class:`Offspring`, also kept as :attr:`pending` until
+            :meth:`tell` takes them.
+
+        Raises:
+            RuntimeError: the last ask()'s offspring are not told yet (a
+                second ask() would train the critic again).
+            NonFiniteError: a critic loss is not finite.
+        """
+        if self.pending is not None:
+            raise RuntimeError(
+                f"ask() was called twice without tell(): generation "
+                f"{self.pending.generation}'s offspring are pending; tell() them "
+                "first (a second ask() would train the critic again)"
+            )
         g = self.generation + 1
         if g == 0:
-            return self.initial_population()
+            self.pending = self.initial_population()
+            return self.pending
         config = self.config
         left = config.evaluations - self.evaluations
         n = min(config.generation_size(), left)
@@ -464,17 +684,18 @@ class Algorithm:
         select = seeding.generator(config.seed, "selection", g)
         mutate = seeding.generator(config.seed, "variation", g)
         d = self.task.descriptor_dim
-        parts, operators, targets = [], [], []
+        parts, operators, intended = [], [], []
 
-        def offspring(name, genomes, aims=None):
+        def offspring(name, genomes, goals=None):
             parts.append(genomes)
             operators.extend([name] * len(genomes))
-            targets.append(np.full((len(genomes), d), np.nan) if aims is None else aims)
+            none = np.full((len(genomes), d), np.nan)
+            intended.append(none if goals is None else goals)
 
         if split.greedy:
-            aims = trained.greedy_targets
+            goals = trained.target_descriptors
             offspring("greedy", self.greedy(trained, split.greedy),
-                      None if aims is None else aims[: split.greedy])  # fmt: skip
+                      None if goals is None else goals[: split.greedy])  # fmt: skip
         if split.dc:  # SWITCH(actor_rollouts): dcg-me
             cells = self.select(split.dc, select)
             offspring(
@@ -483,8 +704,8 @@ class Algorithm:
         if split.ga:
             parents = self.select(split.ga, select)
             others = None
-            if config.variation.operator == "iso_line_dd":  # SWITCH: a second parent
-                others = self.select(split.ga, select)
+            if config.variation.operator == "iso_line_dd":  # SWITCH(variation.operator)
+                others = self.select(split.ga, select)  # Iso+LineDD's second parents
             offspring("ga", self.ga(parents, others, mutate))
         if split.pg:
             parents = self.select(split.pg, select)
@@ -495,27 +716,52 @@ class Algorithm:
             offspring(
                 "ai", self.inject(trained, cells), self.archive.descriptors[cells]
             )
-        return Offspring(
+        self.pending = Offspring(
             g,
             np.concatenate(parts),
             np.array(operators),
             trained.learning if trained is not None else learning_columns(),
             {"time_critic_s": t1 - t0, "time_variation_s": time.perf_counter() - t1},
-            np.concatenate(targets),
+            np.concatenate(intended),
         )
+        return self.pending
 
     def tell(self, offspring: Offspring, results: Evaluations) -> dict:
-        """Add the evaluated ``offspring`` (:meth:`add`); the generation's metrics row."""
-        if offspring.generation != self.generation + 1:
+        """Add the evaluated offspring of the last :meth:`ask` (:meth:`add`).
+
+        With ``schedule = 'pipelined'`` it first waits for the next critic's
+        training (:attr:`pipeline`), which must not see these transitions.
+
+        Args:
+            offspring: the last ask()'s (:attr:`pending`).
+            results: their evaluations (:meth:`evaluate`).
+
+        Returns:
+            The generation's metrics row (also appended to :attr:`rows`).
+
+        Raises:
+            RuntimeError: no ask() is waiting for its tell().
+            ValueError: ``offspring`` are not the last ask()'s.
+            NonFiniteError: the results (or the pipelined training) hold a
+                non-finite value; nothing is added and the offspring stay
+                pending.
+        """
+        if self.pending is None:
+            raise RuntimeError(
+                "tell() was called without ask(): ask() for the offspring, "
+                "evaluate them, then tell() them (Algorithm.step does all three)"
+            )
+        if offspring is not self.pending:
             raise ValueError(
-                f"these offspring are generation {offspring.generation}'s, but "
-                f"generation {self.generation + 1} is next: tell() the last ask()'s"
+                f"these offspring (generation {offspring.generation}) are not the "
+                f"last ask()'s (generation {self.pending.generation}): tell() those"
             )
         waited = self._catch_up()  # pipelined: the next critic's training
         check_finite(offspring.generation, results)
         status = self.add(
-            offspring.genomes, results, offspring.operators, offspring.targets
+            offspring.genomes, results, offspring.operators, offspring.intended
         )
+        self.pending = None
         self.generation = offspring.generation
         self.evaluations += len(offspring.genomes)
         self.env_steps += results.env_steps
@@ -525,7 +771,7 @@ class Algorithm:
             "generation": self.generation,
             "evaluations": self.evaluations,
             "env_steps": self.env_steps,
-            "wall_time_s": time.perf_counter() - self._start,
+            "wall_time_s": self.elapsed_s,
             "time_evaluation_s": results.wall_s,
             "time_critic_s": timings["time_critic_s"],
             "time_variation_s": timings.get("time_variation_s", 0.0),
@@ -534,7 +780,7 @@ class Algorithm:
             **offspring.learning,
             **operator_counts(status, offspring.operators, CONDITIONED_OPERATORS),
             **descriptor_errors(
-                offspring.operators, self._targets(offspring), results.descriptors
+                offspring.operators, self._intended(offspring), results.descriptors
             ),
         }
         self.rows.append(row)
@@ -542,7 +788,16 @@ class Algorithm:
 
     def step(self) -> dict:
         """One generation (generation 0 is the random initial population): ask,
-        evaluate, tell; its metrics row. A failure names the generation."""
+        evaluate, tell.
+
+        Returns:
+            Its metrics row.
+
+        Raises:
+            RuntimeError: the budget is spent, or an ask() is pending.
+            NonFiniteError, EvaluationError: as ask, evaluate and tell raise
+                them, the message starting with the generation.
+        """
         if self.finished:
             raise RuntimeError("the budget is spent; the run is finished")
         try:
@@ -559,9 +814,9 @@ class Algorithm:
             self._settle()
             raise
 
-    def _targets(self, offspring: Offspring) -> np.ndarray:
-        if offspring.targets is not None:
-            return offspring.targets
+    def _intended(self, offspring: Offspring) -> np.ndarray:
+        if offspring.intended is not None:
+            return offspring.intended
         return np.full((len(offspring.genomes), self.task.descriptor_dim), np.nan)
 
     # ------------------------------------------------------------ pipelining
@@ -574,24 +829,26 @@ class Algorithm:
     def _catch_up(self) -> float:
         """Wait for the pipelined training in flight (if any); seconds waited.
         Its errors (a non-finite loss) are raised here."""
-        if self._ahead is None:
+        pipeline = self.pipeline
+        if pipeline.training is None:
             return 0.0
         t0 = time.perf_counter()
         try:
-            self._learning_ahead = self._ahead.result()
-            self._trained_for = self.generation + 2  # tell's generation + 1
+            pipeline.learning = pipeline.training.result()
+            pipeline.trained_for = self.generation + 2  # tell's generation + 1
         finally:
-            self._ahead = None
+            pipeline.training = None
         return time.perf_counter() - t0
 
     def _settle(self) -> None:
         """After a failure: let a pipelined training in flight end (its error,
         if any, is not the one to report) before anything reads the state."""
-        if self._ahead is not None:
+        pipeline = self.pipeline
+        if pipeline.training is not None:
             try:
-                self._ahead.exception()
+                pipeline.training.exception()
             finally:
-                self._ahead = None
+                pipeline.training = None
 
     def close(self) -> None:
         """Stop the evaluation workers and the learning threads."""
@@ -605,7 +862,12 @@ class Algorithm:
 
     # ------------------------------------------------------------ state
     def state_dict(self) -> dict:
-        """Everything needed to continue this run exactly (see :mod:`bdlab.checkpoint`)."""
+        """Everything needed to continue this run exactly (see :mod:`bdlab.checkpoint`).
+
+        Returns:
+            A dict of plain values, arrays and tensors: counters, metrics
+            rows, archive, buffer, learner and the pipeline's state.
+        """
         a = self.archive
         return {
             "schema": checkpoint.SCHEMA,
@@ -613,7 +875,7 @@ class Algorithm:
             "generation": self.generation,
             "evaluations": self.evaluations,
             "env_steps": self.env_steps,
-            "elapsed_s": time.perf_counter() - self._start,
+            "elapsed_s": self.elapsed_s,
             "rows": list(self.rows),
             "archive": {
                 "fitness": a.fitness,
@@ -624,12 +886,20 @@ class Algorithm:
             "buffer": {} if self.buffer is None else self.buffer.state_dict(),
             "learner": {} if self.learner is None else self.learner.state_dict(),
             "pipeline": {
-                "trained_for": self._trained_for,
-                "learning": dict(self._learning_ahead),
+                "trained_for": self.pipeline.trained_for,
+                "learning": dict(self.pipeline.learning),
             },
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Continue from a :meth:`state_dict` of the same config.
+
+        Args:
+            state: a state dict (a checkpoint's).
+
+        Raises:
+            CheckpointError: the checkpoint's archive has another shape.
+        """
         a, saved = self.archive, state["archive"]
         if saved["genomes"].shape != a.genomes.shape:
             raise checkpoint.CheckpointError(
@@ -649,5 +919,8 @@ class Algorithm:
         if self.learner is not None:
             self.learner.load_state_dict(state["learner"])
         pipeline = state.get("pipeline", {})  # absent before the pipelined schedule
-        self._trained_for = int(pipeline.get("trained_for", 0))
-        self._learning_ahead = dict(pipeline.get("learning", learning_columns()))
+        self.pending = None
+        self.pipeline = Pipeline(
+            int(pipeline.get("trained_for", 0)),
+            dict(pipeline.get("learning", learning_columns())),
+        )

@@ -8,7 +8,9 @@ the sum of the K networks' own losses updates each network exactly as its own
 Adam would, so training K networks at once needs no special optimiser.
 
 The weight layout is ``nn.Linear``'s, so a stack of policies converts to and
-from genomes (:mod:`bdlab.policy`) by reshaping.
+from genomes (:mod:`bdlab.policy`) by reshaping. A descriptor enters a network
+(the BD-aware critic, the conditioned actor) on the scale [-1, 1]
+(:func:`critic_descriptor`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,22 @@ import numpy as np
 import torch
 
 Params = list[torch.Tensor]
+"""A stack of K networks: per layer, a weight ``(K, out, in)`` then a bias ``(K, out)``."""
+
+
+def critic_descriptor(
+    descriptor: torch.Tensor | np.ndarray,
+) -> torch.Tensor | np.ndarray:
+    """Archive descriptors in [0, 1] -> the networks' input scale [-1, 1]
+    (as DCRL-ME does), for the critic's goal and the conditioned actor's.
+
+    Args:
+        descriptor: ``(..., d)`` in [0, 1], a tensor or an array.
+
+    Returns:
+        ``2 * descriptor - 1``, of the same type and shape.
+    """
+    return 2.0 * descriptor - 1.0
 
 
 def init_linear(

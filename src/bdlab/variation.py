@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from bdlab import nets
+from bdlab.policy import PolicyShape
 
 
 def iso_line_dd(
@@ -35,14 +36,31 @@ def iso_line_dd(
     sigma_line: float = 0.05,
     tensor_sizes: list[int] | None = None,
 ) -> np.ndarray:
-    """Offspring ``(n, genome_dim)`` of ``parents`` and ``others`` (same shape)."""
+    """Iso+LineDD offspring of ``parents`` towards ``others``.
+
+    Args:
+        parents: ``(n, genome_dim)`` the first parents x.
+        others: ``(n, genome_dim)`` the second parents y.
+        rng: the random stream (isotropic noise first, then the line's).
+        sigma_iso: the isotropic noise's standard deviation.
+        sigma_line: the line coefficient's standard deviation.
+        tensor_sizes: entries of each parameter tensor in genome order (one
+            line coefficient each, PGA-ME's), or None (one per offspring, QDax's).
+
+    Returns:
+        ``(n, genome_dim)`` float32 offspring.
+
+    Raises:
+        ValueError: the parents' shapes differ, or ``tensor_sizes`` does not
+            sum to ``genome_dim``.
+    """
     parents = np.asarray(parents, dtype=np.float32)
     others = np.asarray(others, dtype=np.float32)
     if parents.shape != others.shape:
         raise ValueError(f"parents {parents.shape} and others {others.shape} differ")
     n, dim = parents.shape
     iso = rng.normal(0.0, sigma_iso, size=(n, dim))
-    if tensor_sizes is None:
+    if tensor_sizes is None:  # SWITCH(variation.line_per_tensor): QDax's
         line = rng.normal(0.0, sigma_line, size=(n, 1))
     else:
         if sum(tensor_sizes) != dim:
@@ -57,14 +75,23 @@ def iso_line_dd(
 def gaussian(
     parents: np.ndarray, rng: np.random.Generator, sigma: float = 0.02
 ) -> np.ndarray:
-    """Plain Gaussian mutation: ``x + sigma * N(0, I)``."""
+    """Plain Gaussian mutation: ``x + sigma * N(0, I)``.
+
+    Args:
+        parents: ``(n, genome_dim)``.
+        rng: the noise's random stream.
+        sigma: its standard deviation.
+
+    Returns:
+        ``(n, genome_dim)`` float32 offspring.
+    """
     parents = np.asarray(parents, dtype=np.float32)
     return (parents + rng.normal(0.0, sigma, size=parents.shape)).astype(np.float32)
 
 
 def pg_variation(
     parents: np.ndarray,
-    shape,
+    shape: PolicyShape,
     critic,
     states: torch.Tensor,
     lr: float,
@@ -72,23 +99,36 @@ def pg_variation(
     pool: Executor | None = None,
     threads: int = 1,
 ) -> np.ndarray:
-    """PG offspring ``(P, n_params)`` of ``parents (P, n_params)`` (Algorithms 3, 5).
+    """PG offspring of ``parents`` (Algorithms 3, 5): each parent after
+    ``n_grad`` Adam steps of ascent on mean Q1(s, pi(s)[, b]).
 
-    ``states (n_grad, N, obs_dim)``: one minibatch of states per gradient step,
-    shared by every offspring (as in PGA-ME). ``descriptors (P, d)`` in [0, 1]:
-    the goal each offspring's critic values are conditioned on (its parent's
-    descriptor in Algorithm 5); None for a plain critic. Each offspring gets a
-    fresh Adam: one Adam over the stack is exactly that, since Adam is
-    element-wise and each offspring's loss only touches its own parameters.
+    Every offspring sees the same minibatch of states per step (as in
+    PGA-ME). Each offspring gets a fresh Adam: one Adam over the stack is
+    exactly that, since Adam is element-wise and each offspring's loss only
+    touches its own parameters.
 
-    ``pool``: a thread pool to split the parents over (``threads`` contiguous
-    shares, one call each, of at least two parents). Each offspring's
-    computation is its own, so the split changes no number
-    (``tests/test_variation.py``); torch releases the GIL inside its
-    operations, so the shares run on separate cores. A share is never a
-    single parent: a stack of one takes another of torch's matrix kernels,
-    which on some CPUs (measured: AMD EPYC, AVX2) rounds the last bit
-    differently from a stack of two or more.
+    With ``pool``, the parents are split into ``threads`` contiguous shares
+    (one call each, of at least two parents). Each offspring's computation is
+    its own, so the split changes no number (``tests/test_variation.py``);
+    torch releases the GIL inside its operations, so the shares run on
+    separate cores. A share is never a single parent: a stack of one takes
+    another of torch's matrix kernels, which on some CPUs (measured: AMD
+    EPYC, AVX2) rounds the last bit differently from a stack of two or more.
+
+    Args:
+        parents: ``(P, n_params)`` parent genomes.
+        shape: their policy shape.
+        critic: the :class:`bdlab.critic.Critic` to climb (its ``q1``).
+        states: ``(n_grad, N, obs_dim)`` one minibatch of states per step.
+        lr: Adam's learning rate.
+        descriptors: ``(P, d)`` in [0, 1], the goal each offspring's critic
+            values are conditioned on (its parent's descriptor in
+            Algorithm 5); None for a plain critic.
+        pool: a thread pool to split the parents over, or None.
+        threads: how many shares at most.
+
+    Returns:
+        ``(P, n_params)`` float32 offspring.
     """
     if pool is not None and threads > 1 and len(parents) >= 4:
         n_shares = min(threads, len(parents) // 2)
@@ -109,7 +149,7 @@ def pg_variation(
     params = nets.from_genomes(parents, shape, states.device)
     optimiser = torch.optim.Adam(params, lr=lr)
     goal = None
-    if descriptors is not None:
+    if descriptors is not None:  # SWITCH(descriptor_aware): Algorithm 5
         goal = torch.as_tensor(
             np.asarray(descriptors), dtype=torch.float32, device=states.device
         )[:, None, :]
@@ -124,14 +164,26 @@ def pg_variation(
 
 def pg_variation_loop(
     parents: np.ndarray,
-    shape,
+    shape: PolicyShape,
     critic,
     states: torch.Tensor,
     lr: float,
     descriptors: np.ndarray | None = None,
 ) -> np.ndarray:
     """The same as :func:`pg_variation`, one offspring at a time with its own
-    ``nn.Module`` and Adam (the reference that tests and benchmarks compare to)."""
+    ``nn.Module`` and Adam (the reference that tests and benchmarks compare to).
+
+    Args:
+        parents: ``(P, n_params)`` parent genomes.
+        shape: their policy shape.
+        critic: the critic to climb.
+        states: ``(n_grad, N, obs_dim)``.
+        lr: Adam's learning rate.
+        descriptors: ``(P, d)`` goals in [0, 1], or None.
+
+    Returns:
+        ``(P, n_params)`` float32 offspring.
+    """
     offspring = []
     for p, genome in enumerate(np.asarray(parents)):
         net = shape.to_torch(genome).to(states.device)
