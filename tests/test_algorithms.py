@@ -478,6 +478,31 @@ def test_tell_without_ask_is_refused(schedule):
     driver.close()
 
 
+def test_a_failed_evaluation_leaves_the_offspring_pending():
+    """step() after a failed evaluation is refused (it would train the critic
+    again); evaluating and telling the pending offspring goes on."""
+    from bdlab.evaluation import EvaluationError
+
+    driver = Algorithm(_algorithm_config("pga-me", workers=1))
+    driver.step()
+    evaluator = driver.evaluator
+
+    def hung(*args, **kwargs):
+        raise EvaluationError("the workers hung")
+
+    driver.evaluator = hung
+    with pytest.raises(EvaluationError, match="generation 1: the workers hung"):
+        driver.step()
+    pending = driver.pending
+    assert pending is not None and pending.generation == 1
+    with pytest.raises(RuntimeError, match="ask\\(\\) was called twice"):
+        driver.step()
+    driver.evaluator = evaluator
+    results = driver.evaluate(pending.genomes, pending.generation)
+    assert driver.tell(pending, results)["generation"] == 1
+    driver.close()
+
+
 def test_elapsed_seconds_grow_and_survive_a_checkpoint():
     driver = Algorithm(_algorithm_config("me", workers=1))
     driver.step()

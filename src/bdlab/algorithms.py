@@ -788,7 +788,9 @@ class Algorithm:
 
     def step(self) -> dict:
         """One generation (generation 0 is the random initial population): ask,
-        evaluate, tell.
+        evaluate, tell. After a failed evaluation the offspring stay
+        :attr:`pending`: evaluate and tell them to go on (a new ask() would
+        train the critic again, so it is refused).
 
         Returns:
             Its metrics row.

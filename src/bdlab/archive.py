@@ -32,8 +32,20 @@ STATUS_NAMES = {REJECTED: "rejected", IMPROVED: "improved", NEW: "new"}
 
 
 class Archive:
-    """Cells given by ``centroids (n_cells, d)``; a descriptor belongs to the
-    cell of its nearest centroid (Euclidean)."""
+    """Cells given by their centroids; a descriptor belongs to the cell of
+    its nearest centroid (Euclidean).
+
+    Args:
+        centroids: ``(n_cells, d)`` in [0, 1].
+        genome_dim: parameters of one policy.
+
+    Attributes:
+        fitness: ``(n_cells,)`` float64, each elite's (-inf where empty).
+        descriptors: ``(n_cells, d)`` float64, each elite's (NaN where empty).
+        genomes: ``(n_cells, genome_dim)`` float32, the elites (None for a
+            results-only snapshot).
+        filled: ``(n_cells,)`` bool.
+    """
 
     kind = "cvt"
 
@@ -49,7 +61,14 @@ class Archive:
 
     # -------------------------------------------------------------- lookup
     def index_of(self, descriptors: np.ndarray) -> np.ndarray:
-        """Cell index ``(n,)`` of each descriptor ``(n, d)``."""
+        """The cell of each descriptor.
+
+        Args:
+            descriptors: ``(n, d)`` in [0, 1].
+
+        Returns:
+            ``(n,)`` int64 cell indices.
+        """
         _, idx = self._tree.query(np.asarray(descriptors, dtype=np.float64))
         return np.asarray(idx, dtype=np.int64)
 
@@ -57,10 +76,19 @@ class Archive:
     def add(
         self, genomes: np.ndarray, descriptors: np.ndarray, fitness: np.ndarray
     ) -> np.ndarray:
-        """Local competition for each candidate; returns statuses ``(n,)`` int8.
+        """Local competition for each candidate, in order.
 
-        ``genomes (n, genome_dim)``, ``descriptors (n, d)`` in [0, 1],
-        ``fitness (n,)``. Non-finite fitness or descriptors are refused.
+        Args:
+            genomes: ``(n, genome_dim)`` the candidates.
+            descriptors: ``(n, d)`` in [0, 1], their descriptors.
+            fitness: ``(n,)`` their fitness.
+
+        Returns:
+            ``(n,)`` int8 status of each: ``NEW``, ``IMPROVED`` or ``REJECTED``.
+
+        Raises:
+            ValueError: the lengths differ, or a fitness or descriptor is not
+                finite (nothing is added).
         """
         genomes = np.asarray(genomes, dtype=np.float32).reshape(-1, self.genome_dim)
         descriptors = np.asarray(descriptors, dtype=np.float64).reshape(
@@ -98,7 +126,18 @@ class Archive:
 
     # -------------------------------------------------------------- select
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` filled cells drawn uniformly with replacement, shape ``(n,)``."""
+        """Filled cells drawn uniformly with replacement (uniform selection).
+
+        Args:
+            n: how many.
+            rng: the random stream (one ``integers`` draw).
+
+        Returns:
+            ``(n,)`` int64 cell indices.
+
+        Raises:
+            ValueError: the archive is empty.
+        """
         cells = np.flatnonzero(self.filled)
         if len(cells) == 0:
             raise ValueError("cannot sample parents from an empty archive")
@@ -107,6 +146,7 @@ class Archive:
     # -------------------------------------------------------------- views
     @property
     def filled_cells(self) -> int:
+        """The number of filled cells."""
         return int(self.filled.sum())
 
     @property
@@ -115,6 +155,7 @@ class Archive:
         return self.filled_cells / self.n_cells
 
     def elite_fitness(self) -> np.ndarray:
+        """``(filled_cells,)`` the elites' fitness, in cell order."""
         return self.fitness[self.filled]
 
     def empty_like(self) -> Archive:
@@ -123,9 +164,13 @@ class Archive:
 
     def save(self, path: str | os.PathLike, genomes: bool = True) -> None:
         """Snapshot as ``.npz``: centroids, fitness, descriptors, genomes, filled.
-        ``genomes=False`` leaves the policies out and records only their size
-        (``genome_dim``): a results-only snapshot (:mod:`bdlab.slim`), a few
-        tens of kB where the policies take tens of MB."""
+
+        Args:
+            path: the file to write (atomically).
+            genomes: False leaves the policies out and records only their size
+                (``genome_dim``): a results-only snapshot (:mod:`bdlab.slim`),
+                a few tens of kB where the policies take tens of MB.
+        """
         arrays = dict(
             kind=np.array(self.kind),
             centroids=self.centroids,
@@ -141,8 +186,15 @@ class Archive:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Archive:
-        """A snapshot written by :meth:`save`; a results-only one comes back
-        with ``genomes = None`` (see :attr:`results_only`)."""
+        """A snapshot written by :meth:`save`.
+
+        Args:
+            path: the ``.npz`` file.
+
+        Returns:
+            A :class:`CVTArchive` or :class:`GridArchive` (its ``kind``); a
+            results-only one with ``genomes = None`` (see :attr:`results_only`).
+        """
         with np.load(path) as data:
             kind = str(data["kind"])
             archive_cls = GridArchive if kind == "grid" else CVTArchive
@@ -178,7 +230,13 @@ class CVTArchive(Archive):
 
 
 class GridArchive(Archive):
-    """A regular grid of ``resolution`` cells per dimension over [0, 1]^d."""
+    """A regular grid of ``resolution`` cells per dimension over [0, 1]^d.
+
+    Args:
+        resolution: cells per dimension (``n_cells = resolution ** d``).
+        descriptor_dim: d.
+        genome_dim: parameters of one policy.
+    """
 
     kind = "grid"
 
@@ -209,8 +267,19 @@ def cache_dir() -> Path:
 
 def kmeans(
     samples: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 100
-):
-    """Lloyd's k-means: ``k`` centroids ``(k, d)`` of ``samples (n, d)``."""
+) -> np.ndarray:
+    """Lloyd's k-means from ``k`` samples drawn without replacement.
+
+    Args:
+        samples: ``(n, d)``.
+        k: the number of centroids.
+        rng: picks the starting centroids.
+        iterations: at most this many Lloyd steps (fewer once no centroid
+            moves by 1e-7).
+
+    Returns:
+        ``(k, d)`` centroids.
+    """
     centroids = samples[rng.choice(len(samples), size=k, replace=False)].copy()
     for _ in range(iterations):
         _, label = cKDTree(centroids).query(samples)
@@ -234,8 +303,22 @@ def cvt_centroids(
     seed: int = 0,
     use_cache: bool = True,
 ) -> np.ndarray:
-    """Centroids ``(n_cells, d)`` of a CVT of [0, 1]^d: k-means on ``n_samples``
-    uniform samples. Deterministic in its arguments, and cached on disk."""
+    """The centroids of a CVT of [0, 1]^d: k-means on uniform samples.
+    Deterministic in its arguments, and cached on disk (:func:`cache_dir`).
+
+    Args:
+        n_cells: the number of cells.
+        descriptor_dim: d.
+        n_samples: uniform samples for k-means (>= ``n_cells``).
+        seed: the CVT's seed (stream 'centroids' of its own seed tree).
+        use_cache: read and write the cache.
+
+    Returns:
+        ``(n_cells, d)`` float64 centroids.
+
+    Raises:
+        ValueError: fewer samples than cells.
+    """
     if n_samples < n_cells:
         raise ValueError(
             f"need at least n_cells={n_cells} CVT samples, got {n_samples}"
@@ -257,4 +340,5 @@ def cvt_centroids(
 
 
 def centroids_digest(centroids: np.ndarray) -> str:
+    """A 16-hex-digit SHA-256 digest of ``centroids`` (which cells a run used)."""
     return hashlib.sha256(np.ascontiguousarray(centroids).tobytes()).hexdigest()[:16]

@@ -93,7 +93,7 @@ class Critic:
         self,
         obs: torch.Tensor,
         action: torch.Tensor,
-        descriptor: torch.Tensor | None = None,
+        goal: torch.Tensor | None = None,
         target: bool = False,
     ) -> torch.Tensor:
         """Q1 and Q2 of (s, a[, b]).
@@ -101,17 +101,17 @@ class Critic:
         Args:
             obs: ``(..., obs_dim)``.
             action: ``(..., action_dim)``.
-            descriptor: ``(..., d)`` goals b in [0, 1] (a BD-aware critic
-                only); the leading shapes of the three broadcast.
+            goal: ``(..., d)`` goals b in [0, 1] (a BD-aware critic only);
+                the leading shapes of the three broadcast.
             target: use the target networks.
 
         Returns:
             ``(2, ...)``: Q1 and Q2 over the broadcast leading shape.
 
         Raises:
-            ValueError: a BD-aware critic without a descriptor.
+            ValueError: a BD-aware critic without a goal.
         """
-        x = self._input(obs, action, descriptor)
+        x = self._input(obs, action, goal)
         params = self.target if target else self.params
         out = nets.forward(params, x.reshape(-1, x.shape[-1]), tanh_output=False)
         return out.reshape(2, *x.shape[:-1])
@@ -129,7 +129,7 @@ class Critic:
         self,
         obs: torch.Tensor,
         action: torch.Tensor,
-        descriptor: torch.Tensor | None = None,
+        goal: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Q1 of (s, a[, b]) with the critic's own parameters frozen: the
         gradient flows to the action only (PG variation, greedy actors).
@@ -137,12 +137,12 @@ class Critic:
         Args:
             obs: ``(..., obs_dim)``.
             action: ``(..., action_dim)``.
-            descriptor: ``(..., d)`` goals in [0, 1], or None (plain critic).
+            goal: ``(..., d)`` goals in [0, 1], or None (plain critic).
 
         Returns:
             ``(...)``: Q1 over the broadcast leading shape.
         """
-        x = self._input(obs, action, descriptor)
+        x = self._input(obs, action, goal)
         params = [p.detach() for p in nets.select(self.params, 0)]
         out = nets.forward(params, x.reshape(-1, x.shape[-1]), tanh_output=False)
         return out.reshape(x.shape[:-1])
@@ -157,7 +157,7 @@ def smoothed_actions(
     """Target policy smoothing (TD3): a + clip(N(0, noise^2), -clip, clip), in [-1, 1].
 
     Args:
-        actions: ``(N, action_dim)`` the target actors' actions.
+        actions: ``(N, action_dim)`` the actors' target networks' actions.
         noise: the noise's standard deviation.
         clip: its clip.
         generator: the noise's random stream (drawn on the CPU).
@@ -179,7 +179,7 @@ def td3_target(
         reward: ``(N,)`` rewards (weighted, for a contrastive critic).
         not_done: ``(N,)`` 0 only for a terminated transition, so a
             time-limit truncation still bootstraps.
-        next_q: ``(2, N)`` the target critics' Q'_1, Q'_2 at (s', a~).
+        next_q: ``(2, N)`` the target networks' Q'_1, Q'_2 at (s', a~).
         gamma: the discount.
 
     Returns:
@@ -335,8 +335,8 @@ class ActorCritic:
             # SWITCH(critic) x SWITCH(rl.negatives): the thesis's Algorithm 6
             goal, delta = contrastive_goals(batch.descriptor, s.length_scale)
             reward = delta * batch.reward
-        elif self.mode == "contrastive":  # SWITCH(critic) x SWITCH(rl.negatives): DCRL-ME
-            goal = batch.intended
+        elif self.mode == "contrastive":  # SWITCH(critic) x SWITCH(rl.negatives)
+            goal = batch.intended  # 'intended' negatives: DCRL-ME
             reward = kernel(goal, batch.descriptor, s.length_scale) * batch.reward
         with torch.no_grad():
             next_action = smoothed_actions(

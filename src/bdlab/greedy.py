@@ -14,6 +14,7 @@ bootstraps with and trains (``greedy_kind`` picks one).
 from __future__ import annotations
 
 import copy
+from abc import ABC, abstractmethod
 
 import numpy as np
 import torch
@@ -45,7 +46,7 @@ def target_descriptors(m: int, descriptor_dim: int, seed: int = 0) -> np.ndarray
     return cvt_centroids(m, descriptor_dim, n_samples=20_000, seed=seed)
 
 
-class Actor:
+class Actor(ABC):
     """What both actors trained with the critic do (:class:`GreedyActors`,
     :class:`ConditionedActor`): a stack of policy networks with their target
     networks and one Adam, bootstrapped from and trained by the critic.
@@ -67,6 +68,7 @@ class Actor:
         self.optimiser = torch.optim.Adam(self.params, lr=lr)
         self.tau = tau
 
+    @abstractmethod
     def next_actions(
         self, obs: torch.Tensor, goal: torch.Tensor | None
     ) -> torch.Tensor:
@@ -80,8 +82,8 @@ class Actor:
         Returns:
             ``(N, action_dim)`` actions in [-1, 1] (before smoothing).
         """
-        raise NotImplementedError
 
+    @abstractmethod
     def losses(
         self, critic, obs: torch.Tensor, goal: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -92,7 +94,6 @@ class Actor:
             obs: ``(N, obs_dim)`` the minibatch's observations.
             goal: ``(N, d)`` its goals, or None.
         """
-        raise NotImplementedError
 
     def update(
         self, critic, obs: torch.Tensor, goal: torch.Tensor | None = None
@@ -139,18 +140,15 @@ class GreedyActors(Actor):
     ):  # fmt: skip
         self.shape = shape
         super().__init__(nets.from_genomes(genomes, shape, device), lr, tau)
-        self.target_descriptors = (
-            None
-            if target_descriptors is None
-            else torch.as_tensor(target_descriptors, dtype=torch.float32, device=device)
-        )
-        if (
-            self.target_descriptors is not None
-            and len(self.target_descriptors) != self.m
-        ):
-            raise ValueError(
-                f"{self.m} actors but {len(self.target_descriptors)} target descriptors"
+        self.target_descriptors = None
+        if target_descriptors is not None:
+            self.target_descriptors = torch.as_tensor(
+                target_descriptors, dtype=torch.float32, device=device
             )
+            if len(self.target_descriptors) != self.m:
+                raise ValueError(
+                    f"{self.m} actors but {len(target_descriptors)} target descriptors"
+                )
 
     @property
     def m(self) -> int:

@@ -16,9 +16,13 @@ from genomes (:mod:`bdlab.policy`) by reshaping. A descriptor enters a network
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from bdlab.policy import PolicyShape
 
 Params = list[torch.Tensor]
 """A stack of K networks: per layer, a weight ``(K, out, in)`` then a bias ``(K, out)``."""
@@ -77,7 +81,9 @@ def select(params: Params, index: int | slice) -> Params:
     return [p[index] for p in params]
 
 
-def from_genomes(genomes: np.ndarray, shape, device="cpu") -> Params:
+def from_genomes(
+    genomes: np.ndarray, shape: PolicyShape, device: str | torch.device = "cpu"
+) -> Params:
     """A stack of the policies ``genomes (K, n_params)`` of ``shape`` (a
     :class:`bdlab.policy.PolicyShape`) on ``device``; leaf tensors that require grad."""
     params = []
@@ -87,7 +93,7 @@ def from_genomes(genomes: np.ndarray, shape, device="cpu") -> Params:
     return params
 
 
-def to_device(params: Params, device) -> Params:
+def to_device(params: Params, device: str | torch.device) -> Params:
     """The same stack on ``device`` (leaf tensors that require grad as before)."""
     return [p.detach().to(device).requires_grad_(p.requires_grad) for p in params]
 

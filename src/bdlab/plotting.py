@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
+
 import matplotlib
 import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 from scipy.spatial import Voronoi
 
@@ -36,7 +40,7 @@ def voronoi_cells(centroids: np.ndarray) -> list[np.ndarray]:
 
 def plot_archive(
     archive: Archive,
-    ax=None,
+    ax: Axes | None = None,
     title: str | None = None,
     vmin: float | None = None,
     vmax: float | None = None,
@@ -47,7 +51,20 @@ def plot_archive(
     a heatmap for a 2-D grid, fitness against the descriptor for a 1-D archive
     (hopper), a scatter of the first two dimensions otherwise.
     With ``bounds`` (the task's raw (low, high) per axis) the ticks read in the
-    task's units instead of the normalised [0, 1]."""
+    task's units instead of the normalised [0, 1].
+
+    Args:
+        archive: the archive to draw.
+        ax: the axes to draw on (None: a new figure's).
+        title: the axes' title.
+        vmin: the colour scale's low end (None: the lowest elite's fitness).
+        vmax: its high end (None: the highest elite's).
+        labels: the axes' labels.
+        bounds: the task's raw ``(low, high)`` per axis, or None.
+
+    Returns:
+        The axes.
+    """
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 4.3))
     fit = archive.fitness
@@ -105,7 +122,14 @@ def plot_archive(
     return ax
 
 
-def _plot_archive_1d(archive, ax, title, label, bounds, limits):
+def _plot_archive_1d(
+    archive: Archive,
+    ax: Axes,
+    title: str | None,
+    label: str,
+    bounds: tuple[tuple[float, float], ...] | None,
+    limits: tuple[float, float],
+) -> Axes:
     """A 1-D archive: each elite's fitness over its cell's descriptor."""
     filled = archive.filled
     order = np.argsort(archive.centroids[:, 0])
@@ -129,7 +153,10 @@ def _plot_archive_1d(archive, ax, title, label, bounds, limits):
 
 
 def save_archive_figure(
-    archive: Archive, path, title=None, labels=("d1", "d2")
+    archive: Archive,
+    path: str | os.PathLike,
+    title: str | None = None,
+    labels: tuple[str, str] = ("d1", "d2"),
 ) -> None:
     """Write :func:`plot_archive` to a PNG file (atomically)."""
     from bdlab.io import atomic_path
@@ -148,9 +175,19 @@ CURVE_LABELS = {
 }
 
 
-def plot_curves(runs: dict, axes, keys=("qd_score", "coverage_frac")) -> None:
-    """Each run's metrics rows (``{label: rows}``) against evaluations, one
-    metric ``keys[i]`` on ``axes[i]``, labelled, with a legend on the first."""
+def plot_curves(
+    runs: dict[str, list[dict]],
+    axes: Sequence[Axes],
+    keys: Sequence[str] = ("qd_score", "coverage_frac"),
+) -> None:
+    """Each run's metrics rows against evaluations, one metric per axes,
+    labelled, with a legend on the first.
+
+    Args:
+        runs: ``{label: rows}``, rows as :attr:`bdlab.algorithms.Algorithm.rows`.
+        axes: where metric ``keys[i]`` goes: ``axes[i]``.
+        keys: metrics columns.
+    """
     for label, rows in runs.items():
         evals = [r["evaluations"] for r in rows]
         for ax, key in zip(axes, keys, strict=False):

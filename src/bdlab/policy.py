@@ -38,6 +38,7 @@ class PolicyShape:
 
     @property
     def n_params(self) -> int:
+        """Parameters of one policy: a genome's length."""
         return int(sum(self.tensor_sizes))
 
     def init(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -127,5 +128,10 @@ class PolicyShape:
 
 
 def policy_shape_for(task, hidden: tuple[int, ...] = (128, 128)) -> PolicyShape:
-    """The policy shape of a task's controllers."""
+    """The policy shape of a task's controllers.
+
+    Args:
+        task: a :class:`bdlab.tasks.Task` (its ``obs_dim``, ``action_dim``).
+        hidden: hidden layer widths.
+    """
     return PolicyShape(task.obs_dim, task.action_dim, tuple(hidden))

@@ -7,7 +7,7 @@ final descriptor of the episode it came from (thesis section 3.2.2: "all
 transitions are associated with the final BD"), normalised to [0, 1], and the
 descriptor its policy was meant to reach (``intended``, DCRL-ME's
 ``desc_prime``): a PG offspring's goal, an injected or rolled-out conditioned
-actor's target; the achieved one for every other policy.
+actor's goal; the achieved one for every other policy.
 
 Rewards are stored as ``max(r + reward_offset, 0)`` (``reward_clip``, as
 DCRL-ME's ``OffsetRewardWrapper`` then ``ClipRewardWrapper``): the contrastive
@@ -40,18 +40,18 @@ class Batch:
     descriptor: torch.Tensor  # (N, descriptor_dim) in [0, 1], achieved
     intended: torch.Tensor | None = None  # (N, descriptor_dim), None: = descriptor
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.intended is None:
             self.intended = self.descriptor
 
     def __len__(self) -> int:
         return len(self.reward)
 
-    def rows(self, index) -> Batch:
+    def rows(self, index: torch.Tensor | slice) -> Batch:
         """The rows ``index`` of this batch."""
         return Batch(*(getattr(self, f)[index] for f in FIELDS))
 
-    def to(self, device) -> Batch:
+    def to(self, device: str | torch.device) -> Batch:
         """This batch on ``device`` (itself when it is there already)."""
         if self.obs.device == torch.device(device):
             return self
@@ -59,7 +59,19 @@ class Batch:
 
 
 class ReplayBuffer:
-    """A ring of the last ``capacity`` transitions."""
+    """A ring of the last ``capacity`` transitions.
+
+    Args:
+        capacity: transitions kept (>= 1).
+        obs_dim: observation size.
+        action_dim: action size.
+        descriptor_dim: d.
+        reward_offset: added to every stored reward.
+        reward_clip: clip the offset rewards at 0.
+
+    Raises:
+        ValueError: ``capacity < 1``.
+    """
 
     def __init__(
         self,
@@ -90,7 +102,8 @@ class ReplayBuffer:
         return self.size
 
     def transform(self, reward: np.ndarray) -> np.ndarray:
-        """The reward the critic trains on: offset, then clipped at 0."""
+        """The reward the critic trains on: offset, then clipped at 0
+        (``reward_clip``); same shape as ``reward``."""
         shifted = reward + self.reward_offset
         return np.maximum(shifted, 0.0) if self.reward_clip else shifted
 
@@ -100,10 +113,16 @@ class ReplayBuffer:
         descriptors: np.ndarray,
         intended: np.ndarray | None = None,
     ) -> None:
-        """Store ``transitions``; ``descriptors (n_episodes, d)`` are the final
-        descriptors of the episodes they came from (``transitions.episode``),
-        ``intended (n_episodes, d)`` the descriptors their policies were meant
-        to reach (None, or a row of NaN: the achieved one)."""
+        """Store ``transitions`` (only the newest ``capacity`` if more).
+
+        Args:
+            transitions: one generation's, with ``episode`` indexing the rows
+                below.
+            descriptors: ``(n_episodes, d)`` the final descriptors of the
+                episodes they came from.
+            intended: ``(n_episodes, d)`` the descriptors their policies were
+                meant to reach (None, or a row of NaN: the achieved one).
+        """
         n = len(transitions)
         if n == 0:
             return
@@ -131,14 +150,22 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
 
     def sample(self, n: int, rng: np.random.Generator) -> Batch:
-        """``n`` transitions drawn uniformly with replacement."""
+        """``n`` transitions drawn uniformly with replacement (CPU tensors).
+
+        Raises:
+            ValueError: the buffer is empty.
+        """
         if self.size == 0:
             raise ValueError("the replay buffer is empty")
         index = rng.integers(0, self.size, n)
         return Batch(*(torch.from_numpy(getattr(self, f)[index]) for f in FIELDS))
 
     def sample_states(self, n: int, rng: np.random.Generator) -> torch.Tensor:
-        """``n`` observations drawn uniformly (the PG variation's states)."""
+        """``(n, obs_dim)`` observations drawn uniformly (the PG variation's states).
+
+        Raises:
+            ValueError: the buffer is empty.
+        """
         if self.size == 0:
             raise ValueError("the replay buffer is empty")
         return torch.from_numpy(self.obs[rng.integers(0, self.size, n)])
@@ -152,6 +179,11 @@ class ReplayBuffer:
         return {**state, "size": self.size, "added": self.added}
 
     def load_state_dict(self, state: dict) -> None:
+        """Continue from a :meth:`state_dict`.
+
+        Raises:
+            ValueError: more transitions than this buffer's capacity.
+        """
         size = int(state["size"])
         if size > self.capacity:
             raise ValueError(
@@ -163,4 +195,5 @@ class ReplayBuffer:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the preallocated arrays."""
         return sum(getattr(self, f).nbytes for f in FIELDS)
