@@ -17,6 +17,7 @@ Its methods are the lines of Algorithms 1-6 of the thesis, one call each:
 ``pg(parents, goals, critic, g)``  Alg. 3 (or Alg. 5 with goals)
 ``inject(trained, cells)``         DCRL-ME's actor injection: pi(. | d) of the
                                    conditioned actor as plain policies
+``vary(g, split, trained)``        lines 6-8 for every operator, in order
 ``evaluate(genomes, g)``           Alg. 1, line 9: fitness, descriptor,
                                    transitions (the seed path of each episode)
 ``add(genomes, results)``          Alg. 1, lines 10-17 (archive) and the
@@ -681,6 +682,34 @@ class Algorithm:
         if self.learner is not None:  # SWITCH(critic): none for me
             trained = self.train_critic(g, last=n == left)
         t1 = time.perf_counter()
+        genomes, operators, intended = self.vary(g, split, trained)
+        self.pending = Offspring(
+            g,
+            genomes,
+            operators,
+            trained.learning if trained is not None else learning_columns(),
+            {"time_critic_s": t1 - t0, "time_variation_s": time.perf_counter() - t1},
+            intended,
+        )
+        return self.pending
+
+    def vary(
+        self, g: int, split: Split, trained: Trained | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Algorithm 1, lines 6-8 for every operator: generation ``g``'s
+        offspring in the order greedy, dc, GA, PG, AI, the parents of each
+        drawn in that order from the generation's 'selection' stream.
+
+        Args:
+            g: the generation (>= 1).
+            split: how many of each operator (:func:`offspring_split`).
+            trained: this generation's :meth:`train_critic` (None for me).
+
+        Returns:
+            ``(genomes (n, n_params), operators (n,), intended (n, d))``, as
+            the :class:`Offspring` fields of those names.
+        """
+        config = self.config
         select = seeding.generator(config.seed, "selection", g)
         mutate = seeding.generator(config.seed, "variation", g)
         d = self.task.descriptor_dim
@@ -716,15 +745,7 @@ class Algorithm:
             offspring(
                 "ai", self.inject(trained, cells), self.archive.descriptors[cells]
             )
-        self.pending = Offspring(
-            g,
-            np.concatenate(parts),
-            np.array(operators),
-            trained.learning if trained is not None else learning_columns(),
-            {"time_critic_s": t1 - t0, "time_variation_s": time.perf_counter() - t1},
-            np.concatenate(intended),
-        )
-        return self.pending
+        return np.concatenate(parts), np.array(operators), np.concatenate(intended)
 
     def tell(self, offspring: Offspring, results: Evaluations) -> dict:
         """Add the evaluated offspring of the last :meth:`ask` (:meth:`add`).
