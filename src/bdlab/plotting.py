@@ -77,11 +77,30 @@ def plot_archive(
     if archive.descriptor_dim == 1:
         return _plot_archive_1d(archive, ax, title, labels[0], bounds, (vmin, vmax))
     norm = matplotlib.colors.Normalize(vmin=vmin, vmax=vmax)
-    cmap = plt.get_cmap("viridis")
+    mappable = _draw_cells(archive, ax, norm, plt.get_cmap("viridis"))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    if bounds is not None:
+        for axis, (low, high) in zip((ax.xaxis, ax.yaxis), bounds, strict=False):
+            _raw_ticks(axis, low, high)
+    if title:
+        ax.set_title(title)
+    plt.colorbar(mappable, ax=ax, label="fitness")
+    return ax
+
+
+def _draw_cells(archive: Archive, ax: Axes, norm, cmap):
+    """The elites of a 2-D (or more) archive on ``ax``, coloured by fitness:
+    a heatmap for a 2-D grid, Voronoi cells for a 2-D CVT, a scatter of the
+    first two dimensions otherwise; the colour bar's mappable."""
+    fit, filled = archive.fitness, archive.filled
     if archive.descriptor_dim == 2 and archive.kind == "grid":
         r = archive.resolution
         grid = np.where(filled, fit, np.nan).reshape(r, r).T
-        mappable = ax.imshow(
+        return ax.imshow(
             grid,
             origin="lower",
             extent=(0, 1, 0, 1),
@@ -89,7 +108,7 @@ def plot_archive(
             norm=norm,
             aspect="auto",
         )
-    elif archive.descriptor_dim == 2:
+    if archive.descriptor_dim == 2:
         polys = voronoi_cells(archive.centroids)
         colours = [
             cmap(norm(f)) if ok else (1, 1, 1, 1)
@@ -100,26 +119,16 @@ def plot_archive(
                 polys, facecolors=colours, edgecolors=(0.6, 0.6, 0.6), linewidths=0.3
             )
         )
-        mappable = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    else:
-        d = archive.descriptors[filled]
-        mappable = ax.scatter(
-            d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8
-        )
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.set_aspect("equal")
-    ax.set_xlabel(labels[0])
-    ax.set_ylabel(labels[1])
-    if bounds is not None:
-        for axis, (low, high) in zip((ax.xaxis, ax.yaxis), bounds, strict=False):
-            raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
-            raw = raw[(raw >= low) & (raw <= high)]
-            axis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
-    if title:
-        ax.set_title(title)
-    plt.colorbar(mappable, ax=ax, label="fitness")
-    return ax
+        return matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    d = archive.descriptors[filled]
+    return ax.scatter(d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8)
+
+
+def _raw_ticks(axis, low: float, high: float) -> None:
+    """Ticks of a [0, 1] axis labelled in the task's raw units [low, high]."""
+    raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
+    raw = raw[(raw >= low) & (raw <= high)]
+    axis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
 
 
 def _plot_archive_1d(
@@ -143,10 +152,7 @@ def _plot_archive_1d(
     ax.set_xlabel(label)
     ax.set_ylabel("fitness")
     if bounds is not None:
-        low, high = bounds[0]
-        raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
-        raw = raw[(raw >= low) & (raw <= high)]
-        ax.xaxis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
+        _raw_ticks(ax.xaxis, *bounds[0])
     if title:
         ax.set_title(title)
     return ax
