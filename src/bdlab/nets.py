@@ -8,17 +8,39 @@ the sum of the K networks' own losses updates each network exactly as its own
 Adam would, so training K networks at once needs no special optimiser.
 
 The weight layout is ``nn.Linear``'s, so a stack of policies converts to and
-from genomes (:mod:`bdlab.policy`) by reshaping.
+from genomes (:mod:`bdlab.policy`) by reshaping. A descriptor enters a network
+(the BD-aware critic, the conditioned actor) on the scale [-1, 1]
+(:func:`critic_descriptor`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+if TYPE_CHECKING:
+    from bdlab.policy import PolicyShape
+
 Params = list[torch.Tensor]
+"""A stack of K networks: per layer, a weight ``(K, out, in)`` then a bias ``(K, out)``."""
+
+
+def critic_descriptor(
+    descriptor: torch.Tensor | np.ndarray,
+) -> torch.Tensor | np.ndarray:
+    """Archive descriptors in [0, 1] -> the networks' input scale [-1, 1]
+    (as DCRL-ME does), for the critic's goal and the conditioned actor's.
+
+    Args:
+        descriptor: ``(..., d)`` in [0, 1], a tensor or an array.
+
+    Returns:
+        ``2 * descriptor - 1``, of the same type and shape.
+    """
+    return 2.0 * descriptor - 1.0
 
 
 def init_linear(
@@ -59,7 +81,9 @@ def select(params: Params, index: int | slice) -> Params:
     return [p[index] for p in params]
 
 
-def from_genomes(genomes: np.ndarray, shape, device="cpu") -> Params:
+def from_genomes(
+    genomes: np.ndarray, shape: PolicyShape, device: str | torch.device = "cpu"
+) -> Params:
     """A stack of the policies ``genomes (K, n_params)`` of ``shape`` (a
     :class:`bdlab.policy.PolicyShape`) on ``device``; leaf tensors that require grad."""
     params = []
@@ -69,7 +93,7 @@ def from_genomes(genomes: np.ndarray, shape, device="cpu") -> Params:
     return params
 
 
-def to_device(params: Params, device) -> Params:
+def to_device(params: Params, device: str | torch.device) -> Params:
     """The same stack on ``device`` (leaf tensors that require grad as before)."""
     return [p.detach().to(device).requires_grad_(p.requires_grad) for p in params]
 

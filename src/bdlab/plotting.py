@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
+
 import matplotlib
 import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 from scipy.spatial import Voronoi
 
@@ -36,7 +40,7 @@ def voronoi_cells(centroids: np.ndarray) -> list[np.ndarray]:
 
 def plot_archive(
     archive: Archive,
-    ax=None,
+    ax: Axes | None = None,
     title: str | None = None,
     vmin: float | None = None,
     vmax: float | None = None,
@@ -47,7 +51,20 @@ def plot_archive(
     a heatmap for a 2-D grid, fitness against the descriptor for a 1-D archive
     (hopper), a scatter of the first two dimensions otherwise.
     With ``bounds`` (the task's raw (low, high) per axis) the ticks read in the
-    task's units instead of the normalised [0, 1]."""
+    task's units instead of the normalised [0, 1].
+
+    Args:
+        archive: the archive to draw.
+        ax: the axes to draw on (None: a new figure's).
+        title: the axes' title.
+        vmin: the colour scale's low end (None: the lowest elite's fitness).
+        vmax: its high end (None: the highest elite's).
+        labels: the axes' labels.
+        bounds: the task's raw ``(low, high)`` per axis, or None.
+
+    Returns:
+        The axes.
+    """
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 4.3))
     fit = archive.fitness
@@ -60,11 +77,30 @@ def plot_archive(
     if archive.descriptor_dim == 1:
         return _plot_archive_1d(archive, ax, title, labels[0], bounds, (vmin, vmax))
     norm = matplotlib.colors.Normalize(vmin=vmin, vmax=vmax)
-    cmap = plt.get_cmap("viridis")
+    mappable = _draw_cells(archive, ax, norm, plt.get_cmap("viridis"))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    if bounds is not None:
+        for axis, (low, high) in zip((ax.xaxis, ax.yaxis), bounds, strict=False):
+            _raw_ticks(axis, low, high)
+    if title:
+        ax.set_title(title)
+    plt.colorbar(mappable, ax=ax, label="fitness")
+    return ax
+
+
+def _draw_cells(archive: Archive, ax: Axes, norm, cmap):
+    """The elites of a 2-D (or more) archive on ``ax``, coloured by fitness:
+    a heatmap for a 2-D grid, Voronoi cells for a 2-D CVT, a scatter of the
+    first two dimensions otherwise; the colour bar's mappable."""
+    fit, filled = archive.fitness, archive.filled
     if archive.descriptor_dim == 2 and archive.kind == "grid":
         r = archive.resolution
         grid = np.where(filled, fit, np.nan).reshape(r, r).T
-        mappable = ax.imshow(
+        return ax.imshow(
             grid,
             origin="lower",
             extent=(0, 1, 0, 1),
@@ -72,7 +108,7 @@ def plot_archive(
             norm=norm,
             aspect="auto",
         )
-    elif archive.descriptor_dim == 2:
+    if archive.descriptor_dim == 2:
         polys = voronoi_cells(archive.centroids)
         colours = [
             cmap(norm(f)) if ok else (1, 1, 1, 1)
@@ -83,29 +119,26 @@ def plot_archive(
                 polys, facecolors=colours, edgecolors=(0.6, 0.6, 0.6), linewidths=0.3
             )
         )
-        mappable = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    else:
-        d = archive.descriptors[filled]
-        mappable = ax.scatter(
-            d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8
-        )
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.set_aspect("equal")
-    ax.set_xlabel(labels[0])
-    ax.set_ylabel(labels[1])
-    if bounds is not None:
-        for axis, (low, high) in zip((ax.xaxis, ax.yaxis), bounds, strict=False):
-            raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
-            raw = raw[(raw >= low) & (raw <= high)]
-            axis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
-    if title:
-        ax.set_title(title)
-    plt.colorbar(mappable, ax=ax, label="fitness")
-    return ax
+        return matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    d = archive.descriptors[filled]
+    return ax.scatter(d[:, 0], d[:, 1], c=fit[filled], cmap=cmap, norm=norm, s=8)
 
 
-def _plot_archive_1d(archive, ax, title, label, bounds, limits):
+def _raw_ticks(axis, low: float, high: float) -> None:
+    """Ticks of a [0, 1] axis labelled in the task's raw units [low, high]."""
+    raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
+    raw = raw[(raw >= low) & (raw <= high)]
+    axis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
+
+
+def _plot_archive_1d(
+    archive: Archive,
+    ax: Axes,
+    title: str | None,
+    label: str,
+    bounds: tuple[tuple[float, float], ...] | None,
+    limits: tuple[float, float],
+) -> Axes:
     """A 1-D archive: each elite's fitness over its cell's descriptor."""
     filled = archive.filled
     order = np.argsort(archive.centroids[:, 0])
@@ -119,17 +152,17 @@ def _plot_archive_1d(archive, ax, title, label, bounds, limits):
     ax.set_xlabel(label)
     ax.set_ylabel("fitness")
     if bounds is not None:
-        low, high = bounds[0]
-        raw = matplotlib.ticker.MaxNLocator(5).tick_values(low, high)
-        raw = raw[(raw >= low) & (raw <= high)]
-        ax.xaxis.set_ticks((raw - low) / (high - low), [f"{t:g}" for t in raw])
+        _raw_ticks(ax.xaxis, *bounds[0])
     if title:
         ax.set_title(title)
     return ax
 
 
 def save_archive_figure(
-    archive: Archive, path, title=None, labels=("d1", "d2")
+    archive: Archive,
+    path: str | os.PathLike,
+    title: str | None = None,
+    labels: tuple[str, str] = ("d1", "d2"),
 ) -> None:
     """Write :func:`plot_archive` to a PNG file (atomically)."""
     from bdlab.io import atomic_path
@@ -148,9 +181,19 @@ CURVE_LABELS = {
 }
 
 
-def plot_curves(runs: dict, axes, keys=("qd_score", "coverage_frac")) -> None:
-    """Each run's metrics rows (``{label: rows}``) against evaluations, one
-    metric ``keys[i]`` on ``axes[i]``, labelled, with a legend on the first."""
+def plot_curves(
+    runs: dict[str, list[dict]],
+    axes: Sequence[Axes],
+    keys: Sequence[str] = ("qd_score", "coverage_frac"),
+) -> None:
+    """Each run's metrics rows against evaluations, one metric per axes,
+    labelled, with a legend on the first.
+
+    Args:
+        runs: ``{label: rows}``, rows as :attr:`bdlab.algorithms.Algorithm.rows`.
+        axes: where metric ``keys[i]`` goes: ``axes[i]``.
+        keys: metrics columns.
+    """
     for label, rows in runs.items():
         evals = [r["evaluations"] for r in rows]
         for ax, key in zip(axes, keys, strict=False):
