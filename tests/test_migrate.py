@@ -169,12 +169,14 @@ def test_a_headline_whose_arms_were_a_dict_becomes_the_ordered_list():
 
 
 def test_the_migrated_columns_are_todays_metrics_columns():
-    """migrate names the columns as history fixed them; today's metrics
-    module must still call them so (else a new step belongs in migrate)."""
-    from bdlab.metrics import complete_row
+    """migrate names the columns as history fixed them; a row of today's
+    code must still have them all (else a new step belongs in migrate), so
+    upgrading it adds nothing."""
+    from bdlab.algorithms import Algorithm
+    from bdlab.config import make_config
 
-    row = _old_rows()[0]
-    assert _same(migrate.metrics_row(row), complete_row(dict(row)))
-    assert _same(
-        migrate.metrics_row(row, errors=False), complete_row(dict(row), errors=False)
-    )
+    algorithm = Algorithm(make_config("smoke", task="point-omni", progress=False))
+    row = algorithm.step()
+    for column in (*migrate.CONDITIONED_COLUMNS, *migrate.DESCRIPTOR_ERROR_COLUMNS):
+        assert column in row, column
+    assert list(migrate.metrics_row(row)) == list(row)

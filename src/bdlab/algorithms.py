@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bdlab import checkpoint, seeding
+from bdlab import checkpoint, migrate, seeding
 from bdlab.archive import REJECTED, Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
 from bdlab.critic import ActorCritic, Critic, NonFiniteError
@@ -69,7 +69,6 @@ from bdlab.greedy import ConditionedActor, GreedyActors, target_descriptors
 from bdlab.metrics import (
     CONDITIONED_OPERATORS,
     archive_metrics,
-    complete_row,
     descriptor_errors,
     learning_columns,
     operator_counts,
@@ -935,7 +934,7 @@ class Algorithm:
         self.generation = int(state["generation"])
         self.evaluations = int(state["evaluations"])
         self.env_steps = int(state["env_steps"])
-        self.rows = [complete_row(dict(row)) for row in state["rows"]]
+        self.rows = [migrate.metrics_row(row) for row in state["rows"]]
         self._start = time.perf_counter() - float(state["elapsed_s"])
         if self.buffer is not None:
             self.buffer.load_state_dict(state["buffer"])

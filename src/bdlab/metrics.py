@@ -35,7 +35,7 @@ Operators: ``random`` (initial population), ``ga``, ``pg``, ``greedy``, and
 the conditioned actor's ``ai`` (DCRL-ME's actor-injection offspring) and
 ``dc`` (DCG-ME's evaluated rollouts, which never enter the archive). Their
 columns come last, so that rows written before they existed extend
-(:func:`complete_row`). The critic columns describe the training *before* the
+(:func:`bdlab.migrate.metrics_row`). The critic columns describe the training *before* the
 generation's offspring were made (the critic that made its PG offspring).
 """
 
@@ -161,16 +161,3 @@ def descriptor_errors(
             float(error[mine].mean()) if mine.any() else float("nan")
         )
     return out
-
-
-def complete_row(row: dict, errors: bool = True) -> dict:
-    """A row written before the conditioned actor's columns existed, with them
-    appended (no candidates, no error): it then has today's columns in order.
-    ``errors=False`` leaves the descriptor errors absent, so that a report can
-    tell "not recorded" from "no offspring had a target" (NaN)."""
-    for op in CONDITIONED_OPERATORS:
-        for what in ("candidates", "new_cells", "improvements"):
-            row.setdefault(f"{op}_{what}", 0)
-    for op in TARGETED if errors else ():
-        row.setdefault(f"{op}_descriptor_error", float("nan"))
-    return row

@@ -20,7 +20,6 @@ import shutil
 import signal
 import sys
 import threading
-import time
 from concurrent.futures import Executor
 from pathlib import Path
 
@@ -450,7 +449,7 @@ class Runner:
         self._manifest.update(
             status="finished",
             finished=now(),
-            duration_s=round(time.perf_counter() - algorithm._start, 3),
+            duration_s=round(algorithm.elapsed_s, 3),
             peak_memory_mb=peak_memory_mb(algorithm.evaluator.worker_peak_mb),
             cpu_s=self._cpu_spent(),
         )
