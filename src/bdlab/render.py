@@ -292,18 +292,36 @@ def rollout(
     if every < 1:
         raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
     size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
-    genome = source.genome(cell)
-    if task.vectorised:  # evaluation steps a batch: the batched products
-
-        def act(obs):
-            return shape.act_batch(genome[None], obs[None])[0]
-    else:
-
-        def act(obs):
-            return shape.act(genome, obs)
-
+    act = _policy(task, shape, source.genome(cell))
     seed = episode_seed(source.run_seed, cell, rollout_index)
-    env = make_env(task, "rgb_array", **size)
+    frames, frame_steps, info, t = _play(
+        make_env(task, "rgb_array", **size), act, seed, every
+    )
+    return Rollout(
+        task=task,
+        cell=cell,
+        frames=np.stack(frames),
+        frame_steps=np.array(frame_steps),
+        fitness=float(info["fitness"]),
+        descriptor=np.asarray(info["descriptor"], dtype=np.float64),
+        recorded_fitness=float(archive.fitness[cell]),
+        recorded_descriptor=archive.descriptors[cell].copy(),
+        steps=t,
+        seed=seed,
+    )
+
+
+def _policy(task: Task, shape, genome: np.ndarray):
+    """The elite's action function, computed as evaluation computes it."""
+    if task.vectorised:  # evaluation steps a batch: the batched products
+        return lambda obs: shape.act_batch(genome[None], obs[None])[0]
+    return lambda obs: shape.act(genome, obs)
+
+
+def _play(env, act, seed: int, every: int):
+    """One rendered episode of ``act`` from ``seed``: the frames (after reset,
+    every ``every`` steps and at the end), their steps, the last info and the
+    number of steps. Closes ``env``."""
     try:
         obs, _ = env.reset(seed=seed)
         frames, frame_steps = [env.render()], [0]
@@ -318,18 +336,7 @@ def rollout(
                 frame_steps.append(t)
     finally:
         env.close()
-    return Rollout(
-        task=task,
-        cell=cell,
-        frames=np.stack(frames),
-        frame_steps=np.array(frame_steps),
-        fitness=float(info["fitness"]),
-        descriptor=np.asarray(info["descriptor"], dtype=np.float64),
-        recorded_fitness=float(archive.fitness[cell]),
-        recorded_descriptor=archive.descriptors[cell].copy(),
-        steps=t,
-        seed=seed,
-    )
+    return frames, frame_steps, info, t
 
 
 def _check_cell(archive: Archive, cell) -> int:
