@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bdlab import checkpoint, migrate, seeding
+from bdlab import checkpoint, seeding
 from bdlab.archive import REJECTED, Archive, CVTArchive, GridArchive, cvt_centroids
 from bdlab.config import RunConfig
 from bdlab.critic import ActorCritic, Critic, NonFiniteError
@@ -917,7 +917,8 @@ class Algorithm:
         """Continue from a :meth:`state_dict` of the same config.
 
         Args:
-            state: a state dict (a checkpoint's).
+            state: a state dict in today's format (:func:`bdlab.checkpoint.load`
+                upgrades an old checkpoint's through :mod:`bdlab.migrate`).
 
         Raises:
             CheckpointError: the checkpoint's archive has another shape.
@@ -934,15 +935,14 @@ class Algorithm:
         self.generation = int(state["generation"])
         self.evaluations = int(state["evaluations"])
         self.env_steps = int(state["env_steps"])
-        self.rows = [migrate.metrics_row(row) for row in state["rows"]]
+        self.rows = [dict(row) for row in state["rows"]]
         self._start = time.perf_counter() - float(state["elapsed_s"])
         if self.buffer is not None:
             self.buffer.load_state_dict(state["buffer"])
         if self.learner is not None:
             self.learner.load_state_dict(state["learner"])
-        pipeline = state.get("pipeline", {})  # absent before the pipelined schedule
+        pipeline = state["pipeline"]
         self.pending = None
         self.pipeline = Pipeline(
-            int(pipeline.get("trained_for", 0)),
-            dict(pipeline.get("learning", learning_columns())),
+            int(pipeline["trained_for"]), dict(pipeline["learning"])
         )
