@@ -122,6 +122,7 @@ GA_ANT = ("greedy_actors", "ant-omni", "demo")
 OFFSET = ("reward_offset", "point-omni", "small")
 OFFSET_ANT = ("reward_offset_ant", "ant-omni", "demo")
 EXPLORE = ("explore", "point-omni", "small")
+LENGTH = ("length_scale", "point-omni", "small")
 SUCC_ANT = ("successors", "ant-omni", "demo")
 SUCC_PT = ("successors", "point-omni", "small")
 
@@ -166,7 +167,22 @@ QUOTED = [
     (SUCC_PT, "bd-pga-dc-intended", "bd-pga-dc"),
     (SUCC_PT, "dcg-me", "bd-pga-dc-intended"),
     (SUCC_PT, "bd-pga-dc", "dcrl-me"),
+    (TASKS_ANT, "bd-pga-1", "pga-me"),
+    (GA_ANT, "bd-pga-1", "pga-me"),
+    (GA_ANT, "bd-pga-3", "pga-me"),
+    (GA_ANT, "bd-pga-4", "pga-me"),
+    (BD_INPUT, "bd-input-1", "bd-pga-1"),
+    (LENGTH, "l-0.3", "pga-me"),
+    (LENGTH, "l-0.05", "l-0.1"),
 ]
+
+
+def _interval(x: dict[int, float], y: dict[int, float]) -> str:
+    """The page's quote of median(x) / median(y) over the seeds both share."""
+    assert sorted(x) == sorted(y), "the arms share their seeds, so pairs are kept"
+    seeds = sorted(x)
+    ratio = ratio_interval([x[s] for s in seeds], [y[s] for s in seeds])
+    return _quote(*ratio, len(seeds))
 
 
 @pytest.mark.parametrize(
@@ -175,27 +191,30 @@ QUOTED = [
     ids=[f"{s[0]}-{s[1]}-{a}-{b}" for s, a, b in QUOTED],
 )
 def test_a_quoted_interval_is_the_runs(source, arm, against):
-    x, y = _finals(source, arm), _finals(source, against)
-    assert sorted(x) == sorted(y), "the arms share their seeds, so pairs are kept"
-    seeds = sorted(x)
-    quote = _quote(
-        *ratio_interval([x[s] for s in seeds], [y[s] for s in seeds]), len(seeds)
-    )
-    assert quote in TEXT
+    assert _interval(_finals(source, arm), _finals(source, against)) in TEXT
+
+
+def _corrected(arm: str) -> dict[int, float]:
+    """The walker archives' QD-score rebuilt from each elite's mean over its
+    10 re-evaluations (reevaluation.json)."""
+    return {
+        s: json.loads((p / "reevaluation.json").read_text())["qd_score_corrected"]
+        for s, p in _seeds(*WALKER, arm).items()
+    }
+
+
+REEVALUATED = ["bd-pga-1", "bd-pga-4"]
+
+
+@pytest.mark.parametrize("arm", REEVALUATED)
+def test_a_quoted_interval_of_the_corrected_walker_score(arm):
+    assert _interval(_corrected(arm), _corrected("pga-me")) in TEXT
 
 
 def test_every_quoted_interval_is_tested():
     pattern = r"ratio \d\.\d\d, 95 % bootstrap interval [\d.]+-[\d.]+, \d+ seeds"
-    tested = set()
-    for source, arm, against in QUOTED:
-        x, y = _finals(source, arm), _finals(source, against)
-        seeds = sorted(x)
-        tested.add(
-            _quote(
-                *ratio_interval([x[s] for s in seeds], [y[s] for s in seeds]),
-                len(seeds),
-            )
-        )
+    tested = {_interval(_finals(s, a), _finals(s, b)) for s, a, b in QUOTED}
+    tested |= {_interval(_corrected(a), _corrected("pga-me")) for a in REEVALUATED}
     assert set(re.findall(pattern, TEXT)) <= tested
 
 
