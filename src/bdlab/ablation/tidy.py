@@ -17,6 +17,7 @@ from bdlab.metrics import GROWING
 
 NAMES = {
     "qd_score": "QD-score",
+    "qd_score_offset": "offset QD-score",
     "coverage_frac": "coverage",
     "filled_cells": "cells",
     "max_fitness": "max fitness",
@@ -183,3 +184,73 @@ def descriptor_errors(rows, task, arm, op) -> np.ndarray | None:
         return None
     values = series(rows, task, arm, metric)[1]
     return values if np.isfinite(values).any() else None
+
+
+def seeds_of(rows, task, arm) -> list[int]:
+    """The seeds of one arm on one task, in increasing order."""
+    return sorted({int(r["seed"]) for r in rows if r["task"] == task and r["arm"] == arm})
+
+
+def same_seeds(rows, task) -> bool:
+    """Whether every arm of ``task`` ran the same seeds (then each seed pairs
+    the arms' runs: they share its CVT and initial population)."""
+    return len({tuple(seeds_of(rows, task, arm)) for arm in arms_of(rows, task)}) == 1
+
+
+def curves(rows, task, arm, metric) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each seed's whole curve of ``metric``, seeds in increasing order.
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        arm: the arm's name.
+        metric: a metrics.csv column.
+
+    Returns:
+        One ``(evaluations (G_s,), values (G_s,))`` per seed, each on its own
+        evaluations and generations (not cut as :func:`series` cuts).
+    """
+    mine = [r for r in rows if r["task"] == task and r["arm"] == arm]
+    out = []
+    for seed in seeds_of(rows, task, arm):
+        own = [r for r in mine if int(r["seed"]) == seed]
+        out.append(
+            (np.array([r["evaluations"] for r in own]), np.array([r[metric] for r in own]))
+        )
+    return out
+
+
+def has_offset(rows, task) -> bool:
+    """Whether the offset QD-score of ``task``'s runs differs from the raw
+    one (the task's QD offset is not 0)."""
+    return any(
+        r.get("qd_score_offset", r["qd_score"]) != r["qd_score"]
+        for r in rows
+        if r["task"] == task
+    )
+
+
+def snapshot_file(folder: Path, evaluations: float, final: bool) -> Path | None:
+    """A run's archive snapshot at the end of the generation that had spent
+    ``evaluations`` (``archive_<evaluations>.npz``; the final archive where
+    ``final``).
+
+    Args:
+        folder: the run folder.
+        evaluations: the generation's evaluations (metrics.csv's column).
+        final: whether it is the run's last generation.
+
+    Returns:
+        The ``.npz`` file, or None where the folder holds no snapshot of that
+        generation (a run made with other snapshot fractions, or none).
+    """
+    for name in ("archive_final.npz",) * final + (f"archive_{int(evaluations)}.npz",):
+        if (folder / name).exists():
+            return folder / name
+    return None
+
+
+def snapshot_fitness(path: Path) -> np.ndarray:
+    """``(filled,)`` the elites' fitness of an archive snapshot, in cell order."""
+    with np.load(path) as data:
+        return data["fitness"][data["filled"]].astype(float)
