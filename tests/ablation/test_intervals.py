@@ -8,6 +8,7 @@ import pytest
 from scipy import stats as sps
 
 from bdlab.ablation import load_ablation
+from bdlab.ablation.markdown import spread_markdown
 from bdlab.ablation.stats import (
     BOOTSTRAP_SEED,
     RESAMPLES,
@@ -186,6 +187,11 @@ def test_the_spread_table_reads_each_runs_snapshots(tmp_path, ablation_file):
     assert end["above"][0][0] == sum(2 * np.arange(1, 11) > thresholds[0])
     assert end["top_share"][0] == pytest.approx(20 / 110)
     assert by[("me", 0.5)]["top_share"][0] == pytest.approx(5 / 15)
+
+    text = "\n".join(spread_markdown(ablation, rows, "point-omni", tmp_path))
+    assert f"| bd | end | 100 | 2 | 10 [10, 10] | {end['above'][0][0]:.0f} [" in text
+    assert "| me | 1/10 | 10 | 1 | 1 [1, 1] |" in text
+    assert "Snapshots missing in some runs" in text and "me at 0.1" in text
 
 
 def test_the_effect_table_pairs_by_seed_and_tests_only_where_seeds_agree(rows_of):

@@ -44,3 +44,57 @@ def test_the_halfway_table_separates_arms_whose_final_values_tie():
     table = "\n".join(halfway_markdown(rows, "t"))
     assert "after 5 evaluations" in table
     assert "| slow | fast | 52 | 100 | 0.0 |" in table
+
+
+def test_the_final_table_and_the_tests_add_the_offset_qd_score_where_it_differs(
+    rows_of, ablation_file
+):
+    from bdlab.ablation import load_ablation
+    from bdlab.ablation.markdown import baseline_markdown, final_markdown
+
+    rows = rows_of({"me": [1.0, 2.0], "bd": [3.0, 4.0]})
+    for r in rows:
+        r |= {"filled_cells": 1.0, "max_fitness": 1.0, "qd_score_offset": r["qd_score"]}
+    assert "offset QD-score" not in "\n".join(final_markdown(rows, "t"))
+    for r in rows:
+        r["qd_score_offset"] += 10
+    text = "\n".join(final_markdown(rows, "t"))
+    assert "| arm | seeds | QD-score | offset QD-score | coverage |" in text
+    assert "| bd | 2 | 4 [3, 4] | 14 [13, 14] |" in text
+    ablation = load_ablation(ablation_file())  # baseline me, arm bd
+    text = "\n".join(baseline_markdown(rows, "t", ablation))
+    assert "| offset QD-score | bd | 2 vs 2 |" in text
+    assert "the four metrics are four families" in text
+
+
+def test_the_size_of_a_difference_and_the_paired_test_in_words(rows_of):
+    from bdlab.ablation.markdown import effect_markdown
+
+    rows = rows_of({"base": [100.0, 90.0, 111.0, 99.0, 87.0],
+                    "arm": [120.0, 95.0, 143.0, 101.0, 130.0]})  # fmt: skip
+    text = "\n".join(effect_markdown(rows, "t", "base"))
+    assert "10,000 resamples of the seeds" in text and "default_rng(0)" in text
+    assert "seeds drawn jointly" in text and "cannot take below 0.0625" in text
+    # all five differences positive: W = 0 and the floor of five seeds; rho from
+    # the ranks 3 1 5 2 4 and 4 2 5 3 1: 1 - 6 * 12 / (5 * 24) = 0.4
+    assert "| QD-score | arm | +21 [" in text and "| 0.0 | 0.0625 | +0.40 |" in text
+    fewer = [r for r in rows if not (r["arm"] == "arm" and r["seed"] == 4)]
+    text = "\n".join(effect_markdown(fewer, "t", "base"))
+    assert "No paired test" in text and "| - | - | - |" in text
+
+
+def test_the_reach_section_names_the_target_and_seeds_that_never_reach_it():
+    from bdlab.ablation.markdown import reach_markdown
+
+    rows = [
+        {"arm": arm, "task": "t", "seed": s, "generation": float(g),
+         "evaluations": 10.0 * (g + 1), "qd_score": pace * g}
+        for arm, paces in (("base", [1, 2, 3]), ("fast", [4, 4, 4]), ("slow", [0, 0, 1]))
+        for s, pace in enumerate(paces)
+        for g in range(10)
+    ]  # fmt: skip
+    text = "\n".join(reach_markdown(rows, "t", "base"))
+    assert "first reached 18, `base`'s final median" in text
+    assert "| fast | 3 | 60 [60, 60] | 0.60 | 0 |" in text
+    assert "| slow | 3 | not reached | - | 3 |" in text
+    assert "| base | 3 | 100 [70, not reached] | 1.00 | 1 |" in text

@@ -3,23 +3,32 @@ in words and markdown (every table through :func:`markdown_table`)."""
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from bdlab.ablation.stats import (
-    FINAL,
+    BOOTSTRAP_SEED,
+    QUANTILES,
     REEVALUATED,
-    TESTED,
+    RESAMPLES,
+    TOP,
     baseline_tests,
     compute_table,
     config_differences,
     descriptor_error_table,
+    effect_table,
+    final_metrics,
     final_table,
     offset_mismatch,
     operator_table,
     pairwise_tests,
+    reach_table,
     reevaluation_rows,
+    smallest_wilcoxon_p,
+    spread_table,
+    tested_metrics,
 )
 from bdlab.ablation.tables import fmt_p, markdown_table
 from bdlab.ablation.tidy import (
@@ -29,18 +38,39 @@ from bdlab.ablation.tidy import (
     at_fraction,
     errors_recorded,
     finals,
+    has_offset,
+    same_seeds,
+    seeds_of,
     series,
 )
 from bdlab.metrics import TARGETS
+from bdlab.tasks import TASKS
 
 FORMATS = {
     "qd_score": "{:,.0f}",
+    "qd_score_offset": "{:,.0f}",
     "coverage_frac": "{:.3f}",
     "filled_cells": "{:.0f}",
     "max_fitness": "{:,.2f}",
     "median_fitness": "{:,.2f}",
 }
 """One number format per column of the final table."""
+_WORDS = {3: "three", 4: "four"}
+
+
+def _signed(metric: str, value: float) -> str:
+    """A difference in the metric's format, with its sign."""
+    return FORMATS[metric].replace("{:", "{:+").format(value)
+
+
+def _interval(value: float, ci, fmt) -> str:
+    """``value [low, high]``, each written by ``fmt``; the value alone
+    without an interval (``ci`` None), ``-`` for a NaN value."""
+    if np.isnan(value):
+        return "-"
+    if ci is not None and np.isinf(value) and np.isinf(ci[0]):
+        return fmt(value)  # not reached, nor in any resample's lower end
+    return fmt(value) if ci is None else f"{fmt(value)} [{fmt(ci[0])}, {fmt(ci[1])}]"
 
 
 def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
@@ -49,15 +79,20 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
     Args:
         rows: the tidy table (:func:`bdlab.ablation.tidy.collect`).
         tasks: the tasks, in their order.
-        ablation: the ablation; without it, no baseline, compute or
-            re-evaluation sections.
-        runs_dir: the runs' folder (CPU times and re-evaluations).
+        ablation: the ablation; without it, no baseline, thesis's measures,
+            compute or re-evaluation sections.
+        runs_dir: the runs' folder (CPU times, archive snapshots and
+            re-evaluations).
 
     Returns:
         Per task the final metrics, the tests of every arm against the
-        baseline (QD-score, coverage, median fitness), what each arm varies
-        against the baseline, the compute each arm took, the operators, the
-        descriptor errors, the re-evaluations and all pairs.
+        baseline (QD-score, coverage, median fitness and, where the task has
+        a QD offset, the offset QD-score) with the size of each difference
+        and the paired test, what each arm varies against the baseline, the
+        thesis's measures (evaluations to reach the baseline's QD-score;
+        where runs_dir is given, cells above fitness thresholds), the compute
+        each arm took, the operators, the descriptor errors, the
+        re-evaluations and all pairs.
     """
     lines = []
     for task in tasks:
@@ -65,7 +100,11 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
         lines += final_markdown(rows, task)
         if ablation is not None and ablation.baseline:
             lines += baseline_markdown(rows, task, ablation)
+            lines += effect_markdown(rows, task, ablation.baseline)
             lines += differences_markdown(ablation, task)
+            lines += reach_markdown(rows, task, ablation.baseline)
+            if runs_dir is not None:
+                lines += spread_markdown(ablation, rows, task, runs_dir)
             lines += compute_markdown(ablation, rows, task, runs_dir)
         lines += operator_markdown(rows, task)
         lines += descriptor_error_markdown(rows, task)
@@ -84,14 +123,26 @@ def final_markdown(rows, task: str) -> list[str]:
         shown = [FORMATS[metric].format(v) for v in quartiles]
         return f"{shown[0]} [{', '.join(shown[1:])}]"
 
+    metrics = final_metrics(rows, task)
     table = markdown_table(
-        ["arm", "seeds", *(NAMES[m] for m in FINAL)],
+        ["arm", "seeds", *(NAMES[m] for m in metrics)],
         (
-            [e["arm"], e["seeds"], *(cell(m, e[m]) for m in FINAL)]
-            for e in final_table(rows, task)
+            [e["arm"], e["seeds"], *(cell(m, e[m]) for m in metrics)]
+            for e in final_table(rows, task, metrics)
         ),
     )
-    return ["Final metrics, median [Q1, Q3] over seeds:", "", *table, ""]
+    lines = ["Final metrics, median [Q1, Q3] over seeds:", "", *table, ""]
+    if has_offset(rows, task):
+        offset = f", {TASKS[task].qd_offset:,.0f} an elite" if task in TASKS else ""
+        lines += [
+            "Offset QD-score: the sum over the elites of their fitness plus "
+            f"the task's QD offset{offset} (QDax's per-step reward offset "
+            "times the episode length), as QDax and the DCG-ME and DCRL-ME "
+            "papers report it; it weighs coverage more than the QD-score, the "
+            "raw sum that the thesis and PGA-MAP-Elites report.",
+            "",
+        ]
+    return lines
 
 
 def _tests(tests) -> list[list]:
@@ -112,10 +163,12 @@ def _tests(tests) -> list[list]:
 
 
 def baseline_markdown(rows, task: str, ablation) -> list[str]:
-    """Every arm against the baseline, on each of :data:`TESTED`."""
+    """Every arm against the baseline, on each of
+    :func:`bdlab.ablation.stats.tested_metrics`."""
     base, k = ablation.baseline, len(ablation.arms) - 1
+    metrics = tested_metrics(rows, task)
     cells = []
-    for metric in TESTED:
+    for metric in metrics:
         tests = baseline_tests(rows, task, base, metric)
         cells += [[NAMES[metric], *row] for row in _tests(tests)]
     header = ["metric", "arm", "n", "U", "p", "p (Holm)", "A12", "smallest p (Holm)"]
@@ -130,11 +183,154 @@ def baseline_markdown(rows, task: str, ablation) -> list[str]:
         *markdown_table(header, cells, left=3),
         "",
         "\\* p (Holm) < 0.05. Holm corrects within each metric; the "
-        "three metrics are three families, not corrected against "
-        "each other. Exact p-values (a permutation test where "
-        "values tie).",
+        f"{_WORDS[len(metrics)]} metrics are {_WORDS[len(metrics)]} families, "
+        "not corrected against each other. Exact p-values (a permutation "
+        "test where values tie).",
         "",
     ]
+
+
+def effect_markdown(rows, task: str, base: str) -> list[str]:
+    """How large each arm's difference from the baseline is, with its
+    bootstrap interval, and the paired Wilcoxon test where every arm ran the
+    same seeds (:func:`bdlab.ablation.stats.effect_table`)."""
+    paired = same_seeds(rows, task)
+    cells = []
+    for metric in tested_metrics(rows, task):
+        for e in effect_table(rows, task, base, metric):
+            diff = _interval(e["diff"], e["diff_ci"], partial(_signed, metric))
+            ratio = _interval(e["ratio"], e["ratio_ci"], "{:.2f}".format)
+            test = ["-"] * 3
+            if e["p_w"] is not None:
+                rho = "-" if e["rho"] is None else f"{e['rho']:+.2f}"
+                test = [f"{e['W']:.1f}", fmt_p(e["p_w"]), rho]
+            cells.append([NAMES[metric], e["a"], diff, ratio, *test])
+    n = len(seeds_of(rows, task, base))
+    if paired:
+        resampling = (
+            "seeds drawn jointly for both arms: a seed's runs share its CVT "
+            "and initial population"
+        )
+        test = (
+            "Beside them the paired test, secondary and uncorrected (the "
+            "Mann-Whitney test above is primary): a two-sided Wilcoxon "
+            "signed-rank test on the per-seed differences (exact; zero "
+            "differences dropped, tied ones at their mean rank), which "
+            f"{n} seeds cannot take below {fmt_p(smallest_wilcoxon_p(n))}; "
+            "rho, Spearman's correlation of the two arms over the seeds, says "
+            "how much the pairing holds (near 0: nothing)."
+        )
+    else:
+        resampling = (
+            "seeds drawn jointly where an arm ran the baseline's seeds, else "
+            "within each arm"
+        )
+        test = "No paired test: the arms did not all run the same seeds."
+    header = ["metric", "arm", "difference of medians", "ratio of medians"]
+    return [
+        f"Size of each difference: median(arm) - median({base}) and "
+        f"median(arm) / median({base}) of the final value, with 95 % "
+        f"percentile bootstrap intervals ({RESAMPLES:,} resamples of the "
+        f"seeds, `numpy.random.default_rng({BOOTSTRAP_SEED})`, {resampling}); "
+        f"with {n} seeds these intervals are rough, and rather too narrow. "
+        f"{test}",
+        "",
+        *markdown_table([*header, "W", "p (Wilcoxon)", "rho"], cells, left=2),
+        "",
+    ]
+
+
+def _evaluations(value: float) -> str:
+    return "not reached" if np.isinf(value) else f"{value:,.0f}"
+
+
+def reach_markdown(rows, task: str, base: str) -> list[str]:
+    """The evaluations each arm took to reach the baseline's final median
+    QD-score (:func:`bdlab.ablation.stats.reach_table`)."""
+    target, table = reach_table(rows, task, base)
+    cells = []
+    for e in table:
+        share = "-" if np.isinf(e["median"]) else f"{e['median'] / e['budget']:.2f}"
+        cells.append(
+            [
+                e["arm"],
+                e["seeds"],
+                _interval(e["median"], e["ci"], _evaluations),
+                share,
+                e["not_reached"],
+            ]
+        )
+    header = ["arm", "seeds", "evaluations", "of the budget", "seeds not reaching it"]
+    return [
+        f"### Evaluations to reach `{base}`'s final QD-score",
+        "",
+        f"The thesis's \"reaches the baseline's final QD-score after half the "
+        f"evaluations\" (Figs. 5.1, 5.3): the evaluations after which each "
+        f"seed's QD-score first reached {target:,.0f}, `{base}`'s final "
+        "median; median over the seeds with a 95 % percentile bootstrap "
+        f"interval ({RESAMPLES:,} resamples of each arm's seeds), 'not "
+        "reached' where at least half the seeds (the median) or the "
+        "resamples' upper tail (the interval) never reached it within the "
+        f"budget. `{base}`'s own row is the reference: its median seed gets "
+        "there at its end.",
+        "",
+        *markdown_table(header, cells),
+        "",
+    ]
+
+
+def _quartiles(q, fmt="{:,.0f}") -> str:
+    return "-" if q is None else f"{fmt.format(q[0])} [{', '.join(map(fmt.format, q[1:]))}]"
+
+
+def spread_markdown(ablation, rows, task: str, runs_dir: Path) -> list[str]:
+    """Cells above fitness thresholds and the top tenth's share of the
+    QD-score, at three snapshots (:func:`bdlab.ablation.stats.spread_table`);
+    nothing where the runs hold no final archive."""
+    thresholds, table = spread_table(ablation, rows, task, runs_dir)
+    if thresholds is None:
+        return []
+    shown = [f"{t:,.1f}" for t in thresholds]
+    cells = [
+        [
+            e["arm"],
+            {0.1: "1/10", 0.5: "1/2", 1.0: "end"}[e["fraction"]],
+            "-" if e["evaluations"] is None else f"{e['evaluations']:,.0f}",
+            e["seeds"],
+            _quartiles(e["cells"]),
+            *(_quartiles(a) for a in e["above"] or [None] * len(thresholds)),
+            _quartiles(e["top_share"], "{:.2f}"),
+        ]
+        for e in table
+    ]
+    quantiles = ", ".join(f"{100 * q:.0f}th" for q in QUANTILES)
+    header = ["arm", "at", "evaluations", "seeds", "cells"]
+    header += [f"cells > {t}" for t in shown]
+    header.append(f"top {100 * TOP:.0f} % share")
+    lines = [
+        "### Where the good solutions are",
+        "",
+        "The thesis's \"good solutions are more evenly scattered\" (Figs. 5.2, "
+        "5.4, 5.6), counted: the cells whose elite's fitness is above each "
+        f"of {', '.join(shown)} (the {quantiles} percentiles of the "
+        "fitness of every final elite of every arm and seed here, pooled), "
+        f"and the share of the archive's QD-score held by its best {100 * TOP:.0f} % "
+        f"of cells (ceil({TOP:g} x cells); the lower, the more evenly the "
+        "fitness is spread), in the runs' archive snapshots at 1/10 and 1/2 "
+        "of the budget (the first generation at or past it) and at the end. "
+        "Median [Q1, Q3] over the seeds with that snapshot; not tested.",
+        "",
+        *markdown_table(header, cells, left=2),
+    ]
+    seeds = len(ablation.seeds)
+    missing = [f"{e['arm']} at {e['fraction']:g}" for e in table if e["seeds"] < seeds]
+    if missing:
+        lines += [
+            "",
+            "Snapshots missing in some runs (older run folders, snapshots at "
+            f"other fractions): {', '.join(missing)}.",
+        ]
+    return [*lines, ""]
 
 
 def differences_markdown(ablation, task: str) -> list[str]:

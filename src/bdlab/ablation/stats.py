@@ -136,12 +136,13 @@ def smallest_p(n_a: int, n_b: int) -> float:
     return min(1.0, 2 / math.comb(n_a + n_b, n_a))
 
 
-def final_table(rows, task: str) -> list[dict]:
-    """Median and interquartile range of the final metrics of each arm."""
+def final_table(rows, task: str, metrics=FINAL) -> list[dict]:
+    """Median and interquartile range of the final ``metrics`` of each arm
+    (``(median, Q1, Q3)`` under each metric's name, and ``arm``, ``seeds``)."""
     table = []
     for arm in arms_of(rows, task):
         entry = {"arm": arm, "seeds": len(finals(rows, task, arm, "qd_score"))}
-        for metric in FINAL:
+        for metric in metrics:
             q1, med, q3 = np.nanpercentile(
                 finals(rows, task, arm, metric), [25, 50, 75]
             )
