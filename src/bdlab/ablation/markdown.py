@@ -271,8 +271,9 @@ def reach_markdown(rows, task: str, base: str) -> list[str]:
         f"interval ({RESAMPLES:,} resamples of each arm's seeds), 'not "
         "reached' where at least half the seeds (the median) or the "
         "resamples' upper tail (the interval) never reached it within the "
-        f"budget. `{base}`'s own row is the reference: its median seed gets "
-        "there at its end.",
+        f"budget. `{base}`'s own row is the reference: about half its seeds "
+        "end below their median (with an even number of seeds exactly half, "
+        "so that its median reads 'not reached').",
         "",
         *markdown_table(header, cells),
         "",
