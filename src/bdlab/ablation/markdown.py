@@ -218,7 +218,8 @@ def effect_markdown(rows, task: str, base: str) -> list[str]:
             "differences dropped, tied ones at their mean rank), which "
             f"{n} seeds cannot take below {fmt_p(smallest_wilcoxon_p(n))}; "
             "rho, Spearman's correlation of the two arms over the seeds, says "
-            "how much the pairing holds (near 0: nothing)."
+            "how much the pairing holds (near 0: nothing; '-' where an arm "
+            "has one value on every seed)."
         )
     else:
         resampling = (
