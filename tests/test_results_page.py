@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
+from bdlab.ablation.stats import bootstrap, median_ratio
+
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "reports" / "run-results"
 REPORTS = ROOT / "reports"
@@ -78,8 +80,9 @@ def _finals(source, arm: str, metric: str = "qd_score") -> dict[int, float]:
 
 
 def ratio_interval(x, y, resamples: int = 10_000, seed: int = 0):
-    """The ratio of medians median(x) / median(y) and its 95 % percentile
-    bootstrap interval, resampling seeds with their pairs kept.
+    """The ratio of medians median(x) / median(y) and the reports' 95 %
+    percentile bootstrap interval of it, seeds resampled with their pairs kept
+    (:func:`bdlab.ablation.stats.bootstrap`, the one the reports quote).
 
     Args:
         x: ``(n,)`` final values of one arm, ordered by seed.
@@ -91,9 +94,7 @@ def ratio_interval(x, y, resamples: int = 10_000, seed: int = 0):
         (ratio, low, high).
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
-    idx = np.random.default_rng(seed).integers(0, len(x), size=(resamples, len(x)))
-    ratios = np.median(x[idx], axis=1) / np.median(y[idx], axis=1)
-    low, high = np.percentile(ratios, [2.5, 97.5])
+    low, high = bootstrap(median_ratio, (x, y), True, resamples, seed)
     return float(np.median(x) / np.median(y)), float(low), float(high)
 
 
