@@ -137,7 +137,8 @@ def test_a_checkpoint_state_before_the_pipelined_schedule_and_cpu_seconds():
 def test_a_manifest_of_an_older_bdlabs_resume(run, cpu_s):
     manifest = json.loads((RUNS / run / "manifest.json").read_text())
     assert all("cpu_s_before" in r for r in manifest["resumed"])
-    assert migrate.manifest(manifest) == manifest  # current: unchanged
+    assert "calibration" not in manifest  # it predates the host calibration
+    assert migrate.manifest(manifest) == {**manifest, "calibration": None}
     assert recorded_cpu_s(manifest) == manifest["cpu_s"]
     old = copy.deepcopy(manifest)
     for record in old["resumed"]:
@@ -154,6 +155,17 @@ def test_a_resume_that_lost_its_cpu_seconds_makes_the_total_unknown():
     )
     manifest["resumed"][0]["cpu_s_before"] = None
     assert migrate.manifest(manifest)["cpu_s"] is None
+
+
+def test_a_manifest_before_the_host_calibration_reads_as_not_measured():
+    path = RUNS / "tasks/walker/small/bd-pga-1/s0/manifest.json"
+    manifest = json.loads(path.read_text())
+    kept = copy.deepcopy(manifest)
+    upgraded = migrate.manifest(manifest)
+    assert upgraded == {**manifest, "calibration": None}
+    assert manifest == kept  # not changed in place
+    measured = {**manifest, "calibration": [{"moment": "start", "speed": 1.1}]}
+    assert migrate.manifest(measured) == measured  # current: unchanged
 
 
 def test_a_headline_whose_arms_were_a_dict_becomes_the_ordered_list():

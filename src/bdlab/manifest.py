@@ -6,11 +6,16 @@ equivalent, not identical (torch's float arithmetic differs between CPU
 instruction sets). So the manifest records the code version (commit, dirty
 tree, lock file) and the machine (CPU model, torch's CPU capability, thread
 settings), and :func:`differences` says what changed since a run was made.
+It also records how fast the host was (``calibration``: a short fixed
+benchmark, :mod:`bdlab.calibration`, at the run's start, each resume and its
+end), so that CPU seconds can be compared across hosts.
 
 This module never imports torch (evaluation workers deliberately never do): it
 reads torch's CPU capability and thread count only where torch is already
 imported, as it always is in the process that drives a run
-(``bdlab.checkpoint`` needs it); elsewhere they are recorded as None.
+(``bdlab.checkpoint`` needs it); elsewhere they are recorded as None. The
+calibration imports torch inside its functions, so only :func:`measure_host`
+(called by that process) runs it.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from bdlab import migrate
+from bdlab.calibration import calibrate, cpu_model
 
 PACKAGES = (
     "bdlab",
@@ -135,18 +141,6 @@ def peak_memory_mb(largest_worker: float | None) -> dict:
     return {"main": peak_rss_mb(), "largest_worker": largest_worker}
 
 
-def cpu_model() -> str | None:
-    """The CPU's model name (``/proc/cpuinfo``; else ``platform.processor()``)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip() or None
-    except OSError:
-        pass
-    return platform.processor() or None
-
-
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -204,8 +198,56 @@ def differences(recorded: dict, here: dict, where: str) -> tuple[list[str], list
     return code, machine_
 
 
-def manifest(config: dict, workers: int) -> dict:
-    """The manifest of a run that starts now."""
+CALIBRATION_SWITCH = "BDLAB_CALIBRATION"
+"""The environment variable that, set to ``0``, skips the host calibration
+(the manifest's ``calibration`` stays None). For bdlab's own tests only, whose
+hundreds of tiny runs would each spend seconds on it; a real run always
+measures its host."""
+
+
+def measure_host(moment: str) -> dict | None:
+    """One calibration of this host (:func:`bdlab.calibration.calibrate`).
+
+    Args:
+        moment: when in the run: ``"start"``, ``"resume"`` or ``"end"``.
+
+    Returns:
+        ``{"moment": moment, **calibrate(), "at": now()}``, or None where
+        :data:`CALIBRATION_SWITCH` is ``0``.
+    """
+    if os.environ.get(CALIBRATION_SWITCH) == "0":
+        return None
+    return {"moment": moment, **calibrate(), "at": now()}
+
+
+def add_calibration(calibration: list | None, record: dict | None) -> list | None:
+    """A manifest's ``calibration`` with one more measurement.
+
+    Args:
+        calibration: the manifest's list of measurements (None: none yet).
+        record: a :func:`measure_host` result (None: not measured).
+
+    Returns:
+        ``calibration`` with ``record`` appended; ``calibration`` itself where
+        ``record`` is None.
+    """
+    if record is None:
+        return calibration
+    return [*(calibration or []), record]
+
+
+def manifest(config: dict, workers: int, calibration: list | None = None) -> dict:
+    """The manifest of a run that starts now.
+
+    Args:
+        config: the run's config, as a dict.
+        workers: the evaluation workers it uses.
+        calibration: its host calibrations so far (:func:`add_calibration`;
+            None: none).
+
+    Returns:
+        The manifest.json object.
+    """
     root = project_root()
     return {
         "config": config,
@@ -217,6 +259,7 @@ def manifest(config: dict, workers: int) -> dict:
         "platform": platform.platform(),
         "machine_cores": os.cpu_count(),
         **machine(config),
+        "calibration": calibration,
         "workers": workers,
         "started": now(),
         "finished": None,

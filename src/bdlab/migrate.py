@@ -21,7 +21,9 @@ metrics row                 the conditioned actor's columns (``ai_*``,
                             (:func:`metrics_row`)
 run manifest                a resume by a bdlab without checkpoint CPU
                             seconds lost the CPU before a kill or a
-                            failure (:func:`manifest`)
+                            failure; ``calibration`` (the host's speed)
+                            was added: None, not measured
+                            (:func:`manifest`)
 a report's headline.json    its arms were a dict, not a list in their
                             order (:func:`headline`)
 ==========================  ============================================
@@ -136,7 +138,8 @@ def checkpoint_state(state: dict, run_manifest: dict | None = None) -> dict:
 
 def manifest(run_manifest: dict) -> dict:
     """A run's ``manifest.json`` object with its ``cpu_s`` None where it is
-    known to be short.
+    known to be short, and a ``calibration`` (None where it predates the
+    host calibration: its host's speed was not measured).
 
     Since checkpoints carry the CPU spent to reach them, each resume records
     it as ``cpu_s_before`` (None: unknown, and so is the total). A resume by
@@ -158,6 +161,7 @@ def manifest(run_manifest: dict) -> dict:
             lost = record.get("previous_status") != "interrupted"
         if lost:
             run_manifest["cpu_s"] = None
+    run_manifest.setdefault("calibration", None)
     return run_manifest
 
 

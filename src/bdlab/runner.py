@@ -41,9 +41,11 @@ from bdlab.io import (
     write_metrics,
 )
 from bdlab.manifest import (
+    add_calibration,
     differences,
     machine,
     manifest,
+    measure_host,
     now,
     peak_memory_mb,
     process_cpu_s,
@@ -168,6 +170,9 @@ class Runner:
         self._manifest: dict = {}
         self.algorithm: Algorithm | None = None
         try:
+            host = None  # measured before the run's clocks start
+            if self.folder is not None:
+                host = measure_host("start" if run_manifest is None else "resume")
             self.algorithm = Algorithm(config, executor)
             self._snapshot_due = sorted(
                 {math.ceil(f * config.evaluations) for f in config.snapshots}
@@ -179,11 +184,16 @@ class Runner:
             if self.folder is None:
                 return
             if run_manifest is None:
-                self._manifest = manifest(config.to_dict(), config.n_workers())
+                self._manifest = manifest(
+                    config.to_dict(), config.n_workers(), add_calibration(None, host)
+                )
                 write_json(self.folder / "config.json", config.to_dict())
                 write_json(self.folder / "manifest.json", self._manifest)
             else:
                 write_metrics(self.folder / "metrics.csv", self.algorithm.rows)
+                run_manifest["calibration"] = add_calibration(
+                    run_manifest.get("calibration"), host
+                )
                 self._manifest = run_manifest
                 write_json(self.folder / "manifest.json", run_manifest)
             self._metrics = MetricsWriter(self.folder / "metrics.csv")
@@ -452,6 +462,9 @@ class Runner:
             duration_s=round(algorithm.elapsed_s, 3),
             peak_memory_mb=peak_memory_mb(algorithm.evaluator.worker_peak_mb),
             cpu_s=self._cpu_spent(),
+        )
+        self._manifest["calibration"] = add_calibration(  # after the CPU count
+            self._manifest.get("calibration"), measure_host("end")
         )
         write_json(self.folder / "manifest.json", self._manifest)
 
