@@ -23,3 +23,103 @@ def test_operator_figure_shows_injected_actors_only_where_there_are_some(error_r
     fig = plot_operators(error_rows, "t")
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["ga", "ai"]
+
+
+def _curve_rows(arms=("a", "b"), seeds=5, generations=4):
+    return [
+        {"arm": arm, "task": "t", "seed": s, "evaluations": 10.0 * (g + 1),
+         "wall_time_s": 2.0 * (g + 1) * (1 + s), "qd_score": 100.0 * g + 7 * s + i,
+         "coverage_frac": 0.1 * g}
+        for i, arm in enumerate(arms) for s in range(seeds) for g in range(generations)
+    ]  # fmt: skip
+
+
+def test_the_bootstrap_band_of_the_median_is_a_seeded_percentile_bootstrap():
+    import numpy as np
+
+    from bdlab.ablation.figures import bootstrap_median_band
+
+    values = np.array([[1.0, 10.0], [2.0, 30.0], [4.0, 20.0], [8.0, 50.0], [3.0, 40.0]])
+    low, high = bootstrap_median_band(values, resamples=500, seed=3)
+    # by hand: the same draws, one median per resample and generation
+    picks = np.random.default_rng(3).integers(0, 5, size=(500, 5))
+    medians = np.array([np.median(values[p], axis=0) for p in picks])
+    np.testing.assert_allclose(low, np.percentile(medians, 2.5, axis=0))
+    np.testing.assert_allclose(high, np.percentile(medians, 97.5, axis=0))
+    median = np.median(values, axis=0)
+    assert np.all(low <= median) and np.all(median <= high)
+    assert np.all(low >= values.min(axis=0)) and np.all(high <= values.max(axis=0))
+    again = bootstrap_median_band(values, resamples=500, seed=3)
+    np.testing.assert_array_equal(low, again[0])
+
+
+def test_the_bootstrap_band_agrees_with_scipys_percentile_bootstrap():
+    import numpy as np
+    from scipy.stats import bootstrap
+
+    from bdlab.ablation.figures import bootstrap_median_band
+
+    sample = np.random.default_rng(0).normal(size=(41, 1))
+    low, high = bootstrap_median_band(sample, resamples=4000, seed=1)
+    ci = bootstrap(
+        (sample[:, 0],), np.median, n_resamples=4000, method="percentile",
+        random_state=np.random.default_rng(2),
+    ).confidence_interval  # fmt: skip
+    assert abs(low[0] - ci.low) < 0.1 and abs(high[0] - ci.high) < 0.1
+
+
+def test_curves_draw_the_bootstrap_band_only_when_asked():
+    rows = _curve_rows()
+    plain = plot_arm_curves(rows, "t", metrics=("qd_score",))
+    banded = plot_arm_curves(rows, "t", metrics=("qd_score",), bootstrap=200)
+    assert len(banded.axes[0].collections) == 2 * len(plain.axes[0].collections)
+    assert "bootstrap band of the median (200 resamples, seed 0)" in (
+        banded._suptitle.get_text()
+    )
+    assert "bootstrap" not in plain._suptitle.get_text()
+
+
+def test_wall_time_curves_draw_each_host_apart_and_say_so():
+    rows = _curve_rows()
+    one = {(r["arm"], r["seed"]): "AMD EPYC (AVX2), Linux-1" for r in rows}
+    fig = plot_arm_curves(rows, "t", "wall_time_s", ("qd_score",), hosts=one)
+    assert "one host: AMD EPYC (AVX2), Linux-1" in fig._suptitle.get_text()
+    two = {**one, ("b", 4): "AMD EPYC (AVX512), Linux-2"}
+    fig = plot_arm_curves(rows, "t", "wall_time_s", ("qd_score",), hosts=two)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["a, host A (n=5)", "b, host A (n=4)", "b, host B (n=1)"]
+    styles = [line.get_linestyle() for line in fig.axes[0].get_lines()]
+    assert styles == ["-", "-", "--"]
+    assert "2 hosts, drawn apart" in fig._suptitle.get_text()
+    unknown = plot_arm_curves(rows, "t", "wall_time_s", ("qd_score",))
+    assert "hosts not checked" in unknown._suptitle.get_text()
+    # against evaluations a host changes nothing: not split
+    fig = plot_arm_curves(rows, "t", "evaluations", ("qd_score",), hosts=two)
+    assert len(fig.axes[0].get_lines()) == 2
+
+
+def test_the_equal_compute_figure_draws_comparable_runs_only():
+    from bdlab.ablation.figures import plot_calibrated_curves
+    from bdlab.calibration import PREDATES
+
+    rows = _curve_rows()
+    keys = {(r["arm"], r["seed"]) for r in rows}
+    old = {
+        k: {"calibrated_cpu_s": None, "why_not": PREDATES, "host": "h"} for k in keys
+    }
+    fig = plot_calibrated_curves(rows, "t", old)
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert texts[0].startswith("t: no run of this task recorded a host calibration")
+    scaled = {
+        k: {"calibrated_cpu_s": 50.0 * (1 + k[1]), "why_not": None, "host": "h"}
+        for k in keys
+    }
+    scaled[("b", 4)] = {"calibrated_cpu_s": None, "why_not": "host speed", "host": "g"}
+    fig = plot_calibrated_curves(rows, "t", scaled)
+    assert "the 9 of 10 runs whose host speeds agree" in fig._suptitle.get_text()
+    a, b = (line.get_xdata() for line in fig.axes[0].get_lines())
+    # each run's CPU seconds spread over its generations as its wall time
+    assert list(a) == [12.5 * k * 3 for k in (1, 2, 3, 4)]  # median seed 2: 150 s
+    assert list(b) == [12.5 * k * 2.5 for k in (1, 2, 3, 4)]  # seeds 0-3: 125 s
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["a (n=5)", "b (n=4)"]

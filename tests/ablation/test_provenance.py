@@ -2,6 +2,8 @@
 
 import time
 
+import pytest
+
 import bdlab.ablation.provenance as provenance
 from bdlab.ablation import load_ablation
 from bdlab.ablation.provenance import (
@@ -101,3 +103,70 @@ def test_provenance_names_the_machine_types_the_runs_computed_on(ablation_file):
     )
     assert manifest["runs_from_several_machines"] is True
     assert manifest["run_machines"] == sorted(run_machines(moved))
+
+
+def _write_manifests(ablation, runs_dir, manifest_of):
+    """A manifest.json in each of ``ablation``'s run folders: ``manifest_of(job)``."""
+    import json
+
+    for job in ablation.jobs():
+        folder = job.folder(runs_dir)
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(json.dumps(manifest_of(job)))
+
+
+def _host(platform, *speeds, cpu_s=100.0):
+    calibration = [
+        {"moment": m, "speed": s}
+        for m, s in zip(("start", "end"), speeds, strict=False)
+    ]
+    return {
+        "cpu_model": "AMD EPYC",
+        "torch_cpu_capability": "AVX2",
+        "platform": platform,
+        "cpu_s": cpu_s,
+        **({"calibration": calibration} if speeds else {}),
+    }
+
+
+def test_the_compute_lines_say_plainly_that_old_runs_have_no_calibration(
+    ablation_file, tmp_path
+):
+    from bdlab.ablation.provenance import compute_lines
+
+    ablation = load_ablation(ablation_file())
+    _write_manifests(ablation, tmp_path, lambda job: _host("Linux-1"))
+    text = "\n".join(compute_lines(ablation, tmp_path, "point-omni"))
+    assert "All 4 runs ran on one host (AMD EPYC (AVX2), Linux-1)" in text
+    assert "None of these 4 runs recorded a host calibration (they predate it)" in text
+    assert "no calibrated (equal-compute) view is drawn" in text
+    assert "| arm |" not in text
+
+
+def test_the_compute_lines_split_hosts_and_scale_only_the_agreeing_runs(
+    ablation_file, tmp_path
+):
+    from bdlab.ablation.provenance import compute_lines, run_compute
+
+    ablation = load_ablation(ablation_file())
+
+    def manifest(job):  # bd seed 1 ran on a host twice as fast
+        if job.arm.name == "bd" and job.seed == 1:
+            return _host("Linux-2", 2.0, 2.1, cpu_s=50.0)
+        return _host("Linux-1", 1.0, 1.1, cpu_s=100.0)
+
+    _write_manifests(ablation, tmp_path, manifest)
+    runs = run_compute(ablation, tmp_path, "point-omni")
+    assert runs[("me", 0)]["calibrated_cpu_s"] == pytest.approx(105.0)
+    assert runs[("bd", 1)]["calibrated_cpu_s"] is None
+    lines = compute_lines(ablation, tmp_path, "point-omni")
+    text = "\n".join(lines)
+    assert "The 4 runs came from 2 hosts" in text
+    assert "- host A: AMD EPYC (AVX2), Linux-1 (runs per arm: me 2, bd 1)" in lines
+    assert "- host B: AMD EPYC (AVX2), Linux-2 (runs per arm: me 0, bd 1)" in lines
+    assert "| me | 2 of 2 | 1.05 | 100.00 | 105.00 |" in lines
+    assert "| bd | 1 of 2 | 1.05 | 100.00 | 105.00 |" in lines
+    assert any(
+        line.startswith("- `bd` seed 1: host speed 2.05, outside") for line in lines
+    )
+    assert lines[-1] == ""

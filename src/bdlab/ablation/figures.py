@@ -1,4 +1,4 @@
-"""The report's figures: curves, archives, operators, descriptor errors.
+"""The report's figures: curves, compute, archives, operators, descriptor errors.
 
 Each function takes the tidy table (:func:`bdlab.ablation.tidy.collect`) or
 the runs' folders and returns a matplotlib figure; :func:`write_figures`
@@ -25,10 +25,30 @@ from bdlab.ablation.tidy import (
     series,
 )
 from bdlab.archive import Archive
+from bdlab.calibration import PREDATES, TOLERANCE, compare_runs
 from bdlab.io import atomic_path, read_json_object
 from bdlab.metrics import GROWING, TARGETED, TARGETS
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
+
+CALIBRATED = "calibrated_cpu_s"
+"""The x of the equal-compute figure: CPU seconds on the calibrated scale."""
+
+LABELS = {**NAMES, CALIBRATED: "calibrated CPU time (reference-host s)"}
+"""Axis names: the tidy table's, and the equal-compute figure's x."""
+
+SPLIT_BY_HOST = ("wall_time_s",)
+"""Curves' x that a host's speed moves: their runs are drawn per host (the
+calibrated CPU time puts agreeing hosts on one scale instead)."""
+
+BOOTSTRAP_RESAMPLES = 2000
+"""Resamples of the seeds for a curve's bootstrap band of the median."""
+
+BOOTSTRAP_LEVEL = 0.95
+"""The bootstrap band's level: from the 2.5th to the 97.5th percentile."""
+
+HOST_STYLES = ("-", "--", ":", "-.")
+"""One line style per host in a time-like curve (cycled beyond four)."""
 
 
 UNITS = {"x": "m", "y": "m"}
@@ -39,6 +59,7 @@ FIGURES = (
     "curves",
     "compute",
     "compute_time",
+    "compute_cpu",
     "archives",
     "operators",
     "descriptor_error",
@@ -68,36 +89,122 @@ def _flat(values: np.ndarray) -> bool:
     return bool(spread <= FLAT * max(1.0, abs(values).max()))
 
 
-def plot_arm_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
-    """``metrics`` against ``x``, per arm: median line and interquartile band
-    over seeds, one colour per arm.
+def bootstrap_median_band(
+    values: np.ndarray,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = 0,
+    level: float = BOOTSTRAP_LEVEL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The percentile bootstrap interval of the median over seeds, per
+    generation.
 
-    For time-like ``x`` each generation sits at its median over seeds. A metric
-    that every arm holds at one value (within :data:`FLAT` of its size) says so
-    instead of drawing a spread nobody could read off.
+    Each resample draws the seeds with replacement (one draw of seeds for
+    every generation: a resample is whole runs) from ``numpy``'s
+    ``default_rng(seed)``, which touches no global generator.
+
+    Args:
+        values: ``(seeds, G)`` one metric per seed and generation.
+        resamples: the number of resamples.
+        seed: the resampling's seed.
+        level: the interval's level.
+
+    Returns:
+        ``(low (G,), high (G,))``: the ``(1 - level) / 2`` and
+        ``(1 + level) / 2`` quantiles of the resamples' medians.
+    """
+    rng = np.random.default_rng(seed)
+    n = len(values)
+    picks = rng.integers(0, n, size=(resamples, n))
+    medians = np.nanmedian(values[picks], axis=1)  # (resamples, G)
+    tail = (1 - level) / 2 * 100
+    low, high = np.nanpercentile(medians, [tail, 100 - tail], axis=0)
+    return low, high
+
+
+def _groups(rows, task: str, x: str, hosts) -> tuple[list, dict, dict]:
+    """``(rows, arm of each group, host of each group)``: the curves to draw.
+    One group per arm, or, for a time-like ``x`` whose runs ``hosts`` puts on
+    more than one host, one per arm and host (its rows renamed ``"<arm>,
+    host A"``; hosts lettered in order of appearance)."""
+    arms = arms_of(rows, task)
+    if x not in SPLIT_BY_HOST or hosts is None:
+        return rows, {a: a for a in arms}, {a: None for a in arms}
+    mine = [r for r in rows if r["task"] == task]
+    found = list(dict.fromkeys(hosts[(r["arm"], int(r["seed"]))] for r in mine))
+    if len(found) < 2:
+        return (
+            rows,
+            {a: a for a in arms},
+            {a: found[0] if found else None for a in arms},
+        )
+    letter = {h: chr(ord("A") + i) for i, h in enumerate(found)}
+    renamed, arm_of, host_of = [], {}, {}
+    for r in mine:
+        host = hosts[(r["arm"], int(r["seed"]))]
+        group = f"{r['arm']}, host {letter[host]}"
+        arm_of[group], host_of[group] = r["arm"], host
+        renamed.append({**r, "arm": group})
+    order = sorted(arm_of, key=lambda g: (arms.index(arm_of[g]), letter[host_of[g]]))
+    return renamed, {g: arm_of[g] for g in order}, {g: host_of[g] for g in order}
+
+
+def plot_arm_curves(
+    rows,
+    task: str,
+    x: str = "evaluations",
+    metrics=CURVES,
+    hosts: dict | None = None,
+    bootstrap: int | None = None,
+    bootstrap_seed: int = 0,
+):
+    """``metrics`` against ``x``, per arm: median line and interquartile band
+    over seeds, one colour per arm; optionally also the bootstrap band of the
+    median.
+
+    For time-like ``x`` each generation sits at its median over seeds, and
+    runs of different hosts are drawn apart (a host's speed moves the curve):
+    one line style per host, named in the legend and under the figure. A
+    metric that every arm holds at one value (within :data:`FLAT` of its size)
+    says so instead of drawing a spread nobody could read off.
 
     Args:
         rows: the tidy table.
         task: the task.
-        x: a metrics.csv column: evaluations, env_steps, wall_time_s.
+        x: a metrics.csv column (evaluations, env_steps, wall_time_s) or
+            :data:`CALIBRATED`.
         metrics: the metrics.csv columns to draw, one panel each.
+        hosts: ``(arm, seed)`` -> the run's host
+            (:func:`bdlab.calibration.run_host`), for a time-like ``x``;
+            None: unknown (the title says the hosts were not checked).
+        bootstrap: also draw the :data:`BOOTSTRAP_LEVEL` percentile bootstrap
+            band of the median with this many resamples
+            (:func:`bootstrap_median_band`); None: the IQR band only.
+        bootstrap_seed: the bootstrap's seed.
 
     Returns:
         The figure.
     """
-    arms = arms_of(rows, task)
-    colour = colours(arms)
+    rows, arm_of, host_of = _groups(rows, task, x, hosts)
+    groups = list(arm_of)
+    colour = colours(list(dict.fromkeys(arm_of.values())))
+    letters = list(dict.fromkeys(h for h in host_of.values() if h is not None))
+    split = len(letters) > 1
     fig, axes = plt.subplots(
         1, len(metrics), figsize=(4.2 * len(metrics), 3.5), squeeze=False
     )
     for ax, metric in zip(axes[0], metrics, strict=True):
         everything = []
-        for arm in arms:
-            _, values = series(rows, task, arm, metric)
-            xs = np.median(series(rows, task, arm, x)[1], axis=0)
+        for group in groups:
+            _, values = series(rows, task, group, metric)
+            xs = np.median(series(rows, task, group, x)[1], axis=0)
             q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
-            ax.plot(xs, med, color=colour[arm], label=f"{arm} (n={len(values)})")
-            ax.fill_between(xs, q1, q3, color=colour[arm], alpha=0.25, linewidth=0)
+            c = colour[arm_of[group]]
+            style = HOST_STYLES[letters.index(host_of[group]) % 4] if split else "-"
+            ax.plot(xs, med, style, color=c, label=f"{group} (n={len(values)})")
+            ax.fill_between(xs, q1, q3, color=c, alpha=0.25, linewidth=0)
+            if bootstrap:
+                low, high = bootstrap_median_band(values, bootstrap, bootstrap_seed)
+                ax.fill_between(xs, low, high, color=c, alpha=0.45, linewidth=0)
             everything.append(values[:, len(values[0]) // 10 :].ravel())
         ax.ticklabel_format(axis="y", useOffset=False, style="plain")
         tail = np.concatenate(everything)
@@ -113,13 +220,100 @@ def plot_arm_curves(rows, task: str, x: str = "evaluations", metrics=CURVES):
                 ha="center",
                 va="center",
             )
-        ax.set_xlabel(NAMES.get(x, x))
-        ax.set_ylabel(NAMES.get(metric, metric))
-        ax.set_title(f"{NAMES.get(metric, metric)} vs {NAMES.get(x, x)}")
+        ax.set_xlabel(LABELS.get(x, x))
+        ax.set_ylabel(LABELS.get(metric, metric))
+        ax.set_title(f"{LABELS.get(metric, metric)} vs {LABELS.get(x, x)}")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"{task}: median and interquartile range over seeds")
+    title = f"{task}: median and interquartile range over seeds"
+    if bootstrap:
+        title += (
+            f"; darker: {BOOTSTRAP_LEVEL:.0%} bootstrap band of the median "
+            f"({bootstrap} resamples, seed {bootstrap_seed})"
+        )
+    if x in SPLIT_BY_HOST:
+        title += "\n" + _hosts_line(letters, hosts is None)
+    fig.suptitle(title, fontsize=10 if x in SPLIT_BY_HOST or bootstrap else None)
     fig.tight_layout()
+    return fig
+
+
+def _hosts_line(hosts: list[str], unknown: bool) -> str:
+    """The title's line on the hosts of a time-like figure."""
+    if unknown:
+        return "hosts not checked: times of different hosts may be mixed"
+    if len(hosts) == 1:
+        return f"one host: {hosts[0]}"
+    named = "\n".join(f"host {chr(ord('A') + i)}: {h}" for i, h in enumerate(hosts))
+    return (
+        f"{len(hosts)} hosts, drawn apart (line style): times not comparable\n{named}"
+    )
+
+
+def run_compute(ablation, runs_dir: Path, task: str) -> dict:
+    """:func:`bdlab.calibration.compare_runs` of ``task``'s runs, read from
+    their manifests: ``(arm, seed)`` -> ``{"host", "cpu_s", "speed",
+    "calibrated_cpu_s", "why_not"}``."""
+    return compare_runs(
+        {
+            (job.arm.name, job.seed): read_json_object(
+                job.folder(runs_dir) / "manifest.json", "the run's manifest"
+            )
+            for job in ablation.jobs()
+            if job.task == task
+        }
+    )
+
+
+def plot_calibrated_curves(rows, task: str, compute: dict):
+    """The equal-compute view: QD-score and coverage against calibrated CPU
+    time, for the runs whose host speeds agree only (the hosts named in the
+    title).
+
+    A run's calibrated CPU time at a generation is its CPU seconds on the
+    calibrated scale spread over its generations in proportion to its wall
+    time (metrics.csv records no CPU per generation).
+
+    Args:
+        rows: the tidy table.
+        task: the task.
+        compute: ``(arm, seed)`` -> :func:`bdlab.calibration.compare_runs`'s
+            entry (:func:`run_compute`).
+
+    Returns:
+        The figure; without a comparable run, one that says why.
+    """
+    mine = [r for r in rows if r["task"] == task]
+    kept = {k for k, c in compute.items() if c["calibrated_cpu_s"] is not None}
+    if not kept:
+        fig, ax = plt.subplots(figsize=(8.4, 3.5))
+        why = "no run of this task is on the calibrated scale (stats.md says why)"
+        if all(c["why_not"] == PREDATES for c in compute.values()):
+            why = "no run of this task recorded a host calibration (they predate it)"
+        ax.text(
+            0.5, 0.5, f"{task}: {why}:\nno calibrated (equal-compute) view",
+            transform=ax.transAxes, ha="center", va="center",
+        )  # fmt: skip
+        ax.set_axis_off()
+        return fig
+    last = {}  # rows are in generation order: each run's last wall time
+    for r in mine:
+        last[(r["arm"], int(r["seed"]))] = r["wall_time_s"]
+    scaled = []
+    for r in mine:
+        key = (r["arm"], int(r["seed"]))
+        if key in kept:
+            share = r["wall_time_s"] / last[key]
+            scaled.append({**r, CALIBRATED: compute[key]["calibrated_cpu_s"] * share})
+    fig = plot_arm_curves(scaled, task, CALIBRATED, ("qd_score", "coverage_frac"))
+    hosts = sorted({compute[k]["host"] for k in kept})
+    fig.suptitle(
+        f"{task}: equal compute, median and interquartile range over the "
+        f"{len(kept)} of {len(compute)} runs whose host speeds agree within "
+        f"{TOLERANCE:.0%}\n(CPU seconds x host speed, spread over generations "
+        f"in proportion to wall time; {len(hosts)} host(s): {'; '.join(hosts)})",
+        fontsize=8,
+    )
     return fig
 
 
@@ -320,14 +514,17 @@ def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Pat
     figures.mkdir(exist_ok=True)
     paths = {}
     for task in ablation.tasks:
+        compute = run_compute(ablation, runs_dir, task)
+        hosts = {key: c["host"] for key, c in compute.items()}
         makers = {
             "curves": lambda t=task: plot_arm_curves(rows, t),
             "compute": lambda t=task: plot_arm_curves(
                 rows, t, "env_steps", ("qd_score", "coverage_frac")
             ),
-            "compute_time": lambda t=task: plot_arm_curves(
-                rows, t, "wall_time_s", ("qd_score", "coverage_frac")
+            "compute_time": lambda t=task, h=hosts: plot_arm_curves(
+                rows, t, "wall_time_s", ("qd_score", "coverage_frac"), hosts=h
             ),
+            "compute_cpu": lambda t=task, c=compute: plot_calibrated_curves(rows, t, c),
             "archives": lambda t=task: plot_archives(ablation, runs_dir, t, rows),
             "operators": lambda t=task: plot_operators(rows, t),
             "descriptor_error": lambda t=task: plot_descriptor_errors(rows, t),

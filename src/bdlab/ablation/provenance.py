@@ -1,15 +1,18 @@
 """Where a report's runs came from: each run's commit, lock, config hash and
-machines, the report's manifest, and the command that makes it again."""
+machines, its host and host speed, the report's manifest, and the command
+that makes it again."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import statistics
 from datetime import UTC, datetime
 from pathlib import Path
 
 from bdlab.ablation.file import shipped
+from bdlab.calibration import TOLERANCE, compare_runs
 from bdlab.io import read_json_object
 from bdlab.manifest import (
     git_state,
@@ -167,3 +170,106 @@ def provenance_markdown(runs) -> str:
     if unknown:
         text += f"; {unknown} of them did not record their machine"
     return text + "."
+
+
+def run_compute(ablation, runs_dir: Path, task: str) -> dict[tuple[str, int], dict]:
+    """:func:`bdlab.calibration.compare_runs` of ``task``'s runs, read from
+    their manifests.
+
+    Args:
+        ablation: the ablation.
+        runs_dir: the runs' folder.
+        task: the task.
+
+    Returns:
+        ``(arm, seed)`` -> ``{"host", "cpu_s", "speed", "calibrated_cpu_s",
+        "why_not"}``.
+    """
+    return compare_runs(
+        {
+            (job.arm.name, job.seed): read_json_object(
+                job.folder(runs_dir) / "manifest.json", "the run's manifest"
+            )
+            for job in ablation.jobs()
+            if job.task == task
+        }
+    )
+
+
+def host_letters(hosts) -> dict[str, str]:
+    """One short name per host, in order of first appearance: host A, B, ..."""
+    names = list(dict.fromkeys(hosts))
+    return {h: f"host {chr(ord('A') + i)}" for i, h in enumerate(names)}
+
+
+def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
+    """stats.md's lines on where ``task``'s times come from: the hosts (wall
+    and CPU seconds of runs on different hosts measure the hosts as much as
+    the arms) and the equal-compute view (CPU seconds on the calibrated
+    scale, for the runs whose host speeds agree).
+
+    Args:
+        ablation: the ablation.
+        runs_dir: the runs' folder.
+        task: the task.
+
+    Returns:
+        Markdown lines, ending in an empty line.
+    """
+    runs = run_compute(ablation, runs_dir, task)
+    letters = host_letters(r["host"] for r in runs.values())
+    lines = ["#### Hosts and equal compute", ""]
+    if len(letters) == 1:
+        lines += [
+            f"All {len(runs)} runs ran on one host ({next(iter(letters))}): their "
+            "wall and CPU times compare directly, other load on the host aside.",
+            "",
+        ]
+    else:
+        lines += [
+            f"The {len(runs)} runs came from {len(letters)} hosts: their wall and "
+            "CPU times measure the hosts as much as the arms, so the wall-time "
+            "figure draws each host apart (one line style each).",
+            "",
+        ]
+        for host, letter in letters.items():
+            per_arm = [
+                f"{arm.name} {sum(k[0] == arm.name and r['host'] == host for k, r in runs.items())}"  # noqa: E501
+                for arm in ablation.arms
+            ]
+            lines.append(f"- {letter}: {host} (runs per arm: {', '.join(per_arm)})")
+        lines.append("")
+    if all(r["speed"] is None for r in runs.values()):
+        return lines + [
+            f"None of these {len(runs)} runs recorded a host calibration (they "
+            "predate it): their CPU seconds cannot be put on one scale across "
+            "hosts, so no calibrated (equal-compute) view is drawn.",
+            "",
+        ]
+    lines += [
+        "Calibrated CPU time: a run's CPU seconds times its host's speed "
+        "(bdlab.calibration; 1.0 is the reference host), in reference-host "
+        f"seconds; only for runs whose host speeds agree within {TOLERANCE:.0%} "
+        "(largest over smallest), each steady from its start to its end. "
+        "Median over those runs:",
+        "",
+        "| arm | runs on the scale | host speed | CPU time (s) | calibrated CPU "
+        "time (s) |",
+        "| --- | ---: | ---: | ---: | ---: |",
+    ]  # as tables.markdown_table writes it (the rooms table: provenance imports file)
+    for arm in ablation.arms:
+        mine = [r for k, r in runs.items() if k[0] == arm.name]
+        kept = [r for r in mine if r["why_not"] is None]
+
+        def median(key, kept=kept):
+            return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
+
+        lines.append(
+            f"| {arm.name} | {len(kept)} of {len(mine)} | {median('speed')} | "
+            f"{median('cpu_s')} | {median('calibrated_cpu_s')} |"
+        )
+    left_out = [(k, r["why_not"]) for k, r in runs.items() if r["why_not"] is not None]
+    if left_out:
+        lines += ["", "Not on the calibrated scale:", ""]
+        lines += [f"- `{arm}` seed {seed}: {why}" for (arm, seed), why in left_out]
+    return lines + [""]
