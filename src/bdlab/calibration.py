@@ -58,17 +58,17 @@ REPEATS = 5
 """Repeats of each part; a part's time is their median."""
 
 REFERENCE = {"simulator_s": 0.093, "matmul_s": 0.0595}
-"""Each part's median seconds on the reference host (speed 1.0): the AMD EPYC
-(AVX512) the calibration was written on, the median of 10 calibrations
-(docs/reproducibility.md)."""
+"""Each part's seconds on the reference host (speed 1.0): the AMD EPYC
+(AVX512) the calibration was written on, the medians of nine calibrations,
+each in its own process, on 2026-12-25 (docs/reproducibility.md)."""
 
 
 TOLERANCE = 0.25
 """How far apart two speeds may be and still count as one: the largest over
-the smallest at most ``1 + TOLERANCE``. Ten calibrations of one host under
-heavy load (about 4 busy processes per core) spread by up to 1.22x, a
-coefficient of variation of 6 % (docs/reproducibility.md); the hosts the
-committed runs came from differ by up to about 2x."""
+the smallest at most ``1 + TOLERANCE``. Ten calibrations of one host, each in
+its own process, under heavy load (load average 8.7 on 2 cores) spread by
+1.24x, a coefficient of variation of 7 % (docs/reproducibility.md); the hosts
+the committed runs came from differ by up to about 2x."""
 
 
 def cpu_model() -> str | None:
