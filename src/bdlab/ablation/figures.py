@@ -123,9 +123,9 @@ def bootstrap_median_band(
 
 def _groups(rows, task: str, x: str, hosts) -> tuple[list, dict, dict]:
     """``(rows, arm of each group, host of each group)``: the curves to draw.
-    One group per arm, or, for a time-like ``x`` whose runs ``hosts`` puts on
-    more than one host, one per arm and host (its rows renamed ``"<arm>,
-    host A"``; hosts lettered in order of appearance)."""
+    One group per arm, or, for an ``x`` of :data:`SPLIT_BY_HOST` whose runs
+    ``hosts`` puts on more than one host, one per arm and host (its rows
+    renamed ``"<arm>, host A"``; hosts lettered in order of appearance)."""
     arms = arms_of(rows, task)
     if x not in SPLIT_BY_HOST or hosts is None:
         return rows, {a: a for a in arms}, {a: None for a in arms}
@@ -161,9 +161,10 @@ def plot_arm_curves(
     over seeds, one colour per arm; optionally also the bootstrap band of the
     median.
 
-    For time-like ``x`` each generation sits at its median over seeds, and
-    runs of different hosts are drawn apart (a host's speed moves the curve):
-    one line style per host, named in the legend and under the figure. A
+    For time-like ``x`` each generation sits at its median over seeds. Against
+    wall time (:data:`SPLIT_BY_HOST`) runs of different ``hosts`` are drawn
+    apart (a host's speed moves the curve): one line style per host, lettered
+    in the legend and named in the title. A
     metric that every arm holds at one value (within :data:`FLAT` of its size)
     says so instead of drawing a spread nobody could read off.
 
@@ -174,8 +175,9 @@ def plot_arm_curves(
             :data:`CALIBRATED`.
         metrics: the metrics.csv columns to draw, one panel each.
         hosts: ``(arm, seed)`` -> the run's host
-            (:func:`bdlab.calibration.run_host`), for a time-like ``x``;
-            None: unknown (the title says the hosts were not checked).
+            (:func:`bdlab.calibration.run_host`), for wall time; None: not
+            known (a wall-time figure's title says the hosts were not
+            checked).
         bootstrap: also draw the :data:`BOOTSTRAP_LEVEL` percentile bootstrap
             band of the median with this many resamples
             (:func:`bootstrap_median_band`); None: the IQR band only.
@@ -239,7 +241,7 @@ def plot_arm_curves(
 
 
 def _hosts_line(hosts: list[str], unknown: bool) -> str:
-    """The title's line on the hosts of a time-like figure."""
+    """The title's line(s) on the hosts of a wall-time figure."""
     if unknown:
         return "hosts not checked: times of different hosts may be mixed"
     if len(hosts) == 1:
@@ -310,8 +312,8 @@ def plot_calibrated_curves(rows, task: str, compute: dict):
     fig.suptitle(
         f"{task}: equal compute, median and interquartile range over the "
         f"{len(kept)} of {len(compute)} runs whose host speeds agree within "
-        f"{TOLERANCE:.0%}\n(CPU seconds x host speed, spread over generations "
-        f"in proportion to wall time; {len(hosts)} host(s): {'; '.join(hosts)})",
+        f"{TOLERANCE:.0%} (CPU seconds x host speed, spread over generations "
+        f"in proportion to wall time), from {len(hosts)} host(s):\n" + "\n".join(hosts),
         fontsize=8,
     )
     return fig
