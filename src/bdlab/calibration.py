@@ -1,10 +1,10 @@
 """How fast this host is: a short, fixed micro-benchmark for comparing CPU
 seconds across hosts.
 
-Each run records one at its start and one at its end (manifest.json's
-``calibration``, see docs/run-folder.md): hosts of one instruction set differ
-in speed by up to about 2x for the same config, so a run's CPU seconds say
-how much work it did only next to how fast its host was.
+Each run records one at its start, one at each resume and one at its end
+(manifest.json's ``calibration``, see docs/run-folder.md): hosts of one CPU
+model differ in speed by up to about 2x for the same config, so a run's CPU
+seconds say how much work it did only next to how fast its host was.
 
 Two parts, the two kinds of work a run does, each timed as the median of
 :data:`REPEATS` repeats:
