@@ -34,8 +34,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +48,10 @@ from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.reevaluation import reevaluation_seeds
 from bdlab.slim import SHOWN, read_shown
 from bdlab.tasks import Task, make_env
+
+if TYPE_CHECKING:
+    from bdlab.algorithms import Algorithm
+    from bdlab.config import RunConfig
 
 GIF_FPS = 15
 """Frame rate a GIF aims at (browsers slow GIFs of more than 50 frames/s)."""
@@ -248,13 +255,13 @@ def _task_fps(task: Task) -> float:
 
 
 def rollout(
-    run_or_archive,
+    run_or_archive: str | os.PathLike | Archive | Algorithm | _Source,
     cell: int,
     *,
     every: int | None = None,
     width: int | None = None,
     height: int | None = None,
-    config=None,
+    config: RunConfig | None = None,
     rollout_index: int = 0,
 ) -> Rollout:
     """Replay the elite of ``cell`` with rendering on (see the module docstring).
@@ -286,17 +293,12 @@ def rollout(
     source = run_or_archive
     if not isinstance(source, _Source):
         source = _source(run_or_archive, config)
-    task, shape, archive = source.task, source.shape, source.archive
+    task, archive = source.task, source.archive
     cell = _check_cell(archive, cell)
-    every = default_every(task) if every is None else int(every)
-    if every < 1:
-        raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
-    size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
-    act = _policy(task, shape, source.genome(cell))
+    every = _frame_interval(task, every)
+    act = _policy(task, source.shape, source.genome(cell))
     seed = episode_seed(source.run_seed, cell, rollout_index)
-    frames, frame_steps, info, t = _play(
-        make_env(task, "rgb_array", **size), act, seed, every
-    )
+    frames, frame_steps, info, t = _play(task, act, seed, every, width, height)
     return Rollout(
         task=task,
         cell=cell,
@@ -311,17 +313,38 @@ def rollout(
     )
 
 
-def _policy(task: Task, shape, genome: np.ndarray):
+def _frame_interval(task: Task, every: int | None) -> int:
+    """Env steps between two frames: ``every``, or :func:`default_every`'s
+    when None; refused below 1."""
+    every = default_every(task) if every is None else int(every)
+    if every < 1:
+        raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
+    return every
+
+
+def _policy(
+    task: Task, shape: PolicyShape, genome: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
     """The elite's action function, computed as evaluation computes it."""
     if task.vectorised:  # evaluation steps a batch: the batched products
         return lambda obs: shape.act_batch(genome[None], obs[None])[0]
     return lambda obs: shape.act(genome, obs)
 
 
-def _play(env, act, seed: int, every: int):
-    """One rendered episode of ``act`` from ``seed``: the frames (after reset,
-    every ``every`` steps and at the end), their steps, the last info and the
-    number of steps. Closes ``env``."""
+def _play(
+    task: Task,
+    act: Callable[[np.ndarray], np.ndarray],
+    seed: int,
+    every: int,
+    width: int | None,
+    height: int | None,
+) -> tuple[list[np.ndarray], list[int], dict, int]:
+    """One rendered episode of ``act`` from ``seed`` on a new env of ``task``
+    (frames ``width`` x ``height``, None: the env's): the frames (after
+    reset, every ``every`` steps and at the end), their steps, the last info
+    and the number of steps."""
+    size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
+    env = make_env(task, "rgb_array", **size)
     try:
         obs, _ = env.reset(seed=seed)
         frames, frame_steps = [env.render()], [0]

@@ -20,12 +20,16 @@ together; ``pg_variation_loop`` is the plain per-offspring loop it equals.
 from __future__ import annotations
 
 from concurrent.futures import Executor
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from bdlab import nets
 from bdlab.policy import PolicyShape
+
+if TYPE_CHECKING:
+    from bdlab.critic import Critic
 
 
 def iso_line_dd(
@@ -92,7 +96,7 @@ def gaussian(
 def pg_variation(
     parents: np.ndarray,
     shape: PolicyShape,
-    critic,
+    critic: Critic,
     states: torch.Tensor,
     lr: float,
     descriptors: np.ndarray | None = None,
@@ -131,21 +135,9 @@ def pg_variation(
         ``(P, n_params)`` float32 offspring.
     """
     if pool is not None and threads > 1 and len(parents) >= 4:
-        n_shares = min(threads, len(parents) // 2)
-        shares = np.array_split(np.arange(len(parents)), n_shares)
-        futures = [
-            pool.submit(
-                pg_variation,
-                parents[share],
-                shape,
-                critic,
-                states,
-                lr,
-                None if descriptors is None else np.asarray(descriptors)[share],
-            )  # fmt: skip
-            for share in shares
-        ]
-        return np.concatenate([f.result() for f in futures])
+        return _pg_variation_in_shares(
+            pool, threads, parents, shape, critic, states, lr, descriptors
+        )
     params = nets.from_genomes(parents, shape, states.device)
     optimiser = torch.optim.Adam(params, lr=lr)
     goal = None
@@ -153,19 +145,63 @@ def pg_variation(
         goal = torch.as_tensor(
             np.asarray(descriptors), dtype=torch.float32, device=states.device
         )[:, None, :]
+    _ascend_q1(params, optimiser, critic, states, goal)
+    return nets.to_genomes(params)
+
+
+def _pg_variation_in_shares(
+    pool: Executor,
+    threads: int,
+    parents: np.ndarray,
+    shape: PolicyShape,
+    critic: Critic,
+    states: torch.Tensor,
+    lr: float,
+    descriptors: np.ndarray | None,
+) -> np.ndarray:
+    """:func:`pg_variation` of ``min(threads, P // 2)`` contiguous shares of
+    the ``(P, n_params)`` parents, one call on ``pool`` each, concatenated
+    back in the parents' order: ``(P, n_params)`` float32 offspring."""
+    n_shares = min(threads, len(parents) // 2)
+    shares = np.array_split(np.arange(len(parents)), n_shares)
+    futures = [
+        pool.submit(
+            pg_variation,
+            parents[share],
+            shape,
+            critic,
+            states,
+            lr,
+            None if descriptors is None else np.asarray(descriptors)[share],
+        )  # fmt: skip
+        for share in shares
+    ]
+    return np.concatenate([f.result() for f in futures])
+
+
+def _ascend_q1(
+    params: nets.Params,
+    optimiser: torch.optim.Optimizer,
+    critic: Critic,
+    states: torch.Tensor,
+    goal: torch.Tensor | None,
+) -> None:
+    """One ``optimiser`` step per minibatch of ``states`` (``(n_grad, N,
+    obs_dim)``), in place on the stack ``params`` of P networks: ascent on the
+    sum over networks of each one's mean Q1(s, pi(s)[, goal]), ``goal`` being
+    ``(P, 1, d)`` or None."""
     for batch in states:
         actions = nets.forward(params, batch, tanh_output=True)  # (P, N, a)
         loss = -critic.q1(batch, actions, goal).mean(dim=1).sum()
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
-    return nets.to_genomes(params)
 
 
 def pg_variation_loop(
     parents: np.ndarray,
     shape: PolicyShape,
-    critic,
+    critic: Critic,
     states: torch.Tensor,
     lr: float,
     descriptors: np.ndarray | None = None,
