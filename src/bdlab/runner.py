@@ -12,14 +12,11 @@ of what a generation does; the algorithm knows nothing of files.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import os
 import shutil
-import signal
 import sys
-import threading
 from concurrent.futures import Executor
 from pathlib import Path
 
@@ -48,6 +45,7 @@ from bdlab.manifest import (
     peak_memory_mb,
     process_cpu_s,
 )
+from bdlab.stopping import StopRequests
 
 
 class RunInterrupted(RuntimeError):
@@ -59,33 +57,8 @@ def _warn(message: str | None) -> None:
         print(f"bdlab: warning: {message}", file=sys.stderr)
 
 
-@contextlib.contextmanager
-def _stop_requests():
-    """While inside, SIGINT and SIGTERM ask the run to stop: each appends its
-    name to the list yielded (the run stops after its generation), and a
-    second SIGINT raises KeyboardInterrupt at once. The previous handlers are
-    restored on leaving. Only the main thread can take signals: in another,
-    nothing is installed and the list stays empty."""
-    stop: list[str] = []
-    previous = {}
-
-    def request_stop(signum, frame):
-        if stop and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        stop.append(signal.Signals(signum).name)
-        print(
-            f"\nbdlab: {stop[-1]}: stopping after this generation (checkpoint first)",
-            file=sys.stderr,
-        )
-
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, request_stop)
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+_STOP_MESSAGE = "stopping after this generation (checkpoint first)"
+"""What a run prints after the name of a signal that asks it to stop."""
 
 
 def save_final_archive(archive, folder: Path, evaluations: int) -> None:
@@ -263,11 +236,11 @@ class Runner:
             desc=f"{config.algo} {config.task}",
         )
         try:
-            with _stop_requests() as stop:
+            with StopRequests(_STOP_MESSAGE) as stop:
                 try:
                     while not algorithm.finished:
-                        if stop:
-                            self._interrupt(stop[0])
+                        if stop.signal:
+                            self._interrupt(stop.signal)
                         evaluations = algorithm.evaluations
                         row = self.step()
                         bar.update(algorithm.evaluations - evaluations)

@@ -19,7 +19,8 @@ import signal
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor, as_completed
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from bdlab.ablation.file import Ablation, Job
@@ -32,55 +33,66 @@ from bdlab.ablation.jobs import (
 )
 from bdlab.ablation.kernels import execute_notebook
 from bdlab.ablation.publish import finalise_report, new_report_folder
+from bdlab.stopping import StopRequests
 
 
 class AblationInterrupted(RuntimeError):
     """An ablation stopped by SIGINT or SIGTERM: no report was written."""
 
 
-class StopRequests:
-    """SIGINT / SIGTERM handling of a local ablation: the first signal stops
-    queued runs from starting and sends SIGTERM to the running runs' kernels,
-    which checkpoint after their current generation and stop (a second SIGINT
-    interrupts at once)."""
+class _KernelStopRequests:
+    """SIGINT / SIGTERM handling of a local ablation (a :class:`StopRequests`
+    while entered): the first signal stops queued runs from starting and sends
+    SIGTERM to the running runs' kernels, which checkpoint after their current
+    generation and stop (a second SIGINT interrupts at once). A kernel that
+    starts just after the signal gets SIGTERM too."""
 
-    def __init__(self):
-        self.signal: str | None = None
-        self.kernels: set = set()
-        self.lock = threading.Lock()
-        self.previous = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self.previous[sig] = signal.signal(sig, self._handle)
-
-    def _handle(self, signum, frame):
-        if self.signal and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signal = signal.Signals(signum).name
-        print(
-            f"\nbdlab: {self.signal}: stopping the ablation (running runs "
-            "checkpoint first)",
-            file=sys.stderr,
-            flush=True,
+    def __init__(self) -> None:
+        self.requests = StopRequests(
+            "stopping the ablation (running runs checkpoint first)",
+            on_request=self._terminate_kernels,
         )
-        with self.lock:
-            for pid in self.kernels:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGTERM)
+        self.kernels: set[int] = set()
+        self.lock = threading.Lock()
+
+    @property
+    def signal(self) -> str | None:
+        """The name of the signal that asked to stop, or None."""
+        return self.requests.signal
+
+    def __enter__(self) -> _KernelStopRequests:
+        self.requests.__enter__()
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.requests.__exit__(*exc_info)
 
     def started(self, pid: int) -> None:
+        """Track the kernel process ``pid`` (SIGTERM at once after a stop)."""
         with self.lock:
             self.kernels.add(pid)
             if self.signal:  # started just as the signal came
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGTERM)
+                _terminate(pid)
 
-    def restore(self) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
+    def _terminate_kernels(self) -> None:
+        with self.lock:
+            for pid in self.kernels:
+                _terminate(pid)
 
 
-def _run_job(job: Job, runs_dir: Path, workers: int, state: str, stop=None) -> None:
+def _terminate(pid: int) -> None:
+    """SIGTERM to ``pid``, unless it has ended."""
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGTERM)
+
+
+def _run_job(
+    job: Job,
+    runs_dir: Path,
+    workers: int,
+    state: str,
+    stop: _KernelStopRequests | None = None,
+) -> None:
     """Run one job (its state from :func:`job_state`) with
     ``notebooks/run_experiment``, its executed notebook beside its folder.
     The notebook gets the job's config whole, as one JSON parameter."""
@@ -116,8 +128,8 @@ def run_ablation(
     jobs: int = 1,
     workers: int | None = None,
     report: bool = True,
-    log=print,
-    executor=None,
+    log: Callable[[str], object] = print,
+    executor: Executor | None = None,
 ) -> Path | None:
     """Run every job of ``ablation`` (skipping finished ones), then its report.
 
@@ -150,15 +162,11 @@ def run_ablation(
     states, copied = _states(ablation, runs_dir)
     todo = [job for job in ablation.jobs() if states[job] != "finished"]
     workers = workers or max(1, (os.cpu_count() or 1) // max(1, jobs))
-    reused = f", {copied} of them copied from other ablations' identical runs"
-    log(
-        f"ablation {ablation.name}: {len(states)} runs "
-        f"({len(states) - len(todo)} finished already{reused if copied else ''}), "
-        f"{jobs} at a time, {workers} evaluation worker(s) each"
-    )
+    log(_plan(ablation, len(states), len(todo), copied, jobs, workers))
     start = time.time()
-    stop = StopRequests() if executor is None else None
-    failures = _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log)
+    stop = _KernelStopRequests() if executor is None else None
+    with stop or contextlib.nullcontext():
+        failures = _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log)
     _raise_unless_finished(ablation, runs_dir, failures, stop)
     reevaluate_runs(ablation, runs_dir, workers=max(1, jobs) * workers, log=log)
     if not report:
@@ -166,6 +174,19 @@ def run_ablation(
     folder = _write_report(ablation, runs_dir, Path(reports_dir), start)
     log(f"report: {folder}")
     return folder
+
+
+def _plan(
+    ablation: Ablation, runs: int, todo: int, copied: int, jobs: int, workers: int
+) -> str:
+    """The line that opens an ablation's log: its runs, how many are
+    finished (``copied`` of them from other ablations), and how they run."""
+    reused = f", {copied} of them copied from other ablations' identical runs"
+    return (
+        f"ablation {ablation.name}: {runs} runs "
+        f"({runs - todo} finished already{reused if copied else ''}), "
+        f"{jobs} at a time, {workers} evaluation worker(s) each"
+    )
 
 
 def _states(ablation: Ablation, runs_dir: Path) -> tuple[dict[Job, str], int]:
@@ -185,7 +206,16 @@ def _states(ablation: Ablation, runs_dir: Path) -> tuple[dict[Job, str], int]:
     return states, copied
 
 
-def _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log) -> list:
+def _run_jobs(
+    todo: list[Job],
+    states: dict[Job, str],
+    runs_dir: Path,
+    workers: int,
+    jobs: int,
+    stop: _KernelStopRequests | None,
+    executor: Executor | None,
+    log: Callable[[str], object],
+) -> list[tuple[str, Exception]]:
     """Run ``todo`` on ``executor`` or a local pool of ``jobs`` threads,
     logging each outcome; returns the failures as ``(label, error)``. After a
     stop request no queued job starts."""
@@ -208,13 +238,17 @@ def _run_jobs(todo, states, runs_dir, workers, jobs, stop, executor, log) -> lis
     finally:
         if executor is None:
             pool.shutdown()
-        if stop is not None:
-            stop.restore()
     return failures
 
 
 def _log_outcome(
-    future: Future, job: Job, counter: str, stop, failures: list, log, start: float
+    future: Future,
+    job: Job,
+    counter: str,
+    stop: _KernelStopRequests | None,
+    failures: list[tuple[str, Exception]],
+    log: Callable[[str], object],
+    start: float,
 ) -> None:
     """Log how ``job``'s ``future`` ended; a failure (not a stop) joins
     ``failures``."""
@@ -230,7 +264,12 @@ def _log_outcome(
         log(f"{counter}{label}: FAILED: {str(err).splitlines()[-1]}")
 
 
-def _raise_unless_finished(ablation: Ablation, runs_dir: Path, failures, stop) -> None:
+def _raise_unless_finished(
+    ablation: Ablation,
+    runs_dir: Path,
+    failures: list[tuple[str, Exception]],
+    stop: _KernelStopRequests | None,
+) -> None:
     """Raise when a run failed or a signal stopped the ablation."""
     if failures:
         raise RuntimeError(
