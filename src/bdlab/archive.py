@@ -155,11 +155,20 @@ class Archive:
         return self.filled_cells / self.n_cells
 
     def elite_fitness(self) -> np.ndarray:
-        """``(filled_cells,)`` the elites' fitness, in cell order."""
+        """The elites' fitness.
+
+        Returns:
+            ``(filled_cells,)`` float64, in cell order.
+        """
         return self.fitness[self.filled]
 
     def empty_like(self) -> Archive:
-        """An empty archive with the same cells (and cell lookup)."""
+        """An empty archive with the same cells (and cell lookup).
+
+        Returns:
+            A new archive of this one's class, centroids and ``genome_dim``,
+            every cell empty.
+        """
         return Archive(self.centroids, self.genome_dim)
 
     def save(self, path: str | os.PathLike, genomes: bool = True) -> None:
@@ -226,6 +235,7 @@ class CVTArchive(Archive):
     kind = "cvt"
 
     def empty_like(self) -> CVTArchive:
+        """An empty CVT archive with the same centroids (:meth:`Archive.empty_like`)."""
         return CVTArchive(self.centroids, self.genome_dim)
 
 
@@ -249,9 +259,19 @@ class GridArchive(Archive):
         super().__init__(centres, genome_dim)
 
     def empty_like(self) -> GridArchive:
+        """An empty grid of the same resolution (:meth:`Archive.empty_like`)."""
         return GridArchive(self.resolution, self.descriptor_dim, self.genome_dim)
 
     def index_of(self, descriptors: np.ndarray) -> np.ndarray:
+        """The grid cell of each descriptor, by arithmetic (a descriptor on a
+        boundary belongs to the upper cell, 1.0 to the last).
+
+        Args:
+            descriptors: ``(n, d)`` in [0, 1].
+
+        Returns:
+            ``(n,)`` int64 cell indices (row-major over the d axes).
+        """
         d = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.descriptor_dim)
         ij = np.clip((d * self.resolution).astype(np.int64), 0, self.resolution - 1)
         return np.ravel_multi_index(ij.T, (self.resolution,) * self.descriptor_dim)
@@ -340,5 +360,12 @@ def cvt_centroids(
 
 
 def centroids_digest(centroids: np.ndarray) -> str:
-    """A 16-hex-digit SHA-256 digest of ``centroids`` (which cells a run used)."""
+    """A digest of ``centroids``: which cells a run used.
+
+    Args:
+        centroids: ``(n_cells, d)`` float64.
+
+    Returns:
+        The first 16 hex digits of the SHA-256 of their bytes.
+    """
     return hashlib.sha256(np.ascontiguousarray(centroids).tobytes()).hexdigest()[:16]

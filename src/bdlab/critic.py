@@ -23,6 +23,7 @@ Words: *target networks* are the Polyak copies (``Critic.target``,
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ import torch
 from bdlab import nets
 from bdlab.greedy import Actor
 from bdlab.replay import Batch, ReplayBuffer
+
+if TYPE_CHECKING:
+    from bdlab.config import RLConfig
 
 MODES = ("td3", "positives", "contrastive")
 
@@ -119,7 +123,12 @@ class Critic:
     def frozen(self) -> Critic:
         """A copy of this critic's parameters as they are now, without target
         networks: what PG variation reads while the pipelined schedule trains
-        the critic itself on."""
+        the critic itself on.
+
+        Returns:
+            A :class:`Critic` whose ``params`` are detached clones and whose
+            ``target`` is None (it computes :meth:`q1`, not target values).
+        """
         frozen = copy.copy(self)
         frozen.params = [p.detach().clone() for p in self.params]
         frozen.target = None
@@ -288,7 +297,7 @@ class ActorCritic:
         critic: Critic,
         greedy: Actor,
         mode: str,
-        settings,
+        settings: RLConfig,
         generator: torch.Generator,
         negatives: str = "synthetic",
     ):
@@ -407,8 +416,15 @@ class ActorCritic:
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """Every tensor and counter of the critic and actor(s), optimisers
-        included, on the CPU (the checkpoint keys ``critic``,
-        ``critic_target``, ``greedy``, ... are the checkpoints' schema)."""
+        included, on the CPU.
+
+        Returns:
+            ``critic``, ``critic_target``, ``greedy``, ``greedy_target`` (lists
+            of the stacks' tensors), ``critic_optimiser``,
+            ``greedy_optimiser`` (Adam state dicts), ``updates`` and
+            ``generator`` (the smoothing noise's state): the checkpoints'
+            schema.
+        """
         c, g = self.critic, self.greedy
         return {
             "critic": [p.detach().cpu().clone() for p in c.params],
@@ -423,6 +439,9 @@ class ActorCritic:
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from a :meth:`state_dict`.
+
+        Args:
+            state: what :meth:`state_dict` returned (tensors on any device).
 
         Raises:
             ValueError: the checkpoint's networks have other shapes.

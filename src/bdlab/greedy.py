@@ -87,12 +87,15 @@ class Actor(ABC):
     def losses(
         self, critic, obs: torch.Tensor, goal: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """The loss of each network of the stack, ``(K,)``.
+        """The loss of each network of the stack.
 
         Args:
             critic: the :class:`bdlab.critic.Critic` to climb (its ``q1``).
             obs: ``(N, obs_dim)`` the minibatch's observations.
             goal: ``(N, d)`` its goals, or None.
+
+        Returns:
+            ``(K,)`` one loss per network, with its graph (to backpropagate).
         """
 
     def update(
@@ -192,15 +195,31 @@ class GreedyActors(Actor):
     def next_actions(
         self, obs: torch.Tensor, goal: torch.Tensor | None
     ) -> torch.Tensor:
-        """pi'_m(s') of each goal's closest actor m (actor 0 without goals)."""
+        """pi'_m(s') of each goal's closest actor m (actor 0 without goals).
+
+        Args:
+            obs: ``(N, obs_dim)`` next observations s'.
+            goal: ``(N, d)`` goals in [0, 1], or None (a plain critic).
+
+        Returns:
+            ``(N, action_dim)`` the target networks' actions in [-1, 1].
+        """
         which = None if goal is None else self.closest(goal)
         return self.act(obs, which, target=True)
 
     def losses(
         self, critic, obs: torch.Tensor, goal: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """Each actor's loss ``(M,)``: -mean_s Q1(s, pi_m(s)[, b_target_m]).
-        ``goal`` is unused: each actor trains at its own target descriptor."""
+        """Each actor's loss -mean_s Q1(s, pi_m(s)[, b_target_m]).
+
+        Args:
+            critic: the :class:`bdlab.critic.Critic` to climb (its ``q1``).
+            obs: ``(N, obs_dim)`` the minibatch's observations.
+            goal: unused: each actor trains at its own target descriptor.
+
+        Returns:
+            ``(M,)`` the actors' losses, with their graph.
+        """
         actions = nets.forward(self.params, obs, tanh_output=True)  # (M, N, a)
         goals = None  # SWITCH(descriptor_aware): PGA-ME's Q1(s, pi(s))
         if self.target_descriptors is not None:
@@ -208,7 +227,11 @@ class GreedyActors(Actor):
         return -critic.q1(obs, actions, goals).mean(dim=1)
 
     def genomes(self) -> np.ndarray:
-        """The actors as genomes ``(M, n_params)``, to evaluate and archive."""
+        """The actors as genomes, to evaluate and archive.
+
+        Returns:
+            ``(M, n_params)`` float32, in :class:`PolicyShape` layout.
+        """
         return nets.to_genomes(self.params)
 
 
@@ -246,7 +269,16 @@ class ConditionedActor(Actor):
 
     @staticmethod
     def widened(shape: PolicyShape, descriptor_dim: int) -> PolicyShape:
-        """The policy shape of a conditioned actor of archive policies ``shape``."""
+        """The policy shape of a conditioned actor of archive policies ``shape``.
+
+        Args:
+            shape: the archive policies' shape.
+            descriptor_dim: d.
+
+        Returns:
+            ``shape`` with ``obs_dim + descriptor_dim`` inputs (the same hidden
+            layers and actions).
+        """
         return PolicyShape(
             shape.obs_dim + descriptor_dim, shape.action_dim, shape.hidden
         )
@@ -280,19 +312,48 @@ class ConditionedActor(Actor):
     def next_actions(
         self, obs: torch.Tensor, goal: torch.Tensor | None
     ) -> torch.Tensor:
-        """pi'(s' | b) at each row's goal."""
+        """pi'(s' | b) at each row's goal.
+
+        Args:
+            obs: ``(N, obs_dim)`` next observations s'.
+            goal: ``(N, d)`` goals in [0, 1].
+
+        Returns:
+            ``(N, action_dim)`` the target network's actions in [-1, 1].
+
+        Raises:
+            ValueError: no goal.
+        """
         return self.act(obs, goal, target=True)
 
     def losses(
         self, critic, obs: torch.Tensor, goal: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """Its loss ``(1,)``: -mean_s Q1(s, pi(s | d_s), d_s) over the goals."""
+        """Its loss -mean_s Q1(s, pi(s | d_s), d_s) over the minibatch's goals.
+
+        Args:
+            critic: the BD-aware :class:`bdlab.critic.Critic` to climb.
+            obs: ``(N, obs_dim)`` the minibatch's observations.
+            goal: ``(N, d)`` their goals d_s in [0, 1].
+
+        Returns:
+            ``(1,)`` the loss, with its graph.
+
+        Raises:
+            ValueError: no goal.
+        """
         actions = self.act(obs, goal=goal)
         return -critic.q1(obs, actions, goal).mean()[None]
 
     def frozen(self) -> ConditionedActor:
         """A copy of its parameters as they are now, without target network or
-        optimiser: what injection reads while the pipelined schedule trains on."""
+        optimiser: what injection reads while the pipelined schedule trains on.
+
+        Returns:
+            A :class:`ConditionedActor` whose ``params`` are detached clones
+            (``target`` and ``optimiser`` None: it can :meth:`act` and
+            :meth:`inject`, not train).
+        """
         frozen = copy.copy(self)
         frozen.params = [p.detach().clone() for p in self.params]
         frozen.target = frozen.optimiser = None

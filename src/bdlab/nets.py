@@ -48,7 +48,18 @@ def init_linear(
 ) -> Params:
     """K freshly initialised MLPs, as torch's ``nn.Linear`` default does it:
     weights and biases U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (the critic's init in
-    TD3 and PGA-ME). Leaf tensors that require grad."""
+    TD3 and PGA-ME).
+
+    Args:
+        k: how many networks K.
+        layer_sizes: ``(fan_in, fan_out)`` of each layer, input first.
+        generator: the random stream (one uniform draw per tensor, weight
+            then bias, layer by layer; on the CPU).
+
+    Returns:
+        The stack: per layer a weight ``(K, fan_out, fan_in)`` and a bias
+        ``(K, fan_out)``, float32 leaf tensors that require grad.
+    """
     params = []
     for fan_in, fan_out in layer_sizes:
         bound = 1.0 / math.sqrt(fan_in)
@@ -59,11 +70,17 @@ def init_linear(
 
 
 def forward(params: Params, x: torch.Tensor, tanh_output: bool) -> torch.Tensor:
-    """Run the K networks of ``params`` on ``x``.
+    """Run the K networks of ``params`` on ``x``. Hidden layers are ReLU; the
+    output is tanh (policies) or linear (critics).
 
-    ``x (N, in)`` is fed to every network, ``x (K, N, in)`` gives each its own
-    batch; the result is ``(K, N, out)``. Hidden layers are ReLU; the output is
-    tanh (policies) or linear (critics).
+    Args:
+        params: the stack of K networks.
+        x: ``(N, in)``, fed to every network, or ``(K, N, in)``, each its own
+            batch.
+        tanh_output: tanh on the output layer (policies) or not (critics).
+
+    Returns:
+        ``(K, N, out)``.
     """
     n_layers = len(params) // 2
     for i in range(n_layers):
@@ -75,7 +92,15 @@ def forward(params: Params, x: torch.Tensor, tanh_output: bool) -> torch.Tensor:
 
 
 def select(params: Params, index: int | slice) -> Params:
-    """The networks ``index`` of a stack, still stacked (``index`` a slice) or not."""
+    """Some networks of a stack.
+
+    Args:
+        params: the stack.
+        index: one network (an int) or a slice of them.
+
+    Returns:
+        A stack of those networks (of one for an int), views of ``params``.
+    """
     if isinstance(index, int):
         index = slice(index, index + 1)
     return [p[index] for p in params]
@@ -84,8 +109,17 @@ def select(params: Params, index: int | slice) -> Params:
 def from_genomes(
     genomes: np.ndarray, shape: PolicyShape, device: str | torch.device = "cpu"
 ) -> Params:
-    """A stack of the policies ``genomes (K, n_params)`` of ``shape`` (a
-    :class:`bdlab.policy.PolicyShape`) on ``device``; leaf tensors that require grad."""
+    """A stack of the policies ``genomes``.
+
+    Args:
+        genomes: ``(K, n_params)`` in the layout of ``shape`` (a
+            :class:`bdlab.policy.PolicyShape`).
+        shape: their policy shape.
+        device: where the stack lives.
+
+    Returns:
+        The stack of K policies: float32 leaf tensors that require grad.
+    """
     params = []
     for w, b in shape.unflatten(np.asarray(genomes, dtype=np.float32)):
         params.append(torch.tensor(np.array(w), device=device).requires_grad_(True))
@@ -94,24 +128,53 @@ def from_genomes(
 
 
 def to_device(params: Params, device: str | torch.device) -> Params:
-    """The same stack on ``device`` (leaf tensors that require grad as before)."""
+    """The same stack on ``device``.
+
+    Args:
+        params: the stack.
+        device: where to put it.
+
+    Returns:
+        New leaf tensors on ``device``, each requiring grad as its original.
+    """
     return [p.detach().to(device).requires_grad_(p.requires_grad) for p in params]
 
 
 def to_genomes(params: Params) -> np.ndarray:
-    """The genomes ``(K, n_params)`` of a stack of policies."""
+    """The genomes of a stack of policies.
+
+    Args:
+        params: a stack of K policies (:func:`from_genomes`'s layout).
+
+    Returns:
+        ``(K, n_params)`` float32 genomes, on the CPU.
+    """
     k = params[0].shape[0]
     flat = [p.detach().cpu().reshape(k, -1) for p in params]
     return torch.cat(flat, dim=1).numpy().astype(np.float32)
 
 
 def clone(params: Params) -> Params:
-    """A detached copy (target networks)."""
+    """A detached copy (target networks).
+
+    Args:
+        params: the stack.
+
+    Returns:
+        The same values in new tensors that require no grad.
+    """
     return [p.detach().clone() for p in params]
 
 
 @torch.no_grad()
 def soft_update(target: Params, source: Params, tau: float) -> None:
-    """Polyak averaging ``target <- tau * source + (1 - tau) * target``."""
+    """Polyak averaging ``target <- tau * source + (1 - tau) * target``,
+    in place.
+
+    Args:
+        target: the target networks' stack (changed).
+        source: the trained networks' stack, of the same shapes.
+        tau: the Polyak rate.
+    """
     for t, s in zip(target, source, strict=True):
         t.lerp_(s.detach(), tau)
