@@ -36,7 +36,7 @@ import dataclasses
 import math
 import os
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -240,7 +240,14 @@ def episode_seed(run_seed: int, cell: int, rollout: int = 0) -> int:
 
 def default_every(task: Task) -> int:
     """Env steps between two frames so that a GIF plays at about
-    :data:`GIF_FPS` frames per second of real time (point-omni: 1; pybullet: 4)."""
+    :data:`GIF_FPS` frames per second of real time.
+
+    Args:
+        task: the task (its simulator's time step).
+
+    Returns:
+        At least 1: 1 on point-omni, 4 on the pybullet tasks.
+    """
     return max(1, round(_task_fps(task) / GIF_FPS))
 
 
@@ -383,7 +390,11 @@ def _short(cells: np.ndarray, n: int = 12) -> str:
 # ------------------------------------------------------------------ which elites
 
 
-def select_cells(archive: Archive, cells="best", among=None) -> list[int]:
+def select_cells(
+    archive: Archive,
+    cells: str | int | Sequence[int] = "best",
+    among: Sequence[int] | None = None,
+) -> list[int]:
     """The cells to show.
 
     Args:
@@ -442,12 +453,19 @@ def _regions(points, filled, fitness, n: int) -> list[int]:
     return [int(filled[i]) for i in best]
 
 
-def parse_cells(values: list[str]):
-    """``bdlab render --cells`` values: ``["best"]``, ``["N"]`` (N regions),
-    or two or more cell ids; ``cell:ID`` names one id (``["cell:17"]``).
+def parse_cells(values: list[str]) -> str | int | list[int]:
+    """What ``bdlab render --cells`` asks for.
+
+    Args:
+        values: the flag's words: ``["best"]`` (also for none), ``["N"]``
+            (N regions), or two or more cell ids; ``cell:ID`` names one id
+            (``["cell:17"]``).
 
     Returns:
         ``"best"``, an int N or a list of cell ids, for :func:`select_cells`.
+
+    Raises:
+        RenderError: a word that is none of these.
     """
     values = list(values) or ["best"]
     if values == ["best"]:
@@ -601,7 +619,9 @@ def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray
     return grid
 
 
-def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
+def write_gif(
+    frames: np.ndarray, path: str | os.PathLike, fps: float = GIF_FPS
+) -> Path:
     """Encode frames as a looping GIF with Pillow.
 
     Args:
@@ -631,9 +651,9 @@ def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
 
 
 def render_run(
-    run,
-    cells="best",
-    out=None,
+    run: str | os.PathLike,
+    cells: str | int | Sequence[int] = "best",
+    out: str | os.PathLike | None = None,
     *,
     every: int | None = None,
     width: int | None = None,
