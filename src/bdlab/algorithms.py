@@ -766,16 +766,7 @@ class Algorithm:
                 non-finite value; nothing is added and the offspring stay
                 pending.
         """
-        if self.pending is None:
-            raise RuntimeError(
-                "tell() was called without ask(): ask() for the offspring, "
-                "evaluate them, then tell() them (Algorithm.step does all three)"
-            )
-        if offspring is not self.pending:
-            raise ValueError(
-                f"these offspring (generation {offspring.generation}) are not the "
-                f"last ask()'s (generation {self.pending.generation}): tell() those"
-            )
+        self._check_pending(offspring)
         waited = self._catch_up()  # pipelined: the next critic's training
         check_finite(offspring.generation, results)
         status = self.add(
@@ -805,6 +796,19 @@ class Algorithm:
         }
         self.rows.append(row)
         return row
+
+    def _check_pending(self, offspring: Offspring) -> None:
+        """Refuse a tell() without ask(), or of offspring not the last ask()'s."""
+        if self.pending is None:
+            raise RuntimeError(
+                "tell() was called without ask(): ask() for the offspring, "
+                "evaluate them, then tell() them (Algorithm.step does all three)"
+            )
+        if offspring is not self.pending:
+            raise ValueError(
+                f"these offspring (generation {offspring.generation}) are not the "
+                f"last ask()'s (generation {self.pending.generation}): tell() those"
+            )
 
     def step(self) -> dict:
         """One generation (generation 0 is the random initial population): ask,

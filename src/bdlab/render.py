@@ -133,7 +133,10 @@ def _config_from(path: Path):
     return config
 
 
-def _source(run_or_archive, config=None) -> _Source:
+def _source(
+    run_or_archive: str | os.PathLike | Archive | Algorithm,
+    config: RunConfig | None = None,
+) -> _Source:
     """Task, policy shape, archive (with genomes) and run seed of a run
     folder, an ``archive_*.npz`` in one, an algorithm (``.archive`` and
     ``.config``) or an :class:`Archive` with its ``config``; of a
@@ -149,32 +152,9 @@ def _source(run_or_archive, config=None) -> _Source:
             )
         where = home = "the archive"
     else:
-        path = Path(run_or_archive)
-        if path.suffix == ".npz":
-            folder, npz = path.parent, path
-        else:
-            folder, npz = path, path / "archive_final.npz"
-        if not npz.is_file():
-            raise RenderError(
-                f"{npz} does not exist: render needs a finished run's folder "
-                "(or one of its archive_*.npz snapshots)"
-            )
+        folder, npz = _archive_file(Path(run_or_archive))
         config = config or _config_from(folder)
-        try:
-            archive = Archive.load(npz)
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
-            raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
-        if archive.results_only:
-            kept = _kept(folder, npz, archive)
-        if archive.results_only and kept is None:
-            raise RenderError(
-                f"{folder} is a results-only copy (made by `bdlab slim`): "
-                f"{npz.name} holds no genomes, so there is no policy to roll "
-                "out. Render the run it was copied from, or rebuild the "
-                f"genomes by running it again: `bdlab rerun {folder} --out "
-                "NEW_FOLDER` (the same config and seed give the same archive), "
-                "then render NEW_FOLDER"
-            )
+        archive, kept = _load_archive(folder, npz)
         where, home = str(npz), str(folder)
     task = config.task_spec()
     if archive.descriptor_dim != task.descriptor_dim:
@@ -189,6 +169,43 @@ def _source(run_or_archive, config=None) -> _Source:
             f"config's policy {shape.layer_sizes} has {shape.n_params}"
         )
     return _Source(task, shape, archive, int(config.seed), home, kept)
+
+
+def _archive_file(path: Path) -> tuple[Path, Path]:
+    """The run folder and the archive file of ``path``: a run folder (its
+    ``archive_final.npz``) or one of its ``archive_*.npz`` snapshots."""
+    if path.suffix == ".npz":
+        folder, npz = path.parent, path
+    else:
+        folder, npz = path, path / "archive_final.npz"
+    if not npz.is_file():
+        raise RenderError(
+            f"{npz} does not exist: render needs a finished run's folder "
+            "(or one of its archive_*.npz snapshots)"
+        )
+    return folder, npz
+
+
+def _load_archive(
+    folder: Path, npz: Path
+) -> tuple[Archive, dict[int, np.ndarray] | None]:
+    """The archive of ``npz`` in run ``folder`` and, of a results-only copy,
+    the genomes it kept (by cell; refused when it kept none)."""
+    try:
+        archive = Archive.load(npz)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
+    kept = _kept(folder, npz, archive) if archive.results_only else None
+    if archive.results_only and kept is None:
+        raise RenderError(
+            f"{folder} is a results-only copy (made by `bdlab slim`): "
+            f"{npz.name} holds no genomes, so there is no policy to roll "
+            "out. Render the run it was copied from, or rebuild the "
+            f"genomes by running it again: `bdlab rerun {folder} --out "
+            "NEW_FOLDER` (the same config and seed give the same archive), "
+            "then render NEW_FOLDER"
+        )
+    return archive, kept
 
 
 def _kept(folder: Path, npz: Path, archive: Archive) -> dict[int, np.ndarray] | None:
