@@ -34,8 +34,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import zipfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +48,10 @@ from bdlab.policy import PolicyShape, policy_shape_for
 from bdlab.reevaluation import reevaluation_seeds
 from bdlab.slim import SHOWN, read_shown
 from bdlab.tasks import Task, make_env
+
+if TYPE_CHECKING:
+    from bdlab.algorithms import Algorithm
+    from bdlab.config import RunConfig
 
 GIF_FPS = 15
 """Frame rate a GIF aims at (browsers slow GIFs of more than 50 frames/s)."""
@@ -126,7 +133,10 @@ def _config_from(path: Path):
     return config
 
 
-def _source(run_or_archive, config=None) -> _Source:
+def _source(
+    run_or_archive: str | os.PathLike | Archive | Algorithm,
+    config: RunConfig | None = None,
+) -> _Source:
     """Task, policy shape, archive (with genomes) and run seed of a run
     folder, an ``archive_*.npz`` in one, an algorithm (``.archive`` and
     ``.config``) or an :class:`Archive` with its ``config``; of a
@@ -142,32 +152,9 @@ def _source(run_or_archive, config=None) -> _Source:
             )
         where = home = "the archive"
     else:
-        path = Path(run_or_archive)
-        if path.suffix == ".npz":
-            folder, npz = path.parent, path
-        else:
-            folder, npz = path, path / "archive_final.npz"
-        if not npz.is_file():
-            raise RenderError(
-                f"{npz} does not exist: render needs a finished run's folder "
-                "(or one of its archive_*.npz snapshots)"
-            )
+        folder, npz = _archive_file(Path(run_or_archive))
         config = config or _config_from(folder)
-        try:
-            archive = Archive.load(npz)
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
-            raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
-        if archive.results_only:
-            kept = _kept(folder, npz, archive)
-        if archive.results_only and kept is None:
-            raise RenderError(
-                f"{folder} is a results-only copy (made by `bdlab slim`): "
-                f"{npz.name} holds no genomes, so there is no policy to roll "
-                "out. Render the run it was copied from, or rebuild the "
-                f"genomes by running it again: `bdlab rerun {folder} --out "
-                "NEW_FOLDER` (the same config and seed give the same archive), "
-                "then render NEW_FOLDER"
-            )
+        archive, kept = _load_archive(folder, npz)
         where, home = str(npz), str(folder)
     task = config.task_spec()
     if archive.descriptor_dim != task.descriptor_dim:
@@ -182,6 +169,43 @@ def _source(run_or_archive, config=None) -> _Source:
             f"config's policy {shape.layer_sizes} has {shape.n_params}"
         )
     return _Source(task, shape, archive, int(config.seed), home, kept)
+
+
+def _archive_file(path: Path) -> tuple[Path, Path]:
+    """The run folder and the archive file of ``path``: a run folder (its
+    ``archive_final.npz``) or one of its ``archive_*.npz`` snapshots."""
+    if path.suffix == ".npz":
+        folder, npz = path.parent, path
+    else:
+        folder, npz = path, path / "archive_final.npz"
+    if not npz.is_file():
+        raise RenderError(
+            f"{npz} does not exist: render needs a finished run's folder "
+            "(or one of its archive_*.npz snapshots)"
+        )
+    return folder, npz
+
+
+def _load_archive(
+    folder: Path, npz: Path
+) -> tuple[Archive, dict[int, np.ndarray] | None]:
+    """The archive of ``npz`` in run ``folder`` and, of a results-only copy,
+    the genomes it kept (by cell; refused when it kept none)."""
+    try:
+        archive = Archive.load(npz)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise RenderError(f"{npz} cannot be read as an archive: {err}") from None
+    kept = _kept(folder, npz, archive) if archive.results_only else None
+    if archive.results_only and kept is None:
+        raise RenderError(
+            f"{folder} is a results-only copy (made by `bdlab slim`): "
+            f"{npz.name} holds no genomes, so there is no policy to roll "
+            "out. Render the run it was copied from, or rebuild the "
+            f"genomes by running it again: `bdlab rerun {folder} --out "
+            "NEW_FOLDER` (the same config and seed give the same archive), "
+            "then render NEW_FOLDER"
+        )
+    return archive, kept
 
 
 def _kept(folder: Path, npz: Path, archive: Archive) -> dict[int, np.ndarray] | None:
@@ -233,7 +257,14 @@ def episode_seed(run_seed: int, cell: int, rollout: int = 0) -> int:
 
 def default_every(task: Task) -> int:
     """Env steps between two frames so that a GIF plays at about
-    :data:`GIF_FPS` frames per second of real time (point-omni: 1; pybullet: 4)."""
+    :data:`GIF_FPS` frames per second of real time.
+
+    Args:
+        task: the task (its simulator's time step).
+
+    Returns:
+        At least 1: 1 on point-omni, 4 on the pybullet tasks.
+    """
     return max(1, round(_task_fps(task) / GIF_FPS))
 
 
@@ -248,13 +279,13 @@ def _task_fps(task: Task) -> float:
 
 
 def rollout(
-    run_or_archive,
+    run_or_archive: str | os.PathLike | Archive | Algorithm | _Source,
     cell: int,
     *,
     every: int | None = None,
     width: int | None = None,
     height: int | None = None,
-    config=None,
+    config: RunConfig | None = None,
     rollout_index: int = 0,
 ) -> Rollout:
     """Replay the elite of ``cell`` with rendering on (see the module docstring).
@@ -286,17 +317,12 @@ def rollout(
     source = run_or_archive
     if not isinstance(source, _Source):
         source = _source(run_or_archive, config)
-    task, shape, archive = source.task, source.shape, source.archive
+    task, archive = source.task, source.archive
     cell = _check_cell(archive, cell)
-    every = default_every(task) if every is None else int(every)
-    if every < 1:
-        raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
-    size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
-    act = _policy(task, shape, source.genome(cell))
+    every = _frame_interval(task, every)
+    act = _policy(task, source.shape, source.genome(cell))
     seed = episode_seed(source.run_seed, cell, rollout_index)
-    frames, frame_steps, info, t = _play(
-        make_env(task, "rgb_array", **size), act, seed, every
-    )
+    frames, frame_steps, info, t = _play(task, act, seed, every, width, height)
     return Rollout(
         task=task,
         cell=cell,
@@ -311,17 +337,38 @@ def rollout(
     )
 
 
-def _policy(task: Task, shape, genome: np.ndarray):
+def _frame_interval(task: Task, every: int | None) -> int:
+    """Env steps between two frames: ``every``, or :func:`default_every`'s
+    when None; refused below 1."""
+    every = default_every(task) if every is None else int(every)
+    if every < 1:
+        raise RenderError(f"every = {every} must be at least 1 (env steps per frame)")
+    return every
+
+
+def _policy(
+    task: Task, shape: PolicyShape, genome: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
     """The elite's action function, computed as evaluation computes it."""
     if task.vectorised:  # evaluation steps a batch: the batched products
         return lambda obs: shape.act_batch(genome[None], obs[None])[0]
     return lambda obs: shape.act(genome, obs)
 
 
-def _play(env, act, seed: int, every: int):
-    """One rendered episode of ``act`` from ``seed``: the frames (after reset,
-    every ``every`` steps and at the end), their steps, the last info and the
-    number of steps. Closes ``env``."""
+def _play(
+    task: Task,
+    act: Callable[[np.ndarray], np.ndarray],
+    seed: int,
+    every: int,
+    width: int | None,
+    height: int | None,
+) -> tuple[list[np.ndarray], list[int], dict, int]:
+    """One rendered episode of ``act`` from ``seed`` on a new env of ``task``
+    (frames ``width`` x ``height``, None: the env's): the frames (after
+    reset, every ``every`` steps and at the end), their steps, the last info
+    and the number of steps."""
+    size = {k: int(v) for k, v in (("width", width), ("height", height)) if v}
+    env = make_env(task, "rgb_array", **size)
     try:
         obs, _ = env.reset(seed=seed)
         frames, frame_steps = [env.render()], [0]
@@ -360,7 +407,11 @@ def _short(cells: np.ndarray, n: int = 12) -> str:
 # ------------------------------------------------------------------ which elites
 
 
-def select_cells(archive: Archive, cells="best", among=None) -> list[int]:
+def select_cells(
+    archive: Archive,
+    cells: str | int | Sequence[int] = "best",
+    among: Sequence[int] | None = None,
+) -> list[int]:
     """The cells to show.
 
     Args:
@@ -419,12 +470,19 @@ def _regions(points, filled, fitness, n: int) -> list[int]:
     return [int(filled[i]) for i in best]
 
 
-def parse_cells(values: list[str]):
-    """``bdlab render --cells`` values: ``["best"]``, ``["N"]`` (N regions),
-    or two or more cell ids; ``cell:ID`` names one id (``["cell:17"]``).
+def parse_cells(values: list[str]) -> str | int | list[int]:
+    """What ``bdlab render --cells`` asks for.
+
+    Args:
+        values: the flag's words: ``["best"]`` (also for none), ``["N"]``
+            (N regions), or two or more cell ids; ``cell:ID`` names one id
+            (``["cell:17"]``).
 
     Returns:
         ``"best"``, an int N or a list of cell ids, for :func:`select_cells`.
+
+    Raises:
+        RenderError: a word that is none of these.
     """
     values = list(values) or ["best"]
     if values == ["best"]:
@@ -578,7 +636,9 @@ def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray
     return grid
 
 
-def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
+def write_gif(
+    frames: np.ndarray, path: str | os.PathLike, fps: float = GIF_FPS
+) -> Path:
     """Encode frames as a looping GIF with Pillow.
 
     Args:
@@ -608,9 +668,9 @@ def write_gif(frames: np.ndarray, path, fps: float = GIF_FPS) -> Path:
 
 
 def render_run(
-    run,
-    cells="best",
-    out=None,
+    run: str | os.PathLike,
+    cells: str | int | Sequence[int] = "best",
+    out: str | os.PathLike | None = None,
     *,
     every: int | None = None,
     width: int | None = None,
