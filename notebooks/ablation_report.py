@@ -71,6 +71,7 @@ for task in ablation.tasks:
     show(task, "curves", "against evaluations (the budget)")
     show(task, "compute", "against env steps")
     show(task, "compute_time", "against wall time (one core per run)")
+    show(task, "compute_cpu", "against calibrated CPU time (equal compute; comparable hosts only)")
 
 # %% [markdown]
 # ## Archives of each arm's median-QD seed at 1/10, 1/2 and the end of the budget

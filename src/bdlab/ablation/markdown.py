@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bdlab.ablation.provenance import compute_lines
 from bdlab.ablation.stats import (
     BOOTSTRAP_SEED,
     QUANTILES,
@@ -383,7 +384,7 @@ def compute_markdown(ablation, rows, task: str, runs_dir) -> list[str]:
         "PG gradient steps",
         "critic reward offset",
     ]
-    return [
+    lines = [
         "### Compute (median over seeds)",
         "",
         *markdown_table(header, cells),
@@ -398,6 +399,7 @@ def compute_markdown(ablation, rows, task: str, runs_dir) -> list[str]:
         "CPU seconds before it).",
         "",
     ]
+    return lines + compute_lines(ablation, runs_dir, task)
 
 
 def pairs_markdown(rows, task: str) -> list[str]:
