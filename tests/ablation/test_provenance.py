@@ -137,7 +137,7 @@ def test_the_compute_lines_say_plainly_that_old_runs_have_no_calibration(
     ablation = load_ablation(ablation_file())
     _write_manifests(ablation, tmp_path, lambda job: _host("Linux-1"))
     text = "\n".join(compute_lines(ablation, tmp_path, "point-omni"))
-    assert "All 4 runs ran on one host (AMD EPYC (AVX2), Linux-1)" in text
+    assert "All 4 runs name one machine (AMD EPYC (AVX2), Linux-1), but hosts" in text
     assert "None of these 4 runs recorded a host calibration (they predate it)" in text
     assert "no calibrated (equal-compute) view is drawn" in text
     assert "| arm |" not in text

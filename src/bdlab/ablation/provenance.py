@@ -12,6 +12,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from bdlab.ablation.file import shipped
+from bdlab.ablation.tables import markdown_table
 from bdlab.calibration import TOLERANCE, compare_runs
 from bdlab.io import read_json_object
 from bdlab.manifest import (
@@ -221,8 +222,9 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
     lines = ["#### Hosts and equal compute", ""]
     if len(letters) == 1:
         lines += [
-            f"All {len(runs)} runs ran on one host ({next(iter(letters))}): their "
-            "wall and CPU times compare directly, other load on the host aside.",
+            f"All {len(runs)} runs name one machine ({next(iter(letters))}), "
+            "but hosts of one machine type can still differ in speed by up to "
+            "about 2x, which only a host calibration tells apart.",
             "",
         ]
     else:
@@ -253,10 +255,8 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         "(largest over smallest), each steady from its start to its end. "
         "Median over those runs:",
         "",
-        "| arm | runs on the scale | host speed | CPU time (s) | calibrated CPU "
-        "time (s) |",
-        "| --- | ---: | ---: | ---: | ---: |",
-    ]  # as tables.markdown_table writes it (the rooms table: provenance imports file)
+    ]
+    cells = []
     for arm in ablation.arms:
         mine = [r for k, r in runs.items() if k[0] == arm.name]
         kept = [r for r in mine if r["why_not"] is None]
@@ -264,10 +264,24 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         def median(key, kept=kept):
             return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
 
-        lines.append(
-            f"| {arm.name} | {len(kept)} of {len(mine)} | {median('speed')} | "
-            f"{median('cpu_s')} | {median('calibrated_cpu_s')} |"
+        kept_of = f"{len(kept)} of {len(mine)}"
+        cells.append(
+            [
+                arm.name,
+                kept_of,
+                median("speed"),
+                median("cpu_s"),
+                median("calibrated_cpu_s"),
+            ]
         )
+    header = [
+        "arm",
+        "runs on the scale",
+        "host speed",
+        "CPU time (s)",
+        "calibrated CPU time (s)",
+    ]
+    lines += markdown_table(header, cells)
     left_out = [(k, r["why_not"]) for k, r in runs.items() if r["why_not"] is not None]
     if left_out:
         lines += ["", "Not on the calibrated scale:", ""]
