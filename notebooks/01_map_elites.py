@@ -39,18 +39,25 @@ start = time.perf_counter()  # the notebook's clock (summary["seconds"])
 task: str = "point-omni"  # 'point-omni' (about 15 s at 'teach'), 'walker' (about 1.5 min), 'ant-omni' (slow: 2 300 episodes of 1 000 steps, about 6 min on 2 idle cores, 30 on busy ones)
 budget: str = "teach"  # budget preset: 'teach' (2000 evaluations, 256 cells) or 'smoke' (CI: 60 evaluations)
 seed: int = 0  # root of the seed tree
+watch_x: float = 0.9  # the end: replay the elite nearest this point of the archive plot (first descriptor, in [0, 1])
+watch_y: float = 0.5  # ... and second descriptor, in [0, 1]
 
 # %%
+import copy
 import json
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
 from bdlab import seeding
 from bdlab.algorithms import Algorithm
-from bdlab.archive import STATUS_NAMES
+from bdlab.archive import IMPROVED, NEW, REJECTED, STATUS_NAMES
 from bdlab.config import make_config
 from bdlab.plotting import plot_archive
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
 
 config = make_config(budget, task=task, algo="me", seed=seed)
 K = config.batch_size  # the generation size of Algorithm 1
@@ -59,6 +66,11 @@ print(
     f"{config.initial_population}, K = {K} offspring per generation, "
     f"{config.n_cells} cells"
 )
+if task != "point-omni":
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the shapes, numbers and pictures differ"
+    )
 
 # %% [markdown]
 # ## Line 1: an empty CVT archive
@@ -73,11 +85,24 @@ hand = Algorithm(config)  # the run we make by hand, line by line
 print(hand.task.description)
 print(f"policy: {hand.shape.layer_sizes}, {hand.shape.n_params} parameters")
 print(f"archive: {hand.archive.n_cells} cells, {hand.archive.filled_cells} filled")
+assert (hand.archive.n_cells, hand.archive.filled_cells) == (config.n_cells, 0)
+spec = hand.task  # the descriptor's names, units and raw bounds, for the plots
+bounds = tuple(zip(spec.descriptor_low, spec.descriptor_high, strict=True))
+names = [
+    f"{n} ({u})" if u else n
+    for n, u in zip(
+        spec.descriptor_names,
+        spec.descriptor_units or [""] * spec.descriptor_dim,
+        strict=True,
+    )
+]
+labels = (names[0], names[1] if len(names) > 1 else "fitness")
 
 # %% [markdown]
-# **You should see** an archive of 256 cells with 0 filled, and a policy of
-# about 17 000 parameters (an MLP 4-128-128-2 on point-omni): that vector is
-# the genome $\phi$ that MAP-Elites mutates.
+# **You should see** an archive of `n_cells` cells (256 at `teach`) with 0
+# filled (the cell asserts both), and a policy of 17 410 parameters (an MLP
+# 4-128-128-2 on point-omni: $4 \cdot 128 + 128 + 128 \cdot 128 + 128 + 128
+# \cdot 2 + 2$): that vector is the genome $\phi$ that MAP-Elites mutates.
 
 # %% [markdown]
 # ## Line 2: random solutions
@@ -90,9 +115,11 @@ print(f"archive: {hand.archive.n_cells} cells, {hand.archive.filled_cells} fille
 # %%
 offspring = hand.initial_population()
 print(offspring.genomes.shape, set(offspring.operators))
+assert offspring.genomes.shape == (config.initial_population, hand.shape.n_params)
 
 # %% [markdown]
-# **You should see** `(200, 17410)` on point-omni: 200 genomes, one row each,
+# **You should see** `(200, 17410)` on point-omni at `teach`
+# (`initial_population` genomes, one row each; the cell asserts the shape),
 # all made by the operator `'random'`.
 
 # %% [markdown]
@@ -115,10 +142,24 @@ print(
 )
 
 # %% [markdown]
-# **You should see** fitness between about 90 and 100 and descriptors
-# between about 0.15 and 0.85: random policies thrust little, in random
+# **You should see** fitness close to the maximum of 100 and descriptors
+# well inside $[0, 1]$: random policies thrust little, in random
 # directions, and end near the centre (0.5, 0.5); the further out, the more
 # thrust it took and the lower the fitness (left plot below).
+#
+# **cell(b) by hand.** The nearest centroid of each descriptor, by brute
+# force, against the archive's `index_of` (a k-d tree):
+
+# %% [markdown]
+# %%
+centroids = hand.archive.centroids  # (n_cells, d)
+squared = ((results.descriptors[:, None, :] - centroids[None, :, :]) ** 2).sum(axis=2)
+cells = squared.argmin(axis=1)  # cell(b) = argmin_j ||b - c_j||
+cell_equal = bool(np.array_equal(cells, hand.archive.index_of(results.descriptors)))
+assert cell_equal, "the hand-made cell(b) differs from Archive.index_of"
+print(
+    f"cell(b) by hand == index_of: {cell_equal}; {len(np.unique(cells))} distinct cells"
+)
 
 # %% [markdown]
 # ## Lines 10-17: add to the archive
@@ -129,9 +170,33 @@ print(
 # \text{ is empty or } f_i > f_{in\_archive}$$
 #
 # otherwise the candidate is dropped. `add` returns each candidate's status.
+# We first apply the rule by hand, candidate after candidate, to a copy of
+# the archive's fitness table, and check that `add` gives the same statuses
+# and the same elites' fitness.
+
 
 # %%
+def add_by_hand(filled, best, cells, fitness):
+    """Lines 10-17 on copies of the archive's (filled, fitness) arrays: the
+    status of each candidate, in order."""
+    filled, best, status = filled.copy(), best.copy(), []
+    for c, f in zip(cells, fitness, strict=True):
+        if not filled[c] or f > best[c]:
+            status.append(IMPROVED if filled[c] else NEW)
+            filled[c], best[c] = True, f
+        else:
+            status.append(REJECTED)
+    return np.array(status), best
+
+
+expected, best = add_by_hand(
+    hand.archive.filled, hand.archive.fitness, cells, results.fitness
+)
 status = hand.add(offspring.genomes, results)
+add_equal = bool(
+    np.array_equal(status, expected) and np.array_equal(hand.archive.fitness, best)
+)
+assert add_equal, "the hand-made add rule differs from Archive.add"
 print({name: int((status == code).sum()) for code, name in STATUS_NAMES.items()})
 print(f"filled cells: {hand.archive.filled_cells} of {hand.archive.n_cells}")
 generation_0 = hand.archive.genomes.copy()
@@ -139,16 +204,24 @@ generation_0 = hand.archive.genomes.copy()
 fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.2))
 points = axes[0].scatter(*results.descriptors.T, c=results.fitness, s=8)
 axes[0].set(
-    xlim=(0, 1), ylim=(0, 1), xlabel="descriptor 1", ylabel="descriptor 2",
+    xlim=(0, 1), ylim=(0, 1), xlabel=f"{labels[0]}, normalised", ylabel=f"{labels[1]}, normalised",
     title="where the random policies end",
 )  # fmt: skip
 fig.colorbar(points, ax=axes[0], label="fitness")
-plot_archive(hand.archive, ax=axes[1], title="archive after generation 0")
+plot_archive(
+    hand.archive,
+    ax=axes[1],
+    title="archive after generation 0",
+    labels=labels,
+    bounds=bounds,
+)
 fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **You should see** 63 new cells, 30 improvements and 107 rejections: many
+# **You should see** the hand-made rule agree with `add` (the cell asserts
+# it), and fewer new cells than candidates, with many rejections (on
+# point-omni at `teach`, about a third of the 200 make new cells): many
 # random policies end in the same central cells, where only the fittest
 # survives (local competition), so 200 policies fill only a quarter of the
 # archive.
@@ -171,8 +244,9 @@ parents = hand.select(K, select)
 print(f"{K} parents from {len(np.unique(parents))} distinct cells")
 
 # %% [markdown]
-# **You should see** 100 parents drawn from about 50 of the 63 filled cells:
-# with replacement, some cells are drawn several times and some not at all.
+# **You should see** $K$ parents (100 at `teach`) drawn from fewer distinct
+# cells than are filled: with replacement, some cells are drawn several
+# times and some not at all.
 
 # %% [markdown]
 # ## Line 8: variation (Iso+LineDD)
@@ -188,8 +262,20 @@ print(f"{K} parents from {len(np.unique(parents))} distinct cells")
 
 # %%
 others = hand.select(K, select)
+by_hand = copy.deepcopy(mutate)  # the same stream, for the hand-made offspring
 children = hand.ga(parents, others, mutate)
 v = config.variation
+# one offspring by hand: the isotropic noise of all K is drawn first, then
+# one line coefficient per weight matrix and bias of each offspring
+n_params = hand.shape.n_params
+sizes = hand.shape.tensor_sizes if v.line_per_tensor else [n_params]
+iso = by_hand.normal(0.0, v.sigma_iso, size=(K, n_params))
+line = np.repeat(by_hand.normal(0.0, v.sigma_line, size=(K, len(sizes))), sizes, axis=1)
+phi_i, phi_j = hand.archive.genomes[parents[0]], hand.archive.genomes[others[0]]
+child = (phi_i + iso[0] + line[0] * (phi_j - phi_i)).astype(np.float32)
+ga_equal = bool(np.array_equal(child, children[0]))
+assert ga_equal, "the hand-made Iso+LineDD offspring differs from Algorithm.ga's"
+print(f"offspring 0 by hand == ga(): {ga_equal}")
 print(f"sigma_1 = {v.sigma_iso}, sigma_2 = {v.sigma_line}")
 step = np.linalg.norm(children - hand.archive.genomes[parents], axis=1)
 gap = np.linalg.norm(
@@ -200,11 +286,12 @@ print(
 )
 
 # %% [markdown]
-# **You should see** a median step of about 0.9 against a median distance
-# of about 17 between the two parents: the isotropic term has length about
-# $\sigma_1 \sqrt{17\,410} \approx 0.66$, the line term moves the offspring
-# a few per cent of the way towards $\phi_j$. Both are small: an offspring is
-# a close copy of its parent.
+# **You should see** the hand-made offspring equal `ga()`'s (the cell
+# asserts it), and a median step of about one against a median distance
+# between the two parents more than ten times larger: the isotropic term has
+# length about $\sigma_1 \sqrt{17\,410} \approx 0.66$, the line term moves
+# the offspring a few per cent of the way towards $\phi_j$. Both are small:
+# an offspring is a close copy of its parent.
 
 # %% [markdown]
 # ## Lines 9-17: evaluate and add the offspring
@@ -217,8 +304,9 @@ print(counts)
 print(f"filled cells: {hand.archive.filled_cells}")
 
 # %% [markdown]
-# **You should see** 10 new cells, 27 improvements and 63 rejections: close
-# copies of central policies mostly land in cells that are already full.
+# **You should see** mostly rejections, a few new cells and some
+# improvements: close copies of central policies mostly land in cells that
+# are already full.
 
 # %% [markdown]
 # ## Check: the hand-made generations equal `step()`'s
@@ -275,7 +363,12 @@ for ax, key, label in zip(
     ax.set(xlabel="evaluations", ylabel=label)
 fig.tight_layout()
 plt.show()
-plot_archive(api.archive, title=f"final archive, {evals[-1]} evaluations")
+plot_archive(
+    api.archive,
+    title=f"final archive, {evals[-1]} evaluations",
+    labels=labels,
+    bounds=bounds,
+)
 plt.show()
 print(
     f"coverage {rows[0]['coverage_frac']:.3f} -> {rows[-1]['coverage_frac']:.3f}, "
@@ -283,12 +376,12 @@ print(
 )
 
 # %% [markdown]
-# **You should see** coverage grow from 0.25 to 0.38 and the QD-score from
-# about 6 100 to about 9 100, fast at first and then slower, while the median
-# elite fitness drifts down (by less than 1): the new cells lie further from
-# the centre, where reaching them takes thrust, and thrust costs fitness. The
-# final archive is a blob around the centre; the edges of the box stay empty
-# at 2 000 evaluations.
+# **You should see** coverage and QD-score rise (by about half at `teach`;
+# `tests/test_notebooks.py` asserts that both rise), fast at first and then
+# slower, while the median elite fitness drifts down a little: the new cells
+# lie further from the centre, where reaching them takes thrust, and thrust
+# costs fitness. The final archive is a blob around the centre; the edges of
+# the box ($x, y = \pm 4$ m) stay empty at 2 000 evaluations.
 
 # %% [markdown]
 # ## Who made the elites?
@@ -303,10 +396,9 @@ plt.legend()
 plt.show()
 
 # %% [markdown]
-# **You should see** about 10 new cells in the first GA generation and 0-3
-# per generation after it, and improvements falling from about 25 to about 5
-# per generation: most GA offspring are rejected, and ever more of them as the
-# archive fills.
+# **You should see** a handful of new cells per generation at most, and
+# improvements falling over the run: most GA offspring are rejected, and
+# ever more of them as the archive fills.
 
 # %% [markdown]
 # ## Exercise
@@ -332,11 +424,91 @@ print(coverage_monotone, qd_monotone, offset_monotone)
 # (`qd_score_offset`, which never decreases). On point-omni the fitness lies
 # in [50, 100], so all three print `True`.
 
+# %% [markdown]
+# ## Watch the behaviours
+#
+# An archive cell is a coloured dot; its elite is a policy.
+# `bdlab.render.rollout(run, cell)` replays the elite's episode with
+# rendering on (point-omni is deterministic: the replay is the very episode
+# that earned the cell, and the cell asserts that its fitness and descriptor
+# are the archive's). `select_cells(archive, 3)` splits the filled cells into
+# three distant regions and takes the fittest elite of each.
+
+
+# %%
+def show(run, cells, frames=4, size=160):
+    """Replay each cell's elite: ``frames`` frames of each in a row, then all
+    the episodes side by side as an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        for ax, i in zip(
+            row,
+            np.linspace(0, len(play.frames) - 1, frames).round().astype(int),
+            strict=True,
+        ):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        print(
+            f"cell {play.cell}: fitness {play.fitness:.1f}, {run.task.describe_descriptor(play.descriptor)}"
+        )
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        gif = write_gif(
+            tile([annotated_frames(p) for p in plays]), Path(folder) / "elites.gif"
+        )
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+plays = show(api, select_cells(api.archive, 3))
+replay_equal = (
+    all(
+        p.fitness == p.recorded_fitness
+        and np.array_equal(p.descriptor, p.recorded_descriptor)
+        for p in plays
+    )
+    or spec.stochastic
+)  # a stochastic task's replay is a fresh draw (bdlab.render)
+assert replay_equal, (
+    "a replayed elite's fitness or descriptor differs from the archive's"
+)
+
+# %% [markdown]
+# **You should see** on point-omni one elite that barely moves from the
+# centre (the fittest: hardly any thrust, fitness near 100) and others that
+# drift away from the start (the cross) to their own cell, a little less fit
+# for the thrust it took: one archive, different behaviours, each the best
+# found for its place.
+#
+# **Explore.** Pick a point of the final archive plot above, set `watch_x`
+# and `watch_y` (normalised, in $[0, 1]$) and rerun this cell: it replays
+# the elite of the filled cell nearest that point.
+
+# %%
+filled = np.flatnonzero(api.archive.filled)
+point = np.array([watch_x, watch_y])[: spec.descriptor_dim]
+near = filled[
+    np.argmin(
+        np.linalg.norm(api.archive.centroids[filled, : len(point)] - point, axis=1)
+    )
+]
+print(f"the filled cell nearest {point.tolist()}: cell {near}")
+watched = show(api, [int(near)], frames=3)
+
 # %%
 summary = {
     "seconds": time.perf_counter() - start,
     "coverage": [rows[0]["coverage_frac"], rows[-1]["coverage_frac"]],
     "qd_score": [rows[0]["qd_score"], rows[-1]["qd_score"]],
+    "cell_equal": cell_equal,
+    "add_equal": add_equal,
+    "ga_equal": ga_equal,
+    "replay_equal": replay_equal,
     "generation_0_equal": generation_0_equal,
     "archive_equal": archive_equal,
     "status_equal": status_equal,
