@@ -26,6 +26,22 @@
 #
 # Every computation is a call into `bdlab`; this notebook only orchestrates,
 # checks and plots, except where a line is computed by hand to check it.
+#
+# Algorithm 2's interaction lines (observe $s$, act $a = \pi(s) + \epsilon$,
+# store $(s, a, r, s')$ after every env step) are not here: PGA-ME replaces
+# them by whole episodes, those of the archive's offspring, each evaluation
+# adding all of its transitions to $\mathcal{B}$ (`Algorithm.evaluate`).
+#
+# > **Where bdlab differs from the thesis's text.**
+# > (1) $\mathcal{N}(0, \tilde\sigma)$ here, as in the thesis, takes a
+# > *standard deviation* ($\tilde\sigma$ = `rl.policy_noise` = 0.2, TD3's);
+# > in variance notation it is $\mathcal{N}(0, \tilde\sigma^2)$.
+# > (2) $y$ gets two things the thesis's Algorithm 4 leaves out, as TD3's and
+# > PGA-ME's code do: the smoothed action is clipped to the action box
+# > $[-1, 1]$, and $\gamma$ is multiplied by `not_done` (0 after a
+# > terminating step).
+# > (3) $n_{crit}$ = 300 critic steps a generation (the reports' `demo`) is
+# > PGA-ME's value; `teach` takes 100 so that the notebooks run in minutes.
 
 # %%
 import time
@@ -40,15 +56,19 @@ seed: int = 0  # root of the seed tree
 # %%
 import json
 import math
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from IPython.display import Image, display
 
 from bdlab import nets, seeding
 from bdlab.algorithms import Algorithm
 from bdlab.config import make_config
 from bdlab.critic import smoothed_actions, td3_target
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
 
 config = make_config(budget, task=task, algo="pga-me", seed=seed)
 rl = config.rl  # every setting below is read from here: N, gamma, noise, ...
@@ -56,11 +76,18 @@ algorithm = Algorithm(config)
 algorithm.step()  # generation 0: random policies fill the archive and the buffer
 buffer, learner = algorithm.buffer, algorithm.learner
 print(f"replay buffer: {len(buffer)} transitions from {algorithm.evaluations} episodes")
+if task == "point-omni":  # every episode runs to the time limit T
+    assert len(buffer) == algorithm.evaluations * algorithm.task.episode_length
+else:
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the numbers and pictures differ"
+    )
 
 # %% [markdown]
-# **You should see** 20 000 transitions from 200 episodes on point-omni: every
-# step of every evaluation, $T = 100$ per episode (01 made this generation by
-# hand).
+# **You should see** 20 000 transitions from 200 episodes on point-omni at
+# `teach` (the cell asserts episodes $\times$ $T$): every step of every
+# evaluation, $T = 100$ per episode (01 made this generation by hand).
 
 # %% [markdown]
 # ## Sample $N$ transitions from $\mathcal{B}$
@@ -82,10 +109,11 @@ print(
 print(
     f"rewards {batch.reward.min():.3f} .. {batch.reward.max():.3f}; terminal: {int((batch.not_done == 0).sum())}"
 )
+assert batch.obs.shape == (rl.critic_batch, algorithm.task.obs_dim)
 
 # %% [markdown]
-# **You should see** $N = 256$ rows, observations of 4 numbers (position/4 and
-# velocity), actions of 2, rewards between about 0.88 and 1
+# **You should see** $N$ = `rl.critic_batch` = 256 rows, observations of 4
+# numbers (position/4 and velocity), actions of 2, rewards close to 1
 # ($r_t = 1 - 0.25\lVert a_t\rVert^2$ lies in [0.5, 1]; random policies
 # thrust little) and 0 terminal transitions:
 # point-omni's episodes only ever stop at the time limit.
@@ -124,9 +152,9 @@ print(
 print(f"y - r: {float((y_hand - batch.reward).abs().max()):.3f} at most")
 
 # %% [markdown]
-# **You should see** the two target critics disagree by about 0.02 and $y$
-# differ from $r$ by under 0.1: freshly initialised critics output values
-# near 0, so at first $y \approx r$; the bootstrap $\gamma \min_i Q'_i$ grows as
+# **You should see** the two target critics disagree a little and $y$
+# differ from $r$ by a small fraction of $r$: freshly initialised critics
+# output values near 0, so at first $y \approx r$; the bootstrap $\gamma \min_i Q'_i$ grows as
 # the critic learns that rewards keep coming.
 
 # %% [markdown]
@@ -173,7 +201,19 @@ learner.generator.set_state(state)  # ... once the noise stream is rewound
 with torch.no_grad():
     q = learner.critic.q(batch.obs, batch.action)  # (2, N): Q_1 and Q_2
 loss_hand = float(((q - y) ** 2).mean(dim=1).sum())
+actor_0 = nets.clone(learner.greedy.params)  # to check that they stay put
+targets_0 = nets.clone(learner.critic.target + learner.greedy.target)
 log = learner.step(batch)
+assert learner.updates == 1 and "actor_loss" not in log  # 1 % policy_delay != 0
+still_equal = all(
+    torch.equal(a, b)
+    for a, b in zip(
+        actor_0 + targets_0,
+        learner.greedy.params + learner.critic.target + learner.greedy.target,
+        strict=True,
+    )
+)
+assert still_equal, "critic step 1 moved the actor or a target network"
 with torch.no_grad():
     loss_after = float(
         ((learner.critic.q(batch.obs, batch.action) - y) ** 2).mean(dim=1).sum()
@@ -186,12 +226,83 @@ print(
     f"loss by hand {loss_hand:.4f} == step()'s {log['critic_loss']:.4f}: {loss_equal}"
 )
 print(f"the same loss after the update: {loss_after:.4f}")
+print(f"twice the mean of y^2: {2 * float((y**2).mean()):.4f}")
+print("actor and target networks unchanged by step 1:", still_equal)
 
 # %% [markdown]
-# **You should see** a loss of about 1.9 (about twice the mean of $y^2$, as
-# $Q \approx 0$), equal to `step()`'s, and a lower loss on the same batch after
-# the update (about 1.75): one Adam step of learning rate `rl.critic_lr` = 3e-4
-# moves the critic a little towards $y$.
+# **You should see** a loss close to twice the mean of $y^2$ (as
+# $Q \approx 0$), equal to `step()`'s (the cell asserts it to float32
+# rounding), and a somewhat lower loss on the same batch after the update:
+# one Adam step of learning rate `rl.critic_lr` = 3e-4 moves the critic a
+# little towards $y$. The greedy actor and the three target networks did not
+# move (asserted): that was critic step 1, and they only move every $d$-th.
+#
+# ## Every $d$-th step: the delayed actor update and the Polyak steps
+#
+# On step 2 (`rl.policy_delay` $d$ = 2), after the critic's Adam step,
+# Algorithm 4's delayed branch runs:
+#
+# $$\phi_c \leftarrow \phi_c + \alpha_\pi \nabla_{\phi_c} \frac{1}{N}
+# \sum_s Q_{\theta_1}(s, \pi_{\phi_c}(s)), \qquad
+# \theta'_i \leftarrow \tau \theta_i + (1 - \tau) \theta'_i, \qquad
+# \phi'_c \leftarrow \tau \phi_c + (1 - \tau) \phi'_c$$
+#
+# with $\tau$ = `rl.tau`. The actor's loss is $-\frac{1}{N} \sum_s
+# Q_{\theta_1}(s, \pi_{\phi_c}(s))$ with the critic *just updated* and the
+# actor *before* its step: we compute it by hand from a copy of the actor,
+# and each Polyak step by hand from a copy of the target networks. torch
+# computes $\tau x + (1 - \tau) x'$ as `lerp`, $x' + \tau (x - x')$, the same
+# number up to rounding; so we check bdlab's target networks bit for bit
+# against `torch.lerp` and print how far the textbook formula lies.
+
+# %%
+batch_2 = buffer.sample(rl.critic_batch, rng)  # the training's second minibatch
+actor_0 = nets.clone(learner.greedy.params)  # phi_c before its step
+critic_target_0 = nets.clone(learner.critic.target)  # theta'_1, theta'_2
+actor_target_0 = nets.clone(learner.greedy.target)  # phi'_c
+log_2 = learner.step(batch_2)
+assert learner.updates % rl.policy_delay == 0 and "actor_loss" in log_2
+with torch.no_grad():
+    pi_s = nets.forward(actor_0, batch_2.obs, tanh_output=True)  # (1, N, a)
+    actor_loss_hand = -learner.critic.q1(batch_2.obs, pi_s).mean(dim=1).mean().item()
+actor_loss_equal = actor_loss_hand == log_2["actor_loss"]
+pairs = [
+    (learner.critic.target, critic_target_0, learner.critic.params),
+    (learner.greedy.target, actor_target_0, learner.greedy.params),
+]
+polyak_equal = all(
+    torch.equal(t, torch.lerp(t0, p.detach(), rl.tau))
+    for target, target_0, online in pairs
+    for t, t0, p in zip(target, target_0, online, strict=True)
+)
+textbook = max(
+    float((rl.tau * p.detach() + (1 - rl.tau) * t0 - t).abs().max())
+    for target, target_0, online in pairs
+    for t, t0, p in zip(target, target_0, online, strict=True)
+)
+actor_moved = not all(
+    torch.equal(a, b) for a, b in zip(actor_0, learner.greedy.params, strict=True)
+)
+assert actor_loss_equal, (
+    f"the hand-made actor loss {actor_loss_hand} differs from step()'s {log_2['actor_loss']}"
+)
+assert polyak_equal, "a target network is not tau * theta + (1 - tau) * theta'"
+assert actor_moved, "step 2 did not update the greedy actor"
+print(
+    f"actor loss by hand {actor_loss_hand:.4f} == step()'s: {actor_loss_equal}; "
+    f"the actor moved: {actor_moved}"
+)
+print(
+    f"tau = {rl.tau}: targets == lerp(theta', theta, tau) bit for bit: {polyak_equal}; "
+    f"|tau theta + (1 - tau) theta' - theta'_new| <= {textbook:.1e}"
+)
+
+# %% [markdown]
+# **You should see** `True` three times (the cell asserts them) and the
+# textbook formula within float32 rounding of the target networks (about
+# $10^{-8}$ or less): with $\tau = 0.005$ each target network moves half a
+# per cent of the way to its network every $d$ steps, a slowly moving copy
+# that keeps $y$ from chasing the critic's own latest changes.
 
 # %% [markdown]
 # ## A short training: $n_{crit}$ steps, and the greedy actor
@@ -206,13 +317,13 @@ print(f"the same loss after the update: {loss_after:.4f}")
 #
 # and moves every target network towards its network,
 # $\theta'_i \leftarrow \tau \theta_i + (1 - \tau) \theta'_i$,
-# $\phi'_c \leftarrow \tau \phi_c + (1 - \tau)\phi'_c$. The update above was
-# the first of these steps.
+# $\phi'_c \leftarrow \tau \phi_c + (1 - \tau)\phi'_c$. The two updates
+# above were the first two of these steps.
 
 # %%
-logs = [log] + [
+logs = [log, log_2] + [
     learner.step(buffer.sample(rl.critic_batch, rng))
-    for _ in range(rl.critic_steps - 1)
+    for _ in range(rl.critic_steps - 2)
 ]
 fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
 for ax, key, label in zip(
@@ -227,19 +338,28 @@ for ax, key, label in zip(
 fig.tight_layout()
 plt.show()
 critic_loss = [logs[0]["critic_loss"], logs[-1]["critic_loss"]]
+mean_q = logs[-1]["mean_q"]
+actor_value = -[entry for entry in logs if "actor_loss" in entry][-1]["actor_loss"]
 print(
     f"critic loss: step 1 {critic_loss[0]:.3f}, step {len(logs)} {critic_loss[1]:.4f}"
 )
+print(
+    f"last steps: mean Q1 of the data's actions {mean_q:.2f}, of the greedy "
+    f"actor's {actor_value:.2f}"
+)
 
 # %% [markdown]
-# **You should see** the critic loss fall from about 1.9 to near 0 within
-# 30 steps (about 0.006 at step 100), the mean $Q_1$ of the buffer's actions rise from 0 to about 1.1,
-# and the actor loss ($-Q_1$ of the greedy actor's actions) fall to about
-# $-1.5$. The critic has learned the immediate reward ($\approx 1$) and is
+# **You should see** the critic loss fall to a small fraction of its first
+# value within a few tens of steps (`tests/test_notebooks.py` asserts under
+# half at the defaults; on one CPU it went from 1.9 to under 0.01), the mean
+# $Q_1$ of the buffer's actions rise from 0 to about the immediate reward,
+# 1, and the actor loss ($-Q_1$ of the greedy actor's actions) fall below
+# $-1$. The critic has learned the immediate reward ($\approx 1$) and is
 # only starting on the bootstrapped future, which at $\gamma = 0.99$ is worth
 # up to about 100. It is a weak critic: 100 steps (`teach`), where the thesis's
 # PGA-ME trains 300 per generation. And the greedy actor already values its own
-# actions (1.5) above every action in the data (1.1): keep that in mind.
+# actions above the actions in the data (the last line printed; the test
+# asserts it at the defaults): keep that in mind.
 
 # %% [markdown]
 # ## Algorithm 3: the PG variation of one parent, by hand
@@ -312,8 +432,10 @@ plt.legend()
 plt.show()
 
 # %% [markdown]
-# **You should see** every offspring valued above its parent (about 1.3-1.5
-# against 1.1): the steps climb exactly this value. Does the critic's preference hold in the environment?
+# **You should see** most offspring valued above their parent (the test
+# asserts more than half at the defaults): the steps climb this value, on
+# minibatches of which this is the first, so an offspring may end a little
+# below its parent on it. Does the critic's preference hold in the environment?
 # Evaluate both (same reset seeds for parent $i$ and offspring $i$).
 
 # %%
@@ -323,12 +445,14 @@ print("fitness of the parents:  ", before.fitness.round(1))
 print("fitness of the offspring:", after.fitness.round(1))
 moved = np.linalg.norm(after.descriptors - before.descriptors, axis=1)
 print("descriptor moved by     ", moved.round(3))
-algorithm.close()
+valued_higher = int((critic_value(offspring) > critic_value(parent_genomes)).sum())
+fitness_change = [float(before.fitness.mean()), float(after.fitness.mean())]
 
 # %% [markdown]
-# **You should see** it does not: every offspring's fitness falls from 90-100
-# to about 50, point-omni's minimum, and every descriptor moves by 0.4-0.7, out
-# to the edge of the box. Fitness 50 is full thrust on both axes at every step.
+# **You should see** it does not: the offspring's fitness falls far below
+# their parents' (the test asserts a lower mean at the defaults), towards 50,
+# point-omni's minimum, and their descriptors move far, out towards the edge
+# of the box. Fitness 50 is full thrust on both axes at every step.
 # The critic was fitted on the small actions of 200 random policies; for
 # actions outside that data it extrapolates, and its gradient says "more
 # thrust is better" although the reward $1 - 0.25\lVert a \rVert^2$ says the
@@ -357,10 +481,59 @@ print(f"terminal transitions in the buffer: {terminal} of {len(buffer)}")
 # have earned still counts, so $y$ bootstraps from $s'$ (`not_done` = 1), as
 # PGA-ME and TD3 do.
 
+# %% [markdown]
+# ## Watch the behaviours
+#
+# `bdlab.render.rollout` replays an elite of the archive (here: a parent
+# and its PG offspring are not archive elites, so we look at the run's two
+# most distant regions' best elites, the random policies of generation 0).
+
+
+# %%
+def show(run, cells, frames=4, size=160):
+    """Replay each cell's elite: ``frames`` frames of each in a row, then all
+    the episodes side by side as an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = run.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        frames_ = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(frames_, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+plays = show(algorithm, select_cells(algorithm.archive, 2))
+algorithm.close()
+
+# %% [markdown]
+# **You should see** on point-omni two random policies of generation 0: the
+# fittest, which hardly moves, and one that drifts off to a distant cell.
+# Random policies thrust little; the PG offspring above, with their
+# saturated $\tanh$, would cross the box at full thrust.
+
 # %%
 summary = {
     "seconds": time.perf_counter() - start,
     "critic_loss": critic_loss,
+    "mean_q": mean_q,
+    "actor_value": actor_value,
+    "valued_higher": valued_higher,
+    "fitness_change": fitness_change,
+    "still_equal": still_equal,
+    "actor_loss_equal": actor_loss_equal,
+    "polyak_equal": polyak_equal,
     "td3_target_equal": td3_target_equal,
     "target_equal": target_equal,
     "loss_equal": loss_equal,
