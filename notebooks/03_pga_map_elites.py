@@ -41,15 +41,19 @@ seed: int = 0  # root of the seed tree
 
 # %%
 import json
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
 from bdlab import seeding
 from bdlab.algorithms import Algorithm, offspring_split
 from bdlab.config import make_config
 from bdlab.metrics import operator_counts
 from bdlab.plotting import plot_archive
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
 
 configs = {
     algo: make_config(budget, task=task, algo=algo, seed=seed)
@@ -63,10 +67,17 @@ print(
     f"budget {budget!r}: {config.evaluations} evaluations; a generation = {n_greedy} greedy + "
     f"{n_ga} GA + {n_pg} PG offspring; n_crit = {rl.critic_steps}, n_grad = {rl.pg_steps}"
 )
+assert n_greedy + n_ga + n_pg == config.generation_size() and n_greedy == 1
+if task != "point-omni":
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the numbers and pictures differ"
+    )
 
 # %% [markdown]
-# **You should see** 1 + 49 + 50 offspring per generation (PGA-ME's split:
-# the greedy actor, then half of the rest by GA, half by PG) and
+# **You should see** 1 + 49 + 50 offspring per generation at `teach`
+# (PGA-ME's split: the greedy actor, then half of the rest by GA, half by
+# PG; the cell asserts that the three make a generation) and
 # $n_{crit} = 100$, $n_{grad} = 10$: a third and a fifth of the thesis's 300 and
 # 50, so that this notebook runs in minutes (`budget` = 'teach').
 #
@@ -101,8 +112,9 @@ trained = hand.train_critic(g)
 print({k: round(v, 4) for k, v in trained.learning.items()})
 
 # %% [markdown]
-# **You should see** a mean critic loss of about 0.2 and a mean $Q_1$ of about
-# 0.9 over the 100 steps (02 plotted them step by step).
+# **You should see** a mean critic loss well below the first step's (02
+# plotted it step by step: it starts near 2 and falls fast) and a mean
+# $Q_1$ of the order of the immediate reward, 1.
 
 # %% [markdown]
 # ## The greedy actor joins the offspring
@@ -113,9 +125,11 @@ print({k: round(v, 4) for k, v in trained.learning.items()})
 # %%
 greedy = hand.greedy(trained, n_greedy)
 print(greedy.shape)
+assert greedy.shape == (n_greedy, hand.shape.n_params)
 
 # %% [markdown]
-# **You should see** `(1, 17410)`: one policy of the archive's architecture.
+# **You should see** `(1, 17410)` (asserted): one policy of the archive's
+# architecture.
 
 # %% [markdown]
 # ## Selection and Iso+LineDD (Algorithm 1, lines 6-8)
@@ -134,9 +148,11 @@ ga_parents = hand.select(n_ga, select)
 others = hand.select(n_ga, select)
 ga = hand.ga(ga_parents, others, mutate)
 print(ga.shape)
+assert ga.shape == (n_ga, hand.shape.n_params)
 
 # %% [markdown]
-# **You should see** `(49, 17410)`: the GA half of the generation.
+# **You should see** `(49, 17410)` at `teach` (asserted): the GA half of
+# the generation.
 
 # %% [markdown]
 # ## Selection and PG variation (Algorithm 3)
@@ -153,9 +169,11 @@ pg_parents = hand.select(n_pg, select)
 goals = hand.pg_goals(pg_parents)
 pg = hand.pg(pg_parents, goals, trained.critic, g)
 print("goals:", goals, "; PG offspring:", pg.shape)
+assert goals is None and pg.shape == (n_pg, hand.shape.n_params)
 
 # %% [markdown]
-# **You should see** `goals: None ; PG offspring: (50, 17410)`.
+# **You should see** `goals: None ; PG offspring: (50, 17410)` at `teach`
+# (asserted).
 
 # %% [markdown]
 # ## Evaluate and add (Algorithm 1, lines 9-17)
@@ -166,6 +184,9 @@ operators = np.array(["greedy"] * n_greedy + ["ga"] * n_ga + ["pg"] * n_pg)
 results = hand.evaluate(genomes, g)
 status = hand.add(genomes, results)
 counts = operator_counts(status, operators)
+generation_1_fitness = {
+    op: float(results.fitness[operators == op].mean()) for op in ("greedy", "ga", "pg")
+}
 for op in ("greedy", "ga", "pg"):
     mine = operators == op
     print(
@@ -174,11 +195,12 @@ for op in ("greedy", "ga", "pg"):
     )
 
 # %% [markdown]
-# **You should see** the PG offspring's mean fitness near 50, against about
-# 96 for the GA offspring: this young critic sends them to full thrust, as in
-# 02. They end far out, where the archive is empty, so they still fill a few
-# new cells (3, against 5 for the GA half) but improve few elites (4, against
-# 14); the greedy actor does the same (fitness about 55, 1 new cell).
+# **You should see** the PG offspring's mean fitness far below the GA
+# offspring's (the test asserts it at the defaults), near 50 against the
+# high 90s: this young critic sends them to full thrust, as in 02. They end
+# far out, where the archive is empty, so they still fill a few new cells
+# but improve fewer elites than the GA half; the greedy actor does the same
+# (a low fitness, far out).
 
 # %% [markdown]
 # ## Check: the hand-made generation equals `step()`'s
@@ -285,14 +307,14 @@ plt.show()
 
 # %% [markdown]
 # **You should see** not the loss of the reports: at this budget PGA-ME ends
-# slightly *ahead*, for seed 0 a QD-score of about 9 400 against 9 100 (+3 %)
-# and coverage 0.40 against 0.38, with a lower median fitness (96.1 against
-# 96.4). It is no accident of seed 0: seeds 1 and 2 (measured while this
-# notebook was written) put PGA-ME 8 % and 11 % ahead. With the thesis's
-# critic the order flips: the `demo` report's seed 0 (300 critic and 50 PG
-# steps, the same 2 000 evaluations) has PGA-ME at 7 889 and MAP-Elites at
-# 9 335. On the walker (`task = 'walker'`, about 3 minutes) MAP-Elites wins
-# even at `teach`: 11 350 against 8 939 for seed 0. The plots below show where
+# slightly *ahead* in QD-score (by a few per cent, an amount that moves from
+# one CPU model to another; the test asserts only the order, at the
+# defaults), with a slightly higher coverage and a slightly lower median
+# fitness. It is no accident of seed 0: seeds 1 and 2 also put PGA-ME ahead
+# when this notebook was written. With the thesis's critic the order flips:
+# the committed `demo` report (300 critic and 50 PG steps, the same 2 000
+# evaluations) has MAP-Elites ahead. On the walker (`task = 'walker'`, about
+# 3 minutes) MAP-Elites wins even at `teach`. The plots below show where
 # the point-omni `teach` lead comes from: the weak critic's mistake, not its
 # gradient.
 
@@ -313,23 +335,25 @@ for ax, kind in zip(axes, ("new_cells", "improvements"), strict=True):
 axes[0].legend()
 fig.tight_layout()
 plt.show()
+contributed = {}  # (algo, op) -> candidates, new cells, improvements over the run
 for algo, run in runs.items():
     for op in ("ga", "pg", "greedy") if algo == "pga-me" else ("ga",):
         made = {k: sum(r[f"{op}_{k}"] for r in run.rows[1:]) for k in ("candidates", "new_cells", "improvements")}  # fmt: skip
+        contributed[f"{algo} {op}"] = made
         print(
             f"{algo:6s} {op:6s}: {made['new_cells']:3d} new cells and "
             f"{made['improvements']:3d} improvements from {made['candidates']} offspring"
         )
 
 # %% [markdown]
-# **You should see** PGA-ME's GA make most of its new cells (27 against PG's
-# 10) and most of its improvements (171 against 49), from about as many
-# offspring (about 900 each). PG's new cells all come in the first 800
-# evaluations; then its curve goes flat: what the thesis (section 3.1.1)
-# reports of PGA-ME, PG adds to the archive only at the beginning, the GA all
-# along. And PGA-ME's GA, with half the offspring, finds almost as many new
-# cells as MAP-Elites' whole GA (27 against 33): its parents include the far
-# cells that PG's first, full-thrust offspring opened.
+# **You should see** PGA-ME's GA make more of its new cells and more of its
+# improvements than PG (the test asserts both at the defaults; the
+# improvements by a factor of several), from about as many offspring. PG's
+# new cells all come early; then its curve goes flat: what the thesis
+# (section 3.1.1) reports of PGA-ME, PG adds to the archive only at the
+# beginning, the GA all along. And PGA-ME's GA, with half the offspring,
+# finds nearly as many new cells as MAP-Elites' whole GA: its parents
+# include the far cells that PG's first, full-thrust offspring opened.
 
 # %% [markdown]
 # ## Where the PG offspring land, and what PG costs
@@ -344,6 +368,10 @@ for op, entries in landed.items():
         [e for e, _, _ in entries], [f.mean() for _, f, _ in entries], label=op
     )
 axes[0].set(xlabel="evaluations", ylabel="mean fitness of the offspring")
+later_fitness = {  # mean offspring fitness from generation 2 on, per operator
+    op: float(np.mean([f.mean() for _, f, _ in entries[1:]]))
+    for op, entries in landed.items()
+}
 axes[0].legend()
 bottom = np.zeros(len(runs))
 for part in parts:
@@ -356,34 +384,53 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **You should see** the PG offspring's mean fitness at about 50 in
-# generation 1 only; from generation 2 on it is 97-99, *above* the GA's (91-94),
-# and the greedy actor's follows from generation 3. With 100 more steps per
+# **You should see** the PG offspring's mean fitness near 50 in
+# generation 1 only; from generation 2 on it is *above* the GA's (the test
+# asserts it, averaged over those generations, at the defaults), and the
+# greedy actor's follows a generation or so later. With 100 more steps per
 # generation the critic has learned that thrust costs fitness, and now it pulls
 # every PG offspring towards no thrust, the centre, where the cells are full:
 # reason 3 at work, and why PG's new cells stop. On the right, PGA-ME's run
-# takes well over ten times MAP-Elites' seconds (13 to 18 times in our runs on
-# 2 cores, about 50-100 s against 3-7 s), nearly all of them critic training
-# and PG variation, while the evaluations cost both about the same: in
-# PGA-ME's seconds MAP-Elites could have run more than ten times the
-# evaluations.
+# takes many times MAP-Elites' seconds (over ten times in our runs on 2
+# cores), nearly all of them critic training and PG variation, while the
+# evaluations cost both about the same: in PGA-ME's seconds MAP-Elites could
+# have run many times the evaluations.
 #
 # Finally the two archives, with the greedy actor's final positions, the
 # "greedy path" of the thesis's section 3.1.1:
 
 # %%
+spec = api.task  # the descriptor's names, units and raw bounds
+labels = tuple(
+    f"{n} ({u})" if u else n
+    for n, u in zip(spec.descriptor_names, spec.descriptor_units, strict=False)
+)[:2]
+bounds = tuple(zip(spec.descriptor_low, spec.descriptor_high, strict=True))
+elites = np.concatenate(
+    [run.archive.fitness[run.archive.filled] for run in runs.values()]
+)
+scale = {"vmin": elites.min(), "vmax": elites.max()}  # one colour scale for both
 fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.3))
-plot_archive(me.archive, ax=axes[0], title="MAP-Elites")
-plot_archive(api.archive, ax=axes[1], title="PGA-MAP-Elites + greedy path")
+plot_archive(
+    me.archive, ax=axes[0], title="MAP-Elites", labels=labels, bounds=bounds, **scale
+)
+plot_archive(
+    api.archive,
+    ax=axes[1],
+    title="PGA-MAP-Elites + greedy path",
+    labels=labels,
+    bounds=bounds,
+    **scale,
+)
 path = np.concatenate([d for _, _, d in landed["greedy"]])
 axes[1].plot(*path.T, "r.-", lw=0.8, ms=4)
 fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **You should see** MAP-Elites' archive as a blob around the centre and
-# PGA-ME's as a similar blob plus isolated cells at the edges and corners of
-# the box (fitness 50-80): generation 1's full-thrust PG and greedy offspring,
+# **You should see** (one colour scale for both) MAP-Elites' archive as a
+# blob around the centre and PGA-ME's as a similar blob plus isolated cells
+# at the edges and corners of the box, of low fitness: generation 1's full-thrust PG and greedy offspring,
 # and GA offspring of them. That is PGA-ME's lead at this budget, a weak
 # critic's mistake rather than its gradient. The greedy path starts at the
 # edge and ends, from generation 3 on, at the high-fitness centre.
@@ -413,10 +460,58 @@ for op in ("ga", "pg"):
 # run. The BD-aware critic of notebook 04 conditions each PG offspring on its
 # own parent's descriptor instead.
 
+# %% [markdown]
+# ## Watch the behaviours
+#
+# Two elites of PGA-ME's final archive, replayed with `bdlab.render`: the
+# fittest, and the one whose cell lies farthest from it.
+
+
+# %%
+def show(run, cells, frames=4, size=160):
+    """Replay each cell's elite: ``frames`` frames of each in a row, then all
+    the episodes side by side as an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = run.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        frames_ = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(frames_, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+best = select_cells(api.archive, "best")[0]
+filled = np.flatnonzero(api.archive.filled)
+gaps = np.linalg.norm(
+    api.archive.centroids[filled] - api.archive.centroids[best], axis=1
+)
+plays = show(api, [best, int(filled[gaps.argmax()])])
+
+# %% [markdown]
+# **You should see** on point-omni the fittest elite sit still near the
+# centre, and the farthest one fly out across the box to a corner or an
+# edge, at a much lower fitness: most likely a descendant of generation 1's
+# full-thrust PG offspring, the cells that gave PGA-ME its lead here.
+
 # %%
 summary = {
     "seconds": time.perf_counter() - start,
     "qd_score": qd_score,
+    "generation_1_fitness": generation_1_fitness,
+    "later_fitness": later_fitness,
+    "contributed": contributed,
     "coverage": coverage,
     "run_seconds": seconds,
     "generation_equal": generation_equal,
