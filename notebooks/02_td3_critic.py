@@ -490,10 +490,11 @@ print(f"terminal transitions in the buffer: {terminal} of {len(buffer)}")
 
 
 # %%
-def show(run, cells, frames=4, size=160):
-    """Replay each cell's elite: ``frames`` frames of each in a row, then all
-    the episodes side by side as an inline GIF. Returns the rollouts."""
-    plays = [rollout(run, c, width=size, height=size) for c in cells]
+def show(run, cells, frames=4, size=160, every=4):
+    """Replay each cell's elite (a frame every ``every`` env steps):
+    ``frames`` frames of each in a row, then all the episodes side by side as
+    an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
     fig, axes = plt.subplots(
         len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
     )

@@ -38,6 +38,23 @@
 # `ActorCritic.step(batch)`. Then **one goal-conditioned PG offspring by hand**
 # (Algorithm 5), checked against `Algorithm.pg`. Last, `bd-pga` against
 # PGA-ME on the same budget.
+#
+# The run has **one greedy actor** ($M$ = `greedy_actors` = 1), as the
+# thesis has when it isolates the contrastive loss: what differs from
+# PGA-ME is then the critic and its loss alone. Notebook 05 adds actors.
+#
+# > **Where bdlab differs from the thesis's text.**
+# > (1) Algorithm 6 calls the kernel's length scale `factor`; bdlab calls it
+# > $l$ (`rl.length_scale`), on descriptors rescaled to $[-1, 1]$.
+# > (2) Its default, $l = 0.1$, is DCRL-ME's value (`RLConfig.length_scale`).
+# > (3) The thesis's text computes $y_p$ with the *online* greedy actor
+# > $\pi_{\phi_{greedy}}(s')$, its Algorithm 6 with the *target* actor
+# > $\pi_{\phi'_{greedy}}(s')$; bdlab follows Algorithm 6 (and TD3).
+# > (4) As in notebook 02, $y$ clips the smoothed next action to $[-1, 1]$
+# > and multiplies $\gamma$ by `not_done`, which the thesis's formulas leave
+# > out.
+# > (5) The reports' $n_{crit}$ = 300 critic steps a generation is PGA-ME's
+# > value; `teach` takes 100.
 
 # %%
 import time
@@ -48,15 +65,18 @@ start = time.perf_counter()  # the notebook's clock (summary["seconds"])
 task: str = "point-omni"  # 'point-omni' (about 2 min at 'teach') or 'ant-omni' (about 25 min: two runs of 2000 episodes of 1000 steps)
 budget: str = "teach"  # budget preset: 'teach' (2000 evaluations, 256 cells) or 'smoke' (CI: 60 evaluations)
 seed: int = 0  # root of the seed tree
-greedy_actors: int = 4  # M, the greedy actors of bd-pga (notebook 05 compares 1 and 16)
+greedy_actors: int = 1  # M, the greedy actors of bd-pga: 1 isolates the contrastive loss (notebook 05 compares 1 and 16)
 length_scale: float = 0.1  # l of the kernel exp(-distance / l), descriptors in [-1, 1]
 
 # %%
 import json
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from IPython.display import Image, display
 
 from bdlab import seeding
 from bdlab.algorithms import Algorithm, offspring_split
@@ -64,6 +84,8 @@ from bdlab.config import make_config
 from bdlab.critic import contrastive_goals, kernel, smoothed_actions, td3_target
 from bdlab.nets import critic_descriptor
 from bdlab.plotting import plot_curves
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
+from bdlab.tasks import get_task
 
 config = make_config(
     budget,
@@ -79,6 +101,11 @@ print(
     f"offspring per generation, n_crit = {rl.critic_steps} critic steps of "
     f"N = {rl.critic_batch} transitions, n_grad = {rl.pg_steps} PG steps"
 )
+if task != "point-omni":
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the numbers and pictures differ"
+    )
 
 # %% [markdown]
 # ## A `bd-pga` run
@@ -101,11 +128,46 @@ print(
     f"{bd_rows[-1]['qd_score']:.0f}, {len(buffer)} transitions in the buffer, "
     f"{learner.updates} critic steps taken"
 )
+assert learner.updates == (len(bd_rows) - 1) * rl.critic_steps  # none in generation 0
+if task == "point-omni":  # every episode runs to the time limit
+    assert len(buffer) == algorithm.evaluations * algorithm.task.episode_length
 
 # %% [markdown]
-# **You should see** on point-omni a coverage of about 0.8, a QD-score of
-# about 18 000, 200 000 transitions (2000 episodes of 100 steps) and 1800
-# critic steps (18 generations after the random one, 100 steps each).
+# **You should see** on point-omni at `teach` a coverage and a QD-score about
+# twice those of notebook 03's runs (the last section compares them),
+# 200 000 transitions (2000 episodes of 100 steps) and 1800 critic steps (18
+# generations after the random one, 100 steps each; the cell asserts both
+# counts).
+#
+# ## The reward constant (thesis section 4.1)
+#
+# Algorithm 6 weights a negative's reward by $\delta \in [0, 1]$: "you are
+# worth $\delta r$ for a goal you did not reach". That is a *penalty* only if
+# $r \ge 0$: a negative reward times $\delta \approx 0$ would come out
+# *higher*, and the critic would learn that missing a goal pays. So the
+# thesis adds a constant to every reward the critic is trained on, one per
+# task, large enough to make the rewards non-negative; bdlab stores
+# $\max(r + C, 0)$ in the replay buffer (`ReplayBuffer`, DCRL-ME's offset
+# and clip; the archive's fitness is the env's own, unshifted). The
+# constants are QDax's, declared with each task as `Task.reward_offset`
+# (`src/bdlab/tasks/point.py`, `src/bdlab/tasks/locomotion.py`) and read by
+# `RunConfig.critic_reward_offset()` in `src/bdlab/config.py`, which
+# `rl.reward_offset` overrides; every algorithm with a critic gets the same,
+# so PGA-ME and `bd-pga` see the same rewards.
+
+# %%
+print(f"this run: C = {config.critic_reward_offset()} on {task!r}")
+for name in ("point-omni", "walker", "ant-omni"):
+    print(f"  {name:10s} reward_offset = {get_task(name).reward_offset}")
+stored = buffer.reward[: len(buffer)]
+print(f"stored rewards: {stored.min():.3f} .. {stored.max():.3f}")
+assert stored.min() >= 0, "the critic's rewards must be non-negative"
+
+# %% [markdown]
+# **You should see** $C = 0$ on point-omni, whose reward
+# $1 - 0.25\lVert a \rVert^2$ already lies in $[0.5, 1]$, $+1.413$ on the
+# walker (its alive bonus of 1 plus the rest of a step's reward can be
+# negative) and $+3$ on ant-omni, and stored rewards $\ge 0$ (asserted).
 
 # %% [markdown]
 # ## Lines 1-3: a minibatch, positives and negatives
@@ -182,7 +244,8 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **You should see** `delta` near 0 for almost every negative (median below
+# **You should see** `delta` near 0 for almost every negative (at the
+# default $l = 0.1$ the median prints as 0.000; the test asserts it under
 # 0.01) and larger for a few: two random transitions of the buffer usually
 # come from episodes that ended far apart, so most negatives' rewards vanish.
 
@@ -207,8 +270,9 @@ print(
 )
 
 # %% [markdown]
-# **You should see** the 256 rows shared among the 4 actors (with
-# `greedy_actors = 1` every row would go to actor 0).
+# **You should see** all 256 rows go to actor 0 with $M = 1$ (with
+# `greedy_actors = 4` they would be shared among 4 regional actors:
+# notebook 05).
 
 # %% [markdown]
 # ## Line 6: the targets $y_p$ and $y_n$
@@ -250,6 +314,7 @@ targets_equal = bool(torch.equal(y, y_api) and torch.equal(goal, goal_api))
 assert targets_equal, (
     f"hand-made targets differ from ActorCritic.td_targets: max |dy| = {(y - y_api).abs().max()}"
 )
+y_means = {"y_p": float(y_p.mean()), "y_n": float(y_n.mean())}
 print(f"y_p: mean {y_p.mean():.1f}; y_n: mean {y_n.mean():.1f}")
 print(
     f"rewards: r_p mean {positives.reward.mean():.2f}, delta * r_n mean {(delta * negatives.reward).mean():.2f}"
@@ -257,11 +322,12 @@ print(
 
 # %% [markdown]
 # **You should see** the hand-made targets equal `ActorCritic.td_targets(batch)`
-# bit for bit, and $y_n$ well below $y_p$ on average: the negatives' rewards
+# bit for bit (asserted), and $y_n$ well below $y_p$ on average (the test
+# asserts it at the defaults): the negatives' rewards
 # $\delta r_n$ are nearly 0, while the positives keep $r_p \approx 0.9$.
 # (Both are small against the value they would converge to, about
 # $0.9 / (1 - \gamma) = 90$, as a time-limit end still bootstraps: a critic
-# trained for 1800 steps is far from converged, but its *differences*
+# trained for 1800 steps (at `teach`) is far from converged, but its *differences*
 # between actions and goals are what the PG steps use.)
 
 # %% [markdown]
@@ -357,14 +423,19 @@ print(f"{n_pg} PG parents; goal b = {goals[0].round(3)}")
 print(
     f"max |hand - Algorithm.pg| = {np.abs(hand_offspring - api_offspring[0]).max():.2e}"
 )
-print(f"Q_1 for b: parent {value(parent):.2f} -> offspring {value(hand_offspring):.2f}")
+values = [value(parent), value(hand_offspring)]
+print(f"Q_1 for b: parent {values[0]:.2f} -> offspring {values[1]:.2f}")
 
 # %% [markdown]
-# **You should see** the hand-made offspring equal `Algorithm.pg`'s (a
-# difference of 0 here; the check allows $10^{-5}$, since a stack of networks
-# and a single network may round differently on other machines), and
-# the critic's value for the goal $b$ higher for the offspring than for its
-# parent: that is what the $n_{grad}$ ascent steps did.
+# **You should see** the hand-made offspring equal `Algorithm.pg`'s (0 or
+# a difference in the last float32 bits; the check allows $10^{-5}$, since
+# a stack of networks and a single network may round differently on other
+# machines), and the critic's value for the goal $b$ before and after the
+# steps, close to each other. The $n_{grad}$ Adam steps climb it, each on
+# its own minibatch; but the parent is an elite that the critic already
+# rates well, and ten steps of $\alpha$ = `rl.pg_lr` can overshoot, so on
+# some CPUs and seeds the offspring comes out a little *below* its parent:
+# a gradient step promises a better value only for a small enough step.
 
 # %% [markdown]
 # ## The critic prefers different actions for different goals
@@ -427,8 +498,8 @@ print({name: round(v) for name, v in qd_score.items()})
 
 # %% [markdown]
 # **You should see** `bd-pga` end with about twice PGA-ME's QD-score on
-# point-omni (about 18 000 against 9 400), through coverage (about 0.8
-# against 0.4): PGA-ME's
+# point-omni (the test asserts more than 1.5 times at the defaults), through
+# coverage (about twice too): PGA-ME's
 # PG offspring all climb one BD-blind critic towards the fittest behaviour
 # (staying still), while `bd-pga`'s climb towards their own parent's
 # behaviour. (One seed and a small budget: notebook 03 and the ablation
@@ -444,26 +515,76 @@ print({name: round(v) for name, v in qd_score.items()})
 
 # %% jupyter={"source_hidden": true}
 # Answer
-for ls in (0.01, length_scale, 1.0):
+median_delta = {}
+for ls in sorted({0.01, length_scale, 1.0}):
     delta_l = kernel(b_goal, b_n, ls)
     y_n_l = td3_target(
         delta_l * negatives.reward, negatives.not_done, next_q[:, half:], rl.gamma
     )
+    median_delta[str(ls)] = float(delta_l.median())
     print(f"l = {ls}: median delta {delta_l.median():.3f}, mean y_n {y_n_l.mean():.1f}")
 
 # %% [markdown] jupyter={"source_hidden": true}
-# **Answer.** With $l = 1$ most $\delta$ are near 1 (distances on the
-# $[-1, 1]$ scale are at most $2\sqrt{2}$): the negatives keep most of their
-# reward for goals they never reached, and the critic learns little about
-# which behaviour an action leads to (as $l \to \infty$ it is a BD-blind
-# critic with an extra input). With $l = 0.01$ almost every $\delta$ is 0:
-# every negative teaches "this action is worth nothing for that goal", even
-# when its episode ended next to the goal.
+# **Answer.** At the default $l = 0.1$ the median $\delta$ is already 0 (to
+# three decimals): half the negatives ended more than about 0.7 away on the
+# $[-1, 1]$ scale, where $e^{-7} < 0.001$. With $l = 1$ the median $\delta$
+# is about one half (the test asserts it between 0.2 and 0.8 at the
+# defaults; measured 0.43-0.49 on different CPUs), as the median distance
+# between two goals is about 0.7 and $e^{-0.7} \approx 0.5$: the negatives
+# keep half of their reward for goals they never reached, and the critic
+# learns less about which behaviour an action leads to (as $l \to \infty$,
+# $\delta \to 1$ and it is a BD-blind critic with an extra input). With
+# $l = 0.01$ every $\delta$ is 0 unless a negative ended within a few
+# hundredths of its goal: every negative teaches "this action is worth
+# nothing for that goal", even when its episode ended next to the goal.
+
+# %% [markdown]
+# ## Watch the behaviours
+#
+# Three elites of `bd-pga`'s final archive from three distant regions
+# (`select_cells(archive, 3)`), replayed with `bdlab.render`.
+
+
+# %%
+def show(run, cells, frames=4, size=160, every=4):
+    """Replay each cell's elite (a frame every ``every`` env steps):
+    ``frames`` frames of each in a row, then all the episodes side by side as
+    an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = run.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        frames_ = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(frames_, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+plays = show(algorithm, select_cells(algorithm.archive, 3))
+
+# %% [markdown]
+# **You should see** on point-omni three policies that steer to three
+# different places of the box, each stopping in its own cell: what the
+# goal-conditioned PG offspring climb towards, their parent's behaviour.
+# The farther from the centre, the more thrust, and the lower the fitness.
 
 # %%
 summary = {
     "seconds": time.perf_counter() - start,
     "qd_score": qd_score,
+    "y_means": y_means,
+    "median_delta": median_delta,
     "coverage": {
         "pga-me": pga_rows[-1]["coverage_frac"],
         "bd-pga": bd_rows[-1]["coverage_frac"],
