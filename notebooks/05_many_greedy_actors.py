@@ -29,6 +29,9 @@
 # We compute the closest actor by hand and check it against
 # `GreedyActors.closest`, run BD-aware PGA-ME with $M = 1$ and $M = 16$ on the
 # same budget, then take the greedy actors' update of the $M = 16$ run apart.
+# The $M = 1$ run is notebook 04's `bd-pga` run (the same config and seed,
+# so the same numbers): the contrastive loss alone; $M = 16$ adds the
+# regional experts.
 
 # %%
 import time
@@ -43,10 +46,13 @@ actor_counts: list = [1, 16]  # the M (greedy actors) compared, one bd-pga run e
 
 # %%
 import json
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from IPython.display import Image, display
 
 from bdlab.algorithms import Algorithm, make_actor_critic
 from bdlab.config import make_config
@@ -54,6 +60,7 @@ from bdlab.critic import contrastive_goals
 from bdlab.greedy import target_descriptors
 from bdlab.plotting import plot_curves
 from bdlab.policy import policy_shape_for
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
 
 
 def bd_pga(m: int):
@@ -67,6 +74,11 @@ print(
     f"budget {budget!r}: {config.evaluations} evaluations, {config.batch_size} "
     f"offspring per generation, n_crit = {rl.critic_steps}, a {d}-D descriptor"
 )
+if task != "point-omni":
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the numbers and pictures differ"
+    )
 
 # %% [markdown]
 # ## The target descriptors
@@ -157,7 +169,7 @@ print("closest by hand == GreedyActors.closest:", closest_equal)
 # its final greedy actors once, to see where they end.
 
 # %%
-runs, reached = {}, {}
+runs, reached, found = {}, {}, {}
 for m in actor_counts:
     algorithm = Algorithm(bd_pga(m))
     while not algorithm.finished:
@@ -171,6 +183,7 @@ for m in actor_counts:
     by_greedy = sum(
         r["greedy_new_cells"] + r["greedy_improvements"] for r in algorithm.rows
     )
+    found[f"M={m}"] = by_greedy
     print(
         f"M = {m:2d}: QD-score {last['qd_score']:8.1f}, coverage "
         f"{last['coverage_frac']:.3f}, cells found or improved by greedy actors {by_greedy}"
@@ -190,10 +203,12 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **You should see** $M = 16$ end with the higher QD-score and coverage on
-# point-omni (about 20 000 and 0.9 against 19 000 and 0.84), and its greedy
-# actors find or improve many more cells than the single one (about 65
-# against 3): sixteen regional experts sit in sixteen places. This budget
+# **You should see** $M = 16$ end with a QD-score and a coverage close to
+# $M = 1$'s (a little higher on the CPUs we tried, by between 1 and 5 per
+# cent: on one seed, too close to call), and its greedy actors find or
+# improve many more cells than the single one (tens against a few; the test
+# asserts more at the defaults): sixteen regional experts sit in sixteen
+# places. This budget
 # shows only the early phase of a run. In the thesis (Fig. 5.3, ant-omni,
 # $10^6$ evaluations), 16 and 4 actors also covered the space fastest at
 # first, but their coverage then plateaued, and 1 and 3 actors ended with
@@ -205,6 +220,11 @@ plt.show()
 # Each actor's final descriptor (one episode) against its target.
 
 # %%
+spec = config.task_spec()
+names = [  # the descriptor's names and units
+    f"{n} ({u})" if u else n
+    for n, u in zip(spec.descriptor_names, spec.descriptor_units, strict=False)
+]
 fig, axes = plt.subplots(1, len(actor_counts), figsize=(4.6 * len(actor_counts), 4.2))
 miss = {}
 for ax, m in zip(np.atleast_1d(axes), actor_counts, strict=True):
@@ -215,7 +235,7 @@ for ax, m in zip(np.atleast_1d(axes), actor_counts, strict=True):
         ax.plot([t[0], r[0]], [t[1], r[1]], "r-", lw=0.5)
     miss[m] = float(np.linalg.norm(reached[m] - targets, axis=1).mean())
     ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal", title=f"M = {m}",
-           xlabel="descriptor 1", ylabel="descriptor 2")  # fmt: skip
+           xlabel=f"{names[0]}, normalised", ylabel=f"{names[-1]}, normalised")  # fmt: skip
 np.atleast_1d(axes)[0].legend(fontsize=8, loc="lower left")
 fig.tight_layout()
 plt.show()
@@ -228,8 +248,9 @@ print(
 
 # %% [markdown]
 # **You should see** on point-omni each of the sixteen actors end on its own
-# target (a mean distance under 0.01, a spread of about 0.28), and the
-# single actor of $M = 1$ on the centre, its target. The targets turn the
+# target (a mean distance of a small fraction of a cell; the test asserts
+# under 0.05 at the defaults, and a spread of the sixteen above 0.1), and
+# the single actor of $M = 1$ on the centre, its target. The targets turn the
 # greedy actors into experts of sixteen behaviours, at sixteen places of the
 # critic's goal space; with one actor, every TD target's next action comes
 # from an actor that stays at the centre, the fittest behaviour.
@@ -259,8 +280,8 @@ plt.show()
 print(f"actors used: {int((served > 0).sum())} of {greedy.m}")
 
 # %% [markdown]
-# **You should see** all 16 actors used, some several times more than
-# others: goals are drawn from the buffer, so the regions where many
+# **You should see** most or all of the 16 actors used, some several times
+# more than others: goals are drawn from the buffer, so the regions where many
 # episodes end send more rows to their actor.
 
 # %% [markdown]
@@ -300,8 +321,8 @@ assert losses_equal, (
 
 target_before = [p.clone() for p in greedy.target]
 mean_loss = greedy.update(critic, s)  # Algorithm 6's actor loop: one call
-polyak_equal = all(
-    torch.allclose(t, rl.tau * p.detach() + (1 - rl.tau) * t0, rtol=0, atol=1e-6)
+polyak_equal = all(  # tau * phi + (1 - tau) * phi', computed as torch's lerp (02)
+    torch.equal(t, torch.lerp(t0, p.detach(), rl.tau))
     for t, p, t0 in zip(greedy.target, greedy.params, target_before, strict=True)
 )
 assert polyak_equal, "the target actors are not tau * phi + (1 - tau) * phi'"
@@ -314,10 +335,11 @@ print(
 
 # %% [markdown]
 # **You should see** the hand-made losses equal `losses()`, the target
-# actors moved by exactly $\tau$ = `rl.tau` towards the actors, and the loss
-# fall for most of the 16 actors on the batch they were updated on (about 11
-# here: one small Adam step, whose momentum carries earlier batches, may
-# raise a few).
+# actors moved by exactly $\tau$ = `rl.tau` towards the actors (bit for bit,
+# as `torch.lerp`; both asserted), and the loss fall for some of the 16
+# actors on the batch they were updated on and rise for others (about half
+# and half on the CPUs we tried): one small Adam step follows its momentum,
+# which carries the earlier batches, not this one's gradient alone.
 
 # %% [markdown]
 # ## Exercise
@@ -347,12 +369,54 @@ print("correlation of count with the target's distance to the centre:",
 # The outer actors are the regional experts of few goals, but the ones that
 # matter for the empty cells at the edge.
 
+# %% [markdown]
+# ## Watch the behaviours
+#
+# Three elites of the $M = 16$ run's final archive from three distant
+# regions (`select_cells(archive, 3)`), replayed with `bdlab.render`.
+
+
+# %%
+def show(run, cells, frames=4, size=160, every=4):
+    """Replay each cell's elite (a frame every ``every`` env steps):
+    ``frames`` frames of each in a row, then all the episodes side by side as
+    an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = run.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        frames_ = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(frames_, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+plays = show(runs[m_big], select_cells(runs[m_big].archive, 3))
+
+# %% [markdown]
+# **You should see** on point-omni three policies heading for three
+# different places of the box and stopping there, the farther from the
+# centre the less fit: the regions the sixteen regional experts were set to.
+
 # %%
 for algorithm in runs.values():
     algorithm.close()
 summary = {
     "seconds": time.perf_counter() - start,
     "qd_score": qd_score,
+    "found_by_greedy": found,
+    "greedy_miss": {f"M={m}": miss[m] for m in actor_counts},
     "coverage": {f"M={m}": runs[m].rows[-1]["coverage_frac"] for m in actor_counts},
     "greedy_spread": {f"M={m}": spread[m] for m in actor_counts},
     "targets_equal": targets_equal,

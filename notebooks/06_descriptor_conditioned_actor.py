@@ -36,8 +36,20 @@
 # | actor injection | $W_{eq} = W_{:, :n_s}$, $b_{eq} = b + W_{:, n_s:} \hat d$ | `actor.inject(d)` |
 # | descriptor error | $\frac{1}{K}\sum_k \lVert d_k - d_k^{achieved} \rVert$ | `metrics.descriptor_errors` |
 #
-# each checked against `bdlab`. Last, `dcrl-me` against `bd-pga` on the
-# same budget.
+# each checked against `bdlab`. Then one generation of DCG-ME, whose actor
+# is evaluated in rollouts instead of injected, and last `dcrl-me` against
+# `bd-pga` on the same budget.
+#
+# > **Where bdlab differs from the papers' and the thesis's text.**
+# > (1) $l = 0.1$ (`rl.length_scale`) is DCRL-ME's value, on descriptors
+# > rescaled to $[-1, 1]$; the thesis's Algorithm 6 calls the length scale
+# > `factor`. (2) $\mathcal{N}(0, \sigma^2)$ below is written with the
+# > variance; `rl.policy_noise` = 0.2 is the standard deviation $\sigma$
+# > (notebook 02 writes $\mathcal{N}(0, \tilde\sigma)$ for the same noise).
+# > (3) As everywhere in bdlab, $y$ clips the smoothed action to $[-1, 1]$
+# > and multiplies $\gamma$ by `not_done`. (4) The papers' batch of
+# > 128 GA + 64 PG + 64 AI offspring is scaled to bdlab's 100, and their
+# > 3000 critic steps a generation to `teach`'s 100.
 
 # %%
 import time
@@ -51,10 +63,13 @@ seed: int = 0  # root of the seed tree
 
 # %%
 import json
+import tempfile
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from IPython.display import Image, display
 
 from bdlab import seeding
 from bdlab.algorithms import Algorithm, offspring_split
@@ -62,6 +77,7 @@ from bdlab.config import make_config
 from bdlab.critic import kernel
 from bdlab.metrics import descriptor_errors
 from bdlab.plotting import plot_curves
+from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
 
 config = make_config(budget, task=task, algo="dcrl-me", seed=seed)
 rl = config.rl
@@ -72,11 +88,18 @@ print(
     f"actor-injection (AI), n_crit = {rl.critic_steps} critic steps of N = "
     f"{rl.critic_batch}, l = {rl.length_scale}"
 )
+assert split.ga + split.pg + split.ai == config.batch_size and split.greedy == 0
+if task != "point-omni":
+    print(
+        f"note: the 'You should see' lines below are written for point-omni; on "
+        f"{task!r} the numbers and pictures differ"
+    )
 
 # %% [markdown]
 # **You should see** at 'teach' 100 offspring per generation: 50 GA, 25 PG
-# and 25 AI (DCRL-ME's 128/64/64 scaled to bdlab's batch), 100 critic steps
-# of 256 transitions, $l = 0.1$.
+# and 25 AI (DCRL-ME's 128/64/64 scaled to bdlab's batch; the cell asserts
+# that they make the batch, with no greedy actor), 100 critic steps of 256
+# transitions, $l = 0.1$.
 
 # %% [markdown]
 # ## A `dcrl-me` run
@@ -106,11 +129,15 @@ print(
     f"the actor's input: {actor.shape.obs_dim} = {obs_dim} (observation) + "
     f"{d_dim} (descriptor); the archive's policies take {actor.archive_shape.obs_dim}"
 )
+assert actor.shape.obs_dim == obs_dim + d_dim == actor.archive_shape.obs_dim + d_dim
+assert learner.updates == (len(dc_rows) - 1) * rl.critic_steps  # none in generation 0
 
 # %% [markdown]
-# **You should see** on point-omni a coverage of about 0.73 and a QD-score of
-# about 16 600, 200 000 transitions and 1800 critic steps, and an actor whose
-# input is the 4 observations plus the 2 descriptor coordinates.
+# **You should see** on point-omni a coverage and a QD-score close to
+# notebook 04's `bd-pga` run but lower (the last section compares them),
+# 200 000 transitions and 1800 critic steps at `teach` (asserted), and an
+# actor whose input is the 4 observations plus the 2 descriptor coordinates
+# (asserted).
 
 # %% [markdown]
 # ## 1 · One critic target with intended negatives
@@ -176,10 +203,10 @@ plt.show()
 
 # %% [markdown]
 # **You should see** the hand-made $S$ and $y$ equal `kernel` and
-# `ActorCritic.td_targets(batch)` bit for bit, and about half of the minibatch
-# aimed elsewhere than it ended (about 116: PG and AI offspring are half of
-# every generation after the first). Their $S$ spreads over $[0, 1]$ (a
-# median of about 0.4), with peaks at both ends: near 1 the hits (mostly AI
+# `ActorCritic.td_targets(batch)` bit for bit (asserted), and somewhat under
+# half of the minibatch aimed elsewhere than it ended (PG and AI offspring
+# are half of every generation after the first). Their $S$ spreads over
+# $[0, 1]$, with peaks at both ends: near 1 the hits (mostly AI
 # offspring, which land on their target), whose rewards count in full, and
 # near 0 the misses (mostly PG offspring), whose rewards hardly count for
 # the target they missed.
@@ -225,8 +252,8 @@ assert actor_loss_equal, f"hand-made actor loss {loss_hand} != losses() {loss_be
 
 target_before = [p.clone() for p in actor.target]
 mean_loss = actor.update(critic, s, d_prime)  # one Adam step + Polyak: one call
-polyak_equal = all(
-    torch.allclose(t, rl.tau * p.detach() + (1 - rl.tau) * t0, rtol=0, atol=1e-6)
+polyak_equal = all(  # tau * phi + (1 - tau) * phi', computed as torch's lerp (02)
+    torch.equal(t, torch.lerp(t0, p.detach(), rl.tau))
     for t, p, t0 in zip(actor.target, actor.params, target_before, strict=True)
 )
 assert polyak_equal, "the target actor is not tau * phi + (1 - tau) * phi'"
@@ -253,14 +280,16 @@ plt.show()
 
 # %% [markdown]
 # **You should see** the three losses agree (to float32 rounding) and the
-# target network moved by exactly $\tau$. One update hardly moves the
-# actor's value $\frac{1}{N}\sum Q_1(s, \pi(s \mid d'), d')$, and at the
-# defaults it even falls a little (by about 0.001): Adam's step follows its
-# momentum, the average gradient of the 900 earlier minibatches, not this
-# one's alone. Over 20 calls on the same minibatch it zigzags up (from about
-# 2.490 to 2.492). The actor sits near a maximum of the critic already: its
-# actions are worth more than the actions stored in the buffer (the policies
-# that made them were not trained for $d'$).
+# target network moved by exactly $\tau$ (bit for bit, as `torch.lerp`;
+# asserted). One update hardly moves the actor's value
+# $\frac{1}{N}\sum Q_1(s, \pi(s \mid d'), d')$, in the third decimal and in
+# either direction (it fell on one CPU and rose on another): Adam's step
+# follows its momentum, the average gradient of the 900 earlier minibatches,
+# not this one's alone. Over 20 calls on the same minibatch it zigzags by
+# thousandths. The actor sits near a maximum of the critic already: its
+# actions are worth more than the actions stored in the buffer (the test
+# asserts it at the defaults; the policies that made them were not trained
+# for $d'$).
 
 # %% [markdown]
 # ## 3 · One actor injection: the bias folding
@@ -316,8 +345,8 @@ print(f"max |injected - actor| over {states.size // obs_dim} states: "
 # **You should see** the hand-folded genomes equal `inject()` exactly, the
 # injected genomes the size of an archive policy (the actor's first layer
 # has $n_d \times 128$ weights more), and the injected policies' actions
-# equal the actor's at their descriptor to float32 rounding (about
-# $10^{-7}$): one folding of the bias, no training.
+# equal the actor's at their descriptor to float32 rounding (asserted to
+# $2 \cdot 10^{-6}$): one folding of the bias, no training.
 #
 # The same start state, many targets: $\pi(s_0 \mid d)$ over a grid of $d$
 # (the first two action components; on point-omni the thrust along $x$ and
@@ -347,9 +376,10 @@ print(
 
 # %% [markdown]
 # **You should see** on point-omni arrows that point from the centre
-# towards their target (all of the 100: a share of 1.00): one network,
-# conditioned on where to go, thrusts that way, and harder for farther
-# targets (a correlation of about 1.00 between thrust and distance).
+# towards their target (all or nearly all of the 100; the test asserts at
+# least 90 at the defaults): one network, conditioned on where to go,
+# thrusts that way, and harder for farther targets (a strong correlation
+# between thrust and distance; the test asserts above 0.8).
 
 # %% [markdown]
 # ## 4 · The descriptor error
@@ -390,6 +420,11 @@ print(
 print(f"the run's last ai_descriptor_error: {last_row['ai_descriptor_error']:.4f} "
       f"(by hand {row_hand:.4f}); pg_descriptor_error {last_row['pg_descriptor_error']:.4f}")  # fmt: skip
 
+spec = algorithm.task
+names = [  # the descriptor's names and units
+    f"{n} ({u})" if u else n
+    for n, u in zip(spec.descriptor_names, spec.descriptor_units, strict=False)
+]
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
 axes[0].scatter(
     *archive.descriptors[archive.filled].T[:2], s=4, c="0.8", label="archive"
@@ -398,8 +433,8 @@ axes[0].scatter(*targets.T[:2], marker="x", c="k", label="targets d_k")
 axes[0].scatter(*achieved.T[:2], s=14, c="r", label="achieved")
 for t, a in zip(targets, achieved, strict=True):
     axes[0].plot([t[0], a[0]], [t[1], a[1]], "r-", lw=0.7)
-axes[0].set(xlim=(0, 1), ylim=(0, 1), aspect="equal", xlabel="descriptor 1",
-            ylabel="descriptor 2", title="injected policies: target vs achieved")  # fmt: skip
+axes[0].set(xlim=(0, 1), ylim=(0, 1), aspect="equal", xlabel=f"{names[0]}, normalised",
+            ylabel=f"{names[-1]}, normalised", title="injected policies: target vs achieved")  # fmt: skip
 axes[0].legend(fontsize=8, loc="lower left")
 evals = [r["evaluations"] for r in dc_rows]
 for op in ("ai", "pg"):
@@ -412,22 +447,73 @@ plt.show()
 
 # %% [markdown]
 # **You should see** the hand-made error equal `descriptor_errors` and the
-# run's last `ai_descriptor_error`, and the injected policies land on their
-# targets (an error of about 0.005 here and 0.009 for the run's last AI
-# offspring, well under a cell's width, about 0.06 at 256 cells):
+# run's last `ai_descriptor_error` (asserted), and the injected policies
+# land on their targets (an error of a small fraction of a cell's width,
+# about 0.06 at 256 cells; the test asserts under 0.03 at the defaults):
 # the crosses hidden under the red dots. The PG offspring, which climb the
-# critic from their parent, miss theirs by far more (about 0.2): a PG step
+# critic from their parent, miss theirs by far more (several times more;
+# the test asserts more than twice the AI error of the last generation): a PG step
 # changes a policy without knowing where it will end; the actor was trained
 # for it.
+
+# %% [markdown]
+# ## DCG-ME: the actor's rollouts
+#
+# DCG-ME, the conference paper, has the same critic and actor but no
+# injection offspring: every generation it also *evaluates the actor*,
+# `rl.actor_rollouts` $\times$ `batch_size` extra episodes (operator `dc`,
+# here 25 on top of the 100) of $\pi(\cdot \mid d)$ at descriptors $d$ of
+# filled cells. Their transitions go to the replay buffer with their
+# intended $d$, the actor's own experience for the critic; they never enter
+# the archive. One generation of `dcg-me` after its random one, as
+# `ask` / `evaluate` / `tell`, checked by hand:
+
+# %%
+dcg = Algorithm(make_config(budget, task=task, algo="dcg-me", seed=seed))
+dcg.step()  # generation 0: the random initial population
+dc_offspring = dcg.ask()  # train, then dc rollouts, GA and PG offspring
+dc_results = dcg.evaluate(dc_offspring.genomes, dc_offspring.generation)
+stored_before = len(dcg.buffer)
+dc_row = dcg.tell(dc_offspring, dc_results)
+dcg.close()
+is_dc = dc_offspring.operators == "dc"
+ops = dc_offspring.operators
+print({op: int((ops == op).sum()) for op in dict.fromkeys(ops.tolist())})
+dc_error = float(
+    np.linalg.norm(
+        dc_offspring.intended[is_dc] - dc_results.descriptors[is_dc], axis=1
+    ).mean()
+)
+dc_equal = bool(
+    dc_row["dc_candidates"]
+    == is_dc.sum()
+    == round(rl.actor_rollouts * config.batch_size)
+    and dc_row["dc_new_cells"] == dc_row["dc_improvements"] == 0  # never archived
+    and len(dcg.buffer) - stored_before == dc_results.steps.sum()  # all stored
+    and np.isclose(dc_error, dc_row["dc_descriptor_error"], rtol=1e-12, atol=0)
+)
+assert dc_equal, f"the dc rollouts by hand differ from dcg-me's metrics row: {dc_row}"
+print(
+    f"{int(is_dc.sum())} dc rollouts: none archived, all {int(dc_results.steps[is_dc].sum())} "
+    f"of their steps stored; descriptor error {dc_error:.4f}"
+)
+
+# %% [markdown]
+# **You should see** the `dc` rollouts first in the generation, then the GA
+# and PG offspring; none of the rollouts archived (`dc_new_cells` and
+# `dc_improvements` are 0), every step of every episode stored, and their
+# descriptor error equal to the row's `dc_descriptor_error` (all
+# asserted). DCRL-ME's journal version turned these rollouts into
+# injection offspring: the same policies, but archived when they are good.
 
 # %% [markdown]
 # ## `dcrl-me` against `bd-pga`
 #
 # The same budget and seed with the thesis's method: Algorithm 6's
-# synthetic negatives and one greedy actor (`bd-pga` at its default $M = 1$;
-# notebook 05 compares $M$). (PGA-ME, which
-# notebook 04 runs on the same budget, ends at about 9 400 on point-omni; a
-# third run would not fit this notebook's 2 minutes.)
+# synthetic negatives and one greedy actor (`bd-pga` at its default $M = 1$:
+# notebook 04's run, and notebook 05's $M = 1$). (PGA-ME, which notebook 04
+# runs on the same budget, ends at about half of `bd-pga`'s QD-score on
+# point-omni; a third run would not fit this notebook's minutes.)
 
 # %%
 baseline = Algorithm(make_config(budget, task=task, algo="bd-pga", seed=seed))
@@ -450,8 +536,9 @@ print("dcrl-me's new cells per operator:", found, "improvements:", improved)
 
 # %% [markdown]
 # **You should see** `dcrl-me` end *below* `bd-pga` at this budget on
-# point-omni (about 16 600 against 19 000, coverage about 0.73 against
-# 0.84), and its AI offspring find few new cells but improve many elites:
+# point-omni (by more than a tenth in QD-score on the CPUs we tried; the
+# test asserts the order at the defaults), with a lower coverage, and its AI
+# offspring find few new cells but improve many elites:
 # they aim at filled cells, and land there. The papers' gains over PGA-ME
 # come at $10^6$ evaluations with 3000 critic steps a generation; here the
 # actor has had 900 updates. One seed and a small budget: the `successors`
@@ -479,8 +566,8 @@ print(
 )
 
 # %% [markdown] jupyter={"source_hidden": true}
-# **Answer.** At the defaults the error is about three times that at filled
-# cells (about 0.017 against 0.005), still a quarter of a cell's width, and all 16
+# **Answer.** At the defaults the error is a few times that at filled
+# cells, still a fraction of a cell's width, and all 16
 # policies land in the empty cell's region: on point-omni the actor
 # generalises to behaviours no policy was asked for, as the empty cells lie
 # beside filled ones, at the edge of what the buffer shows. (On a harder task,
@@ -488,6 +575,47 @@ print(
 # filled cells, so its AI offspring improve elites; aiming them at empty
 # cells would be an exploration variant, in the spirit of `bd-pga-explore`,
 # that bdlab does not run.
+
+# %% [markdown]
+# ## Watch the behaviours
+#
+# Three elites of `dcrl-me`'s final archive from three distant regions
+# (`select_cells(archive, 3)`), replayed with `bdlab.render`.
+
+
+# %%
+def show(run, cells, frames=4, size=160, every=4):
+    """Replay each cell's elite (a frame every ``every`` env steps):
+    ``frames`` frames of each in a row, then all the episodes side by side as
+    an inline GIF. Returns the rollouts."""
+    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = run.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        frames_ = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(frames_, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
+
+
+plays = show(algorithm, select_cells(archive, 3))
+
+# %% [markdown]
+# **You should see** on point-omni three policies that steer to three
+# different places of the box and stop there; an elite made by actor
+# injection is $\pi(\cdot \mid d)$ of one network, and it behaves like any
+# other: where it goes is set by $d$ in its first layer's bias.
 
 # %%
 algorithm.close()
@@ -499,6 +627,14 @@ summary = {
         "bd-pga": bd_rows[-1]["coverage_frac"],
     },
     "ai_descriptor_error": error_hand,
+    "last_errors": {
+        "ai": last_row["ai_descriptor_error"],
+        "pg": last_row["pg_descriptor_error"],
+    },
+    "outward": outward,
+    "far_corr": far_corr,
+    "q_buffer": q_buffer,
+    "dc_equal": dc_equal,
     "actor_q": {"before": q_trace[0], "after_1": q_trace[1], "after_20": q_trace[-1]},
     "kernel_equal": kernel_equal,
     "targets_equal": targets_equal,
