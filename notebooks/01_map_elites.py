@@ -220,10 +220,9 @@ plt.show()
 
 # %% [markdown]
 # **You should see** the hand-made rule agree with `add` (the cell asserts
-# it), and fewer new cells than candidates, with many rejections (on
-# point-omni at `teach`, about a third of the 200 make new cells): many
+# it), and far fewer new cells than candidates, with many rejections: many
 # random policies end in the same central cells, where only the fittest
-# survives (local competition), so 200 policies fill only a quarter of the
+# survives (local competition), so 200 policies fill only a small part of the
 # archive.
 
 # %% [markdown]
@@ -376,8 +375,8 @@ print(
 )
 
 # %% [markdown]
-# **You should see** coverage and QD-score rise (by about half at `teach`;
-# `tests/test_notebooks.py` asserts that both rise), fast at first and then
+# **You should see** coverage and QD-score rise (`tests/test_notebooks.py`
+# asserts that both do at the defaults), fast at first and then
 # slower, while the median elite fitness drifts down a little: the new cells
 # lie further from the centre, where reaching them takes thrust, and thrust
 # costs fitness. The final archive is a blob around the centre; the edges of

@@ -299,8 +299,8 @@ print(
 
 # %% [markdown]
 # **You should see** `True` three times (the cell asserts them) and the
-# textbook formula within float32 rounding of the target networks (about
-# $10^{-8}$ or less): with $\tau = 0.005$ each target network moves half a
+# textbook formula within float32 rounding of the target networks (of the
+# order of $10^{-8}$): with $\tau = 0.005$ each target network moves half a
 # per cent of the way to its network every $d$ steps, a slowly moving copy
 # that keeps $y$ from chasing the critic's own latest changes.
 
@@ -351,7 +351,7 @@ print(
 # %% [markdown]
 # **You should see** the critic loss fall to a small fraction of its first
 # value within a few tens of steps (`tests/test_notebooks.py` asserts under
-# half at the defaults; on one CPU it went from 1.9 to under 0.01), the mean
+# half at the defaults), the mean
 # $Q_1$ of the buffer's actions rise from 0 to about the immediate reward,
 # 1, and the actor loss ($-Q_1$ of the greedy actor's actions) fall below
 # $-1$. The critic has learned the immediate reward ($\approx 1$) and is

@@ -324,7 +324,7 @@ print(
 # **You should see** the hand-made targets equal `ActorCritic.td_targets(batch)`
 # bit for bit (asserted), and $y_n$ well below $y_p$ on average (the test
 # asserts it at the defaults): the negatives' rewards
-# $\delta r_n$ are nearly 0, while the positives keep $r_p \approx 0.9$.
+# $\delta r_n$ are nearly 0, while the positives keep $r_p$, near 1.
 # (Both are small against the value they would converge to, about
 # $0.9 / (1 - \gamma) = 90$, as a time-limit end still bootstraps: a critic
 # trained for 1800 steps (at `teach`) is far from converged, but its *differences*
@@ -499,7 +499,7 @@ print({name: round(v) for name, v in qd_score.items()})
 # %% [markdown]
 # **You should see** `bd-pga` end with about twice PGA-ME's QD-score on
 # point-omni (the test asserts more than 1.5 times at the defaults), through
-# coverage (about twice too): PGA-ME's
+# coverage (much higher too): PGA-ME's
 # PG offspring all climb one BD-blind critic towards the fittest behaviour
 # (staying still), while `bd-pga`'s climb towards their own parent's
 # behaviour. (One seed and a small budget: notebook 03 and the ablation
@@ -526,13 +526,15 @@ for ls in sorted({0.01, length_scale, 1.0}):
 
 # %% [markdown] jupyter={"source_hidden": true}
 # **Answer.** At the default $l = 0.1$ the median $\delta$ is already 0 (to
-# three decimals): half the negatives ended more than about 0.7 away on the
-# $[-1, 1]$ scale, where $e^{-7} < 0.001$. With $l = 1$ the median $\delta$
-# is about one half (the test asserts it between 0.2 and 0.8 at the
-# defaults; measured 0.43-0.49 on different CPUs), as the median distance
-# between two goals is about 0.7 and $e^{-0.7} \approx 0.5$: the negatives
-# keep half of their reward for goals they never reached, and the critic
-# learns less about which behaviour an action leads to (as $l \to \infty$,
+# three decimals; the test asserts it under 0.01): half the negatives ended
+# about 1 or more away from their goal on the $[-1, 1]$ scale, where
+# $e^{-1 / 0.1} = e^{-10} \approx 5 \cdot 10^{-5}$. With $l = 1$ the median
+# $\delta$ is a few tenths, $e^{-1} \approx 0.37$ for that median distance
+# (the test asserts it between 0.2 and 0.8 at the defaults; it was 0.38 with
+# this notebook's $M = 1$, and 0.43-0.49 on different CPUs with $M = 4$,
+# whose buffer ends less spread out): the negatives keep a good part of
+# their reward for goals they never reached, and the critic learns less
+# about which behaviour an action leads to (as $l \to \infty$,
 # $\delta \to 1$ and it is a BD-blind critic with an extra input). With
 # $l = 0.01$ every $\delta$ is 0 unless a negative ended within a few
 # hundredths of its goal: every negative teaches "this action is worth

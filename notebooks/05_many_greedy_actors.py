@@ -337,8 +337,9 @@ print(
 # **You should see** the hand-made losses equal `losses()`, the target
 # actors moved by exactly $\tau$ = `rl.tau` towards the actors (bit for bit,
 # as `torch.lerp`; both asserted), and the loss fall for some of the 16
-# actors on the batch they were updated on and rise for others (about half
-# and half on the CPUs we tried): one small Adam step follows its momentum,
+# actors on the batch they were updated on and rise for others (how many
+# of each changes from one CPU model to another): one small Adam step
+# follows its momentum,
 # which carries the earlier batches, not this one's gradient alone.
 
 # %% [markdown]

@@ -536,8 +536,8 @@ print("dcrl-me's new cells per operator:", found, "improvements:", improved)
 
 # %% [markdown]
 # **You should see** `dcrl-me` end *below* `bd-pga` at this budget on
-# point-omni (by more than a tenth in QD-score on the CPUs we tried; the
-# test asserts the order at the defaults), with a lower coverage, and its AI
+# point-omni (the test asserts the order at the defaults), with a lower
+# coverage, and its AI
 # offspring find few new cells but improve many elites:
 # they aim at filled cells, and land there. The papers' gains over PGA-ME
 # come at $10^6$ evaluations with 3000 critic steps a generation; here the

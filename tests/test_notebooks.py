@@ -77,32 +77,64 @@ RESULTS = {
     # MAP-Elites fills cells and raises the QD-score over the run
     "01_map_elites": lambda s: _rises(s["coverage"]) and _rises(s["qd_score"]),
     # TD3's critic learns: its loss falls well below the first step's
-    # (measured: 1.88 -> 0.006)
+    # (measured: 1.88 -> 0.006); the greedy actor values its own actions above
+    # the data's (1.49 against 1.11); most PG offspring are valued above their
+    # parent (8 of 8) but fall in fitness (96 -> 50: extrapolation error)
     "02_td3_critic": lambda s: (
         all(math.isfinite(v) for v in s["critic_loss"])
         and s["critic_loss"][1] < 0.5 * s["critic_loss"][0]
+        and s["actor_value"] > s["mean_q"]
+        and s["valued_higher"] > 4
+        and s["fitness_change"][1] < s["fitness_change"][0] - 20
     ),
-    # what the notebook says: at this budget PGA-ME ends slightly ahead of
-    # MAP-Elites (measured: 9 423 against 9 144)
+    # at this budget PGA-ME ends slightly ahead of MAP-Elites (measured:
+    # +3 % on one CPU, +1.4 % on another); generation 1's PG offspring are
+    # far less fit than the GA's (about 50 against 96), the later ones fitter
+    # (97-99 against 91-94); the GA makes more new cells and improvements
+    # than PG (27 and 171 against 10 and 49)
     "03_pga_map_elites": lambda s: (
         set(s["qd_score"]) == {"me", "pga-me"}
         and s["qd_score"]["pga-me"] > s["qd_score"]["me"]
+        and s["generation_1_fitness"]["pg"] < s["generation_1_fitness"]["ga"] - 20
+        and s["later_fitness"]["pg"] > s["later_fitness"]["ga"]
+        and all(
+            s["contributed"]["pga-me ga"][k] > s["contributed"]["pga-me pg"][k]
+            for k in ("new_cells", "improvements")
+        )
     ),
     # the BD-aware critic's best action heads for the goal's side, and BD-aware
-    # PGA beats PGA-ME (measured: x = -0.6 / +0.6; 18 070 against 9 423)
+    # PGA (M = 1) beats PGA-ME (measured: x = -0.6 / +0.6; about twice the
+    # QD-score); y_n below y_p; the kernel's median weight at l = 0.1 is 0,
+    # at l = 1 about one half (0.43-0.49 on different CPUs)
     "04_bd_aware_critic": lambda s: (
         s["best_action_x"]["left"] < 0 < s["best_action_x"]["right"]
         and s["qd_score"]["bd-pga"] > 1.5 * s["qd_score"]["pga-me"]
+        and s["y_means"]["y_n"] < s["y_means"]["y_p"]
+        and s["median_delta"]["0.1"] < 0.01
+        and 0.2 < s["median_delta"]["1.0"] < 0.8
     ),
     # 16 greedy actors reach spread-out descriptors, one actor a single point
-    # (measured: spread 0.28 against 0)
+    # (measured: spread 0.28 against 0), each on its target (mean distance
+    # under 0.01), and they find or improve many more cells (65 against 3)
     "05_many_greedy_actors": lambda s: (
         set(s["qd_score"]) == {"M=1", "M=16"}
         and s["greedy_spread"]["M=16"] > 0.1 > s["greedy_spread"]["M=1"]
+        and s["greedy_miss"]["M=16"] < 0.05
+        and s["found_by_greedy"]["M=16"] > s["found_by_greedy"]["M=1"]
     ),
-    # the injected offspring land near their targets (a fraction of a cell)
+    # the injected offspring land near their targets (measured: 0.005, a
+    # small fraction of a cell), the PG offspring far from theirs (0.09-0.2);
+    # the injected first actions point outwards (100 of 100), harder for
+    # farther targets (correlation about 1); the actor values its actions
+    # above the buffer's; dcrl-me ends below bd-pga at this budget
     "06_descriptor_conditioned_actor": lambda s: (
-        set(s["qd_score"]) >= {"dcrl-me", "bd-pga"} and s["ai_descriptor_error"] < 0.1
+        set(s["qd_score"]) >= {"dcrl-me", "bd-pga"}
+        and s["ai_descriptor_error"] < 0.03
+        and s["last_errors"]["pg"] > 2 * s["last_errors"]["ai"]
+        and s["outward"] >= 0.9
+        and s["far_corr"] > 0.8
+        and s["actor_q"]["before"] > s["q_buffer"]
+        and s["qd_score"]["dcrl-me"] < s["qd_score"]["bd-pga"]
     ),
 }
 
