@@ -28,7 +28,17 @@
 # budget and watch coverage and QD-score grow.
 #
 # Every computation is a call into `bdlab`; this notebook only orchestrates,
-# checks and plots.
+# checks and plots. The "You should see" lines are written for point-omni
+# at `teach`; with another `task` the cells print a note, and the numbers
+# and pictures differ.
+#
+# > **Where bdlab differs from the thesis's text.**
+# > (1) The first generation is `initial_population` random genomes, more
+# > than the $K$ = `batch_size` of later generations (as PGA-ME's code).
+# > (2) Iso+LineDD's line coefficient $\mathcal{N}(0, 1)$ is drawn once per
+# > weight matrix and bias of each offspring (PGA-ME's code,
+# > `variation.line_per_tensor`), where the formula draws one per offspring
+# > (QDax's). (3) $\sigma_1$ and $\sigma_2$ are standard deviations.
 
 # %%
 import time

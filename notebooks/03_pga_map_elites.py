@@ -352,7 +352,7 @@ for algo, run in runs.items():
 # new cells all come early; then its curve goes flat: what the thesis
 # (section 3.1.1) reports of PGA-ME, PG adds to the archive only at the
 # beginning, the GA all along. And PGA-ME's GA, with half the offspring,
-# finds nearly as many new cells as MAP-Elites' whole GA: its parents
+# finds most of the new cells that MAP-Elites' whole GA finds: its parents
 # include the far cells that PG's first, full-thrust offspring opened.
 
 # %% [markdown]
