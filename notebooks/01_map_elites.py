@@ -496,8 +496,9 @@ assert replay_equal, (
 # found for its place.
 #
 # **Explore.** Pick a point of the final archive plot above, set `watch_x`
-# and `watch_y` (normalised, in $[0, 1]$) and rerun this cell: it replays
-# the elite of the filled cell nearest that point.
+# and `watch_y` (normalised: 0 is the plot's left or bottom edge, 1 its right
+# or top; the parameters cell, or `papermill -p watch_x 0.2`) and rerun this
+# cell: it replays the elite of the filled cell nearest that point.
 
 # %%
 filled = np.flatnonzero(api.archive.filled)
@@ -507,7 +508,10 @@ near = filled[
         np.linalg.norm(api.archive.centroids[filled, : len(point)] - point, axis=1)
     )
 ]
-print(f"the filled cell nearest {point.tolist()}: cell {near}")
+where = "the first two descriptors"  # of a descriptor of more than two
+if len(point) == spec.descriptor_dim:
+    where = spec.describe_descriptor(point)  # in the task's units
+print(f"the filled cell nearest {point.tolist()} ({where}): cell {near}")
 watched = show(api, [int(near)], frames=3)
 
 # %%
