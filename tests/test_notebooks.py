@@ -52,9 +52,10 @@ def _checks_hold(name: str, summary: dict) -> None:
     assert summary["seconds"] > 0
 
 
-# The last three take 15-17 s each at smoke; their slow twin below runs them
-# (and every check this one makes) at their defaults, so the fast suite keeps
-# the first three.
+# At smoke the first three take 19-27 s each and the last three 24-33 s (2
+# busy AMD EPYC cores; replaying their elites costs each 2-4 s of it); the
+# slow twin below runs them (and every check this one makes) at their
+# defaults, so the fast suite keeps the first three.
 @pytest.mark.parametrize(
     "name",
     [
