@@ -223,6 +223,7 @@ assert delta_equal, (
 assert goal_equal, "contrastive_goals() pairs the rows differently"
 print(f"delta of the negatives: median {delta.median():.3f}, max {delta.max():.3f}")
 
+x_name, y_name = algorithm.task.descriptor_names[:2]  # point-omni: x, y (m)
 fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
 d = torch.linspace(0, 1, 200)
 for ls in (0.05, 0.1, 0.3, 1.0):
@@ -231,7 +232,7 @@ axes[0].set(xlabel="distance on the [-1, 1] scale", ylabel="delta", title="the k
 axes[0].legend()
 axes[1].scatter(*b_n.T[:2], s=6, label="negatives' own descriptors")
 axes[1].scatter(*b_goal.T[:2], s=6, label="their goals")
-axes[1].set(xlim=(0, 1), ylim=(0, 1), xlabel="descriptor 1", ylabel="descriptor 2",
+axes[1].set(xlim=(0, 1), ylim=(0, 1), xlabel=f"{x_name}, normalised", ylabel=f"{y_name}, normalised",
             title="the minibatch's descriptors")  # fmt: skip
 axes[1].legend(fontsize=8)
 axes[2].hist(delta.numpy(), bins=30)

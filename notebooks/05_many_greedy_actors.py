@@ -133,6 +133,7 @@ probe = torch.cartesian_prod(axis, axis)  # (10 201, 2) goals
 if d > 2:  # other dimensions at the centre
     probe = torch.cat([probe, torch.full((len(probe), d - 2), 0.5)], dim=1)
 closest_equal = True
+goal_names = config.task_spec().descriptor_names[:2]
 fig, axes = plt.subplots(1, 3, figsize=(13, 4))
 for ax, (m, g) in zip(axes, actors.items(), strict=True):
     by_hand = torch.linalg.vector_norm(
@@ -146,8 +147,8 @@ for ax, (m, g) in zip(axes, actors.items(), strict=True):
     ax.scatter(
         *g.target_descriptors.T[:2], c="k", marker="x", label="target descriptors"
     )
-    ax.set(title=f"M = {m}: region of each actor", xlabel="goal, descriptor 1",
-           ylabel="goal, descriptor 2")  # fmt: skip
+    ax.set(title=f"M = {m}: region of each actor", xlabel=f"goal: {goal_names[0]}, normalised",
+           ylabel=f"goal: {goal_names[-1]}, normalised")  # fmt: skip
 axes[0].legend(fontsize=8, loc="lower left")
 fig.tight_layout()
 plt.show()
