@@ -78,7 +78,7 @@ import numpy as np
 import torch
 from IPython.display import Image, display
 
-from bdlab import seeding
+from bdlab import nets, seeding
 from bdlab.algorithms import Algorithm, offspring_split
 from bdlab.config import make_config
 from bdlab.critic import contrastive_goals, kernel, smoothed_actions, td3_target
@@ -507,6 +507,55 @@ print({name: round(v) for name, v in qd_score.items()})
 # reports say how much such a gap means.)
 
 # %% [markdown]
+# ## Every $d$-th step: the greedy actor and the target critic
+#
+# The critic step above was an odd one. On every `policy_delay`-th step
+# Algorithm 6 also takes one Adam step of each greedy actor up
+# $Q_{\theta_1}(s, \pi_{\phi_m}(s), b_{target_m})$, at its own target
+# descriptor (the centre for $M = 1$), and moves the target networks by
+# Polyak averaging, as in notebook 02:
+#
+# $$\theta'_i \leftarrow \tau \theta_i + (1 - \tau) \theta'_i, \qquad
+# \phi'_m \leftarrow \tau \phi_m + (1 - \tau) \phi'_m$$
+#
+# We take that step now, at the end, so that nothing above changes: the
+# actor's loss by hand from a copy of the actors, the BD-aware target
+# critics by hand from a copy of the target networks (torch's `lerp`, which
+# is $\tau x + (1 - \tau) x'$ up to rounding; notebook 02).
+
+# %%
+batch_2 = buffer.sample(N, np.random.default_rng(seed + 1))
+actors_0 = nets.clone(greedy.params)  # phi_m before their step
+critic_target_0 = nets.clone(critic.target)  # theta'_1, theta'_2
+actor_target_0 = nets.clone(greedy.target)  # phi'_m
+log_2 = learner.step(batch_2)
+assert learner.updates % rl.policy_delay == 0 and "actor_loss" in log_2
+with torch.no_grad():
+    pi_s = nets.forward(actors_0, batch_2.obs, tanh_output=True)  # (M, N, a)
+    b_target = greedy.target_descriptors[:, None, :]  # each actor's own goal
+    by_hand = -critic.q1(batch_2.obs, pi_s, b_target).mean(dim=1)  # (M,)
+actor_loss_equal = by_hand.mean().item() == log_2["actor_loss"]
+pairs = [
+    (critic.target, critic_target_0, critic.params),
+    (greedy.target, actor_target_0, greedy.params),
+]
+polyak_equal = all(
+    torch.equal(t, torch.lerp(t0, p.detach(), rl.tau))
+    for target, target_0, online in pairs
+    for t, t0, p in zip(target, target_0, online, strict=True)
+)
+assert actor_loss_equal, f"hand-made actor loss {by_hand} != step()'s {log_2}"
+assert polyak_equal, "a target network is not tau * theta + (1 - tau) * theta'"
+print(
+    f"critic step {learner.updates}: actor loss by hand == step()'s: "
+    f"{actor_loss_equal}; targets == lerp(theta', theta, tau): {polyak_equal}"
+)
+
+# %% [markdown]
+# **You should see** `True` twice (asserted): the BD-aware critic's target
+# networks follow it exactly as TD3's do; only their input has a goal more.
+
+# %% [markdown]
 # ## Exercise
 #
 # The length scale $l$ sets how far a negative may end from a goal and still
@@ -598,6 +647,8 @@ summary = {
     "targets_equal": targets_equal,
     "loss_equal": loss_equal,
     "pg_equal": pg_equal,
+    "actor_loss_equal": actor_loss_equal,
+    "polyak_equal": polyak_equal,
     "best_action_x": {"left": float(best["left"][0]), "right": float(best["right"][0])},
 }
 print("summary:", json.dumps(summary))
