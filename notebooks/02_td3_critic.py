@@ -484,9 +484,10 @@ print(f"terminal transitions in the buffer: {terminal} of {len(buffer)}")
 # %% [markdown]
 # ## Watch the behaviours
 #
-# `bdlab.render.rollout` replays an elite of the archive (here: a parent
-# and its PG offspring are not archive elites, so we look at the run's two
-# most distant regions' best elites, the random policies of generation 0).
+# `bdlab.render.rollout` replays an archive's elite. This run's archive
+# holds only generation 0's random policies (the parents and PG offspring
+# above were evaluated, not added); `select_cells(archive, 2)` takes the
+# fittest elite of each of its two most distant regions.
 
 
 # %%
