@@ -55,19 +55,16 @@ watch_y: float = 0.5  # ... and second descriptor, in [0, 1]
 # %%
 import copy
 import json
-import tempfile
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Image, display
 
 from bdlab import seeding
 from bdlab.algorithms import Algorithm
 from bdlab.archive import IMPROVED, NEW, REJECTED, STATUS_NAMES
 from bdlab.config import make_config
 from bdlab.plotting import plot_archive
-from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
+from bdlab.render import select_cells, show_elites
 
 config = make_config(budget, task=task, algo="me", seed=seed)
 K = config.batch_size  # the generation size of Algorithm 1
@@ -445,37 +442,7 @@ print(coverage_monotone, qd_monotone, offset_monotone)
 
 
 # %%
-def show(run, cells, frames=4, size=160, every=4):
-    """Replay each cell's elite (a frame every ``every`` env steps):
-    ``frames`` frames of each in a row, then all the episodes side by side as
-    an inline GIF. Returns the rollouts."""
-    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
-    fig, axes = plt.subplots(
-        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
-    )
-    for row, play in zip(axes, plays, strict=True):
-        for ax, i in zip(
-            row,
-            np.linspace(0, len(play.frames) - 1, frames).round().astype(int),
-            strict=True,
-        ):
-            ax.imshow(play.frames[i])
-            ax.set_axis_off()
-            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
-        print(
-            f"cell {play.cell}: fitness {play.fitness:.1f}, {run.task.describe_descriptor(play.descriptor)}"
-        )
-    fig.tight_layout()
-    plt.show()
-    with tempfile.TemporaryDirectory() as folder:
-        gif = write_gif(
-            tile([annotated_frames(p) for p in plays]), Path(folder) / "elites.gif"
-        )
-        display(Image(data=gif.read_bytes(), format="gif"))
-    return plays
-
-
-plays = show(api, select_cells(api.archive, 3))
+plays = show_elites(api, select_cells(api.archive, 3))
 replay_equal = (
     all(
         p.fitness == p.recorded_fitness
@@ -512,7 +479,7 @@ where = "the first two descriptors"  # of a descriptor of more than two
 if len(point) == spec.descriptor_dim:
     where = spec.describe_descriptor(point)  # in the task's units
 print(f"the filled cell nearest {point.tolist()} ({where}): cell {near}")
-watched = show(api, [int(near)], frames=3)
+watched = show_elites(api, [int(near)], frames=3)
 
 # %%
 summary = {

@@ -70,13 +70,10 @@ length_scale: float = 0.1  # l of the kernel exp(-distance / l), descriptors in 
 
 # %%
 import json
-import tempfile
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from IPython.display import Image, display
 
 from bdlab import nets, seeding
 from bdlab.algorithms import Algorithm, offspring_split
@@ -84,7 +81,7 @@ from bdlab.config import make_config
 from bdlab.critic import contrastive_goals, kernel, smoothed_actions, td3_target
 from bdlab.nets import critic_descriptor
 from bdlab.plotting import plot_curves
-from bdlab.render import annotated_frames, rollout, select_cells, tile, write_gif
+from bdlab.render import select_cells, show_elites
 from bdlab.tasks import get_task
 
 config = make_config(
@@ -598,32 +595,7 @@ for ls in sorted({0.01, length_scale, 1.0}):
 
 
 # %%
-def show(run, cells, frames=4, size=160, every=4):
-    """Replay each cell's elite (a frame every ``every`` env steps):
-    ``frames`` frames of each in a row, then all the episodes side by side as
-    an inline GIF. Returns the rollouts."""
-    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
-    fig, axes = plt.subplots(
-        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
-    )
-    for row, play in zip(axes, plays, strict=True):
-        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
-        for ax, i in zip(row, picks, strict=True):
-            ax.imshow(play.frames[i])
-            ax.set_axis_off()
-            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
-        where = run.task.describe_descriptor(play.descriptor)
-        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
-    fig.tight_layout()
-    plt.show()
-    with tempfile.TemporaryDirectory() as folder:
-        frames_ = tile([annotated_frames(p) for p in plays])
-        gif = write_gif(frames_, Path(folder) / "elites.gif")
-        display(Image(data=gif.read_bytes(), format="gif"))
-    return plays
-
-
-plays = show(algorithm, select_cells(algorithm.archive, 3))
+plays = show_elites(algorithm, select_cells(algorithm.archive, 3))
 
 # %% [markdown]
 # **You should see** on point-omni three policies that steer to three

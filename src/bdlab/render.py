@@ -722,3 +722,47 @@ def _pad_height(frames: np.ndarray, height: int) -> np.ndarray:
     if pad == 0:
         return frames
     return np.pad(frames, ((0, 0), (0, pad), (0, 0), (0, 0)), constant_values=255)
+
+
+def show_elites(
+    run, cells: Sequence[int], frames: int = 4, size: int = 160, every: int = 4
+) -> list[Rollout]:
+    """Replay each cell's elite in a notebook: ``frames`` frames of each in a
+    row (a matplotlib figure), a line of its fitness and descriptor, then all
+    the episodes side by side as one inline GIF.
+
+    Args:
+        run: what :func:`rollout` replays from (a run folder or an object
+            with ``archive``, ``task`` and the run's config).
+        cells: the cells whose elites to replay.
+        frames: how many frames of each episode the figure shows.
+        size: each frame's width and height, in pixels.
+        every: a frame every ``every`` env steps.
+
+    Returns:
+        The rollouts, one per cell, in order.
+    """
+    import tempfile
+
+    import matplotlib.pyplot as plt
+    from IPython.display import Image, display
+
+    plays = [rollout(run, c, every=every, width=size, height=size) for c in cells]
+    fig, axes = plt.subplots(
+        len(plays), frames, figsize=(2.2 * frames, 2.4 * len(plays)), squeeze=False
+    )
+    for row, play in zip(axes, plays, strict=True):
+        picks = np.linspace(0, len(play.frames) - 1, frames).round().astype(int)
+        for ax, i in zip(row, picks, strict=True):
+            ax.imshow(play.frames[i])
+            ax.set_axis_off()
+            ax.set_title(f"cell {play.cell}, step {play.frame_steps[i]}", fontsize=8)
+        where = play.task.describe_descriptor(play.descriptor)
+        print(f"cell {play.cell}: fitness {play.fitness:.1f}, {where}")
+    fig.tight_layout()
+    plt.show()
+    with tempfile.TemporaryDirectory() as folder:
+        animation = tile([annotated_frames(p) for p in plays])
+        gif = write_gif(animation, Path(folder) / "elites.gif")
+        display(Image(data=gif.read_bytes(), format="gif"))
+    return plays
