@@ -455,6 +455,7 @@ class RunConfig:
         self._check_greedy_actors()
         self._check_negatives()
         self._check_task()
+        self._check_resources()
 
     # ------------------------------------------------------------ checks
     def _check_counts(self) -> None:
@@ -555,6 +556,17 @@ class RunConfig:
             task = get_task(self.task, self.descriptor_bounds, self.simulator)
         except TaskError as err:
             raise ConfigError(str(err)) from None
+        for low, high, name in zip(
+            task.descriptor_low, task.descriptor_high, task.descriptor_names,
+            strict=True,
+        ):  # fmt: skip
+            if not math.isfinite(high - low):
+                raise ConfigError(
+                    f"descriptor_bounds ({low:g}, {high:g}) for {name!r}: the "
+                    "width high - low overflows to infinity (every descriptor "
+                    "would land in one cell); give bounds whose difference is "
+                    "a finite number"
+                )
         if self.archive == "grid":
             resolution = round(self.n_cells ** (1 / task.descriptor_dim))
             if resolution**task.descriptor_dim != self.n_cells:
@@ -564,6 +576,76 @@ class RunConfig:
                     f"{resolution**task.descriptor_dim} or "
                     f"{(resolution + 1) ** task.descriptor_dim}"
                 )
+
+    def _check_resources(self) -> None:
+        """The run fits :data:`MAX_ENV_STEPS`, :data:`MAX_GRADIENT_SAMPLES` and
+        :data:`MAX_MEMORY_BYTES` (each setting may lie inside :data:`LIMITS`
+        while their product does not)."""
+        task = self.task_spec()
+        steps = self.evaluations * task.episode_length
+        if steps > MAX_ENV_STEPS:
+            raise ConfigError(
+                f"evaluations = {self.evaluations} on {self.task} is "
+                f"{self.evaluations:,} x {task.episode_length} = {steps:,} env "
+                f"steps, more than bdlab allows ({MAX_ENV_STEPS:,}, the thesis's "
+                "paper budget on a locomotion task); such a run would never finish"
+            )
+        if self.spec.critic is not None:
+            generations = 1 + -(-(self.evaluations - self.initial_population)
+                                // self.batch_size)  # fmt: skip
+            rl = self.rl
+            for what, count in (
+                ("rl.critic_steps x rl.critic_batch",
+                 generations * rl.critic_steps * rl.critic_batch),
+                ("batch_size x rl.pg_steps x rl.pg_batch",
+                 generations * self.batch_size * rl.pg_steps * rl.pg_batch),
+            ):  # fmt: skip
+                if count > MAX_GRADIENT_SAMPLES:
+                    raise ConfigError(
+                        f"{what} over {generations:,} generations is {count:,} "
+                        "samples of gradient steps, more than bdlab allows "
+                        f"({MAX_GRADIENT_SAMPLES:,}); such a run would never finish"
+                    )
+        need = self.memory_estimate()
+        largest = max(need, key=need.get)
+        if sum(need.values()) > MAX_MEMORY_BYTES:
+            raise ConfigError(
+                f"this run would need about {sum(need.values()) / 2**30:,.0f} GiB "
+                f"of memory ({largest} {need[largest] / 2**30:,.0f} GiB), more "
+                f"than bdlab allows ({MAX_MEMORY_BYTES // 2**30} GiB)"
+            )
+
+    def memory_estimate(self) -> dict[str, int]:
+        """The bytes of the run's largest arrays, by what sets them (a lower
+        bound of what it needs: enough to refuse a run that cannot fit).
+
+        Returns:
+            ``{words naming the settings: bytes}``.
+        """
+        from bdlab.policy import PolicyShape
+
+        task = self.task_spec()
+        d = task.descriptor_dim
+        genome = PolicyShape(task.obs_dim + d, task.action_dim, self.policy_hidden)
+        need = {
+            "n_cells x policy_hidden (the archive's genomes)": 4
+            * (self.n_cells + 2 * self.batch_size)
+            * genome.n_params,
+        }
+        if self.archive == "cvt":
+            need["cvt_samples (the CVT's k-means)"] = 8 * 4 * self.cvt_samples * d
+        if self.spec.critic is not None:
+            rows = min(self.rl.buffer_capacity, self.evaluations * task.episode_length)
+            need["rl.buffer_capacity (the replay buffer)"] = (
+                4 * rows * (2 * task.obs_dim + task.action_dim + 2 * d + 3)
+            )
+            critic = PolicyShape(
+                task.obs_dim + task.action_dim + d, 1, self.rl.critic_hidden
+            )
+            need["rl.critic_hidden (critics, targets, optimiser)"] = (
+                4 * 8 * critic.n_params + 4 * 4 * self.greedy_actors * genome.n_params
+            )
+        return need
 
     # ------------------------------------------------------------ derived
     def task_spec(self):
@@ -838,13 +920,20 @@ def _device(name, value) -> None:
 
 
 def _widths(name, value) -> None:
-    """Hidden layer widths: a non-empty tuple of positive integers."""
+    """Hidden layer widths: a non-empty tuple of positive integers, at most
+    :data:`MAX_WIDTH` each and :data:`MAX_LAYERS` of them."""
     if (
         not isinstance(value, tuple)
         or not value
         or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in value)
     ):
         raise ConfigError(f"{name} = {value!r} must be positive integers")
+    if len(value) > MAX_LAYERS or max(value) > MAX_WIDTH:
+        raise ConfigError(
+            f"{name} = {value!r} is more than bdlab allows: at most {MAX_LAYERS} "
+            f"hidden layers of at most {MAX_WIDTH:,} units (the thesis's are "
+            "128 and 256 wide)"
+        )
 
 
 def _critic_words(spec: AlgorithmSpec) -> str:
@@ -911,7 +1000,7 @@ def _choice(name, value, allowed) -> None:
 
 LIMITS = {
     "evaluations": 10**9, "batch_size": 10**6, "initial_population": 10**7,
-    "n_cells": 10**7, "cvt_samples": 10**8, "greedy_actors": 10**4,
+    "n_cells": 10**7, "cvt_samples": 10**7, "greedy_actors": 10**4,
     "workers": 4096, "checkpoint_every": 10**9, "rl.critic_batch": 10**6,
     "rl.pg_batch": 10**6, "rl.policy_delay": 10**6, "rl.torch_threads": 1024,
     "rl.critic_steps": 10**6, "rl.pg_steps": 10**6, "rl.buffer_capacity": 10**9,
@@ -919,7 +1008,31 @@ LIMITS = {
 }  # fmt: skip
 """Upper bounds of integer settings: past them a run would never finish (or
 never fit in memory), so a larger value is a typo, refused before any compute.
-The thesis's own run (1e6 evaluations, 300 critic steps) is far inside."""
+The thesis's own run (1e6 evaluations, 300 critic steps) is far inside.
+Products of settings are bounded too (:meth:`RunConfig._check_resources`)."""
+
+LIMIT_WORDS = {
+    "seed": "a seed is an integer from 0 to 4,294,967,295 (2**32 - 1)",
+    "centroid_seed": "a seed is an integer from 0 to 4,294,967,295 (2**32 - 1)",
+    "workers": "a run uses at most 4,096 cores",
+    "rl.torch_threads": "torch trains on at most 1,024 threads",
+}
+"""What a limit of :data:`LIMITS` allows, where "such a run would never finish"
+would not be why."""
+
+MAX_ENV_STEPS = 10**9
+"""The most env steps (evaluations x episode length) a run may take: the
+thesis's paper budget (1e6 evaluations) on a locomotion task (1 000 steps)."""
+MAX_GRADIENT_SAMPLES = 10**11
+"""The most minibatch samples a run may train on, for the critic
+(generations x critic_steps x critic_batch) and for PG variation (generations
+x batch_size x pg_steps x pg_batch): about 100 times the thesis's paper run."""
+MAX_MEMORY_BYTES = 64 * 2**30
+"""The most memory a run's arrays may need (:meth:`RunConfig.memory_estimate`)."""
+MAX_WIDTH = 8192
+"""The widest hidden layer of a policy or critic."""
+MAX_LAYERS = 16
+"""The most hidden layers of a policy or critic."""
 
 
 def _int(name, value, minimum) -> None:
@@ -928,10 +1041,10 @@ def _int(name, value, minimum) -> None:
     if value < minimum:
         raise ConfigError(f"{name} = {value} must be >= {minimum}")
     if name in LIMITS and value > LIMITS[name]:
-        raise ConfigError(
-            f"{name} = {value} is more than bdlab allows ({LIMITS[name]:,}); "
-            "such a run would never finish"
+        why = LIMIT_WORDS.get(
+            name, f"at most {LIMITS[name]:,}; such a run would never finish"
         )
+        raise ConfigError(f"{name} = {value} is more than bdlab allows: {why}")
 
 
 def _positive(name, value) -> None:

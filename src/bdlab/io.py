@@ -9,12 +9,20 @@ plain ``open`` would give it (0666 less the umask: 0644 under the usual 022).
 A run folder is claimed by :class:`RunLock` (``<folder>/.lock``) before any work
 and held for the run's life; every JSON file a run reads back goes through
 :func:`read_json_object`, so a damaged one is one clear error, never a traceback.
+
+Symbolic links inside a run, report or ``bdlab init`` folder are never
+followed: the lock file, ``metrics.csv`` and every JSON file read back are
+opened with ``O_NOFOLLOW``, and :func:`refuse_symlink` refuses the others
+(a ``checkpoint/`` link, a file ``bdlab slim`` copies, a file ``bdlab init``
+writes), each in one line naming the link. The folder itself may be a link
+(runs on another disk); only what lies in it is checked.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import fcntl
 import io as _io
 import json
@@ -31,7 +39,108 @@ import numpy as np
 
 class RunFolderError(ValueError):
     """A run folder that cannot be used (it holds another run, is in use, is a
-    file, or a file it needs is missing or damaged)."""
+    file, or a file it needs is missing, damaged or a symbolic link)."""
+
+
+JSON_DEPTH = 64
+"""The deepest nesting of lists and objects a JSON file bdlab reads back may
+have (bdlab's own files nest 4 deep; deeper is a crafted or damaged file)."""
+
+
+def symlink_message(path: str | os.PathLike) -> str:
+    """'<path> is a symbolic link (to <target>): ...', the refusal of a link
+    inside a run, report or init folder."""
+    try:
+        target = os.readlink(path)
+    except OSError:
+        target = "?"
+    return (
+        f"{path} is a symbolic link (to {target!r}); bdlab never follows a link "
+        "inside a run, report or init folder: put the file itself there, or "
+        "remove the link"
+    )
+
+
+def refuse_symlink(path: str | os.PathLike) -> Path:
+    """``path``, or :class:`RunFolderError` when it is a symbolic link
+    (dangling or not; see :func:`symlink_message`).
+
+    Args:
+        path: a file or folder inside a run, report or init folder.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        RunFolderError: ``path`` is a symbolic link.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise RunFolderError(symlink_message(path))
+    return path
+
+
+def _open_nofollow(path: Path, flags: int, mode: int = 0o666) -> int:
+    """``os.open(path, flags | O_NOFOLLOW)``; a link is :class:`RunFolderError`."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW, mode)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise RunFolderError(symlink_message(path)) from None
+        raise
+
+
+def read_bytes(path: str | os.PathLike) -> bytes:
+    """The bytes of the file ``path``, never through a symbolic link.
+
+    Raises:
+        RunFolderError: ``path`` is a symbolic link.
+        OSError: it cannot be read (missing, a folder, no permission).
+    """
+    path = Path(path)
+    fd = _open_nofollow(path, os.O_RDONLY)
+    with os.fdopen(fd, "rb") as f:
+        return f.read()
+
+
+def json_depth_exceeded(obj: Any, limit: int = JSON_DEPTH) -> bool:
+    """True when ``obj`` (parsed JSON) nests lists and dicts deeper than
+    ``limit`` (checked without recursion)."""
+    stack = [(obj, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list):
+            if depth > limit:
+                return True
+            values = item.values() if isinstance(item, dict) else item
+            stack.extend((v, depth + 1) for v in values)
+    return False
+
+
+def loads_json(text: str | bytes, what: str) -> Any:
+    """Parse JSON that bdlab wrote, bounded in depth (:data:`JSON_DEPTH`).
+
+    Args:
+        text: the JSON text.
+        what: what it is, for the message.
+
+    Returns:
+        The parsed value.
+
+    Raises:
+        ValueError: not JSON, or nested deeper than :data:`JSON_DEPTH` (the
+            message names ``what``).
+    """
+    try:
+        obj = json.loads(text)
+    except RecursionError:
+        obj = None
+        deep = True
+    else:
+        deep = json_depth_exceeded(obj)
+    if deep:
+        raise ValueError(f"{what} nests lists or objects more than {JSON_DEPTH} deep")
+    return obj
 
 
 def _create_temporary(folder: Path, name: str) -> Path:
@@ -100,7 +209,7 @@ class MetricsWriter:
                 f"metrics row keys {sorted(row)} differ from header {self.columns}"
             )
         writer.writerow([_fmt(row[c]) for c in self.columns])
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = _open_nofollow(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         try:
             os.write(fd, buf.getvalue().encode())
             os.fsync(fd)
@@ -127,9 +236,13 @@ def _fmt(value: Any) -> str:
 
 
 def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """``metrics.csv`` as columns of floats (one entry per generation)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    """``metrics.csv`` as columns of floats (one entry per generation).
+
+    Raises:
+        RunFolderError: ``path`` is a symbolic link.
+    """
+    text = read_bytes(path).decode("utf-8")
+    rows = list(csv.DictReader(_io.StringIO(text, newline="")))
     if not rows:
         return {}
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
@@ -142,7 +255,9 @@ def read_json_object(path: str | os.PathLike, what: str, hint: str = "") -> dict
     ``hint`` (e.g. "; start again with a new --out") is appended to it."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_bytes(path)
+    except RunFolderError as err:
+        raise RunFolderError(f"{err} ({what}){hint}") from None
     except FileNotFoundError:
         raise RunFolderError(f"{path} ({what}) is missing{hint}") from None
     except OSError as err:
@@ -152,7 +267,7 @@ def read_json_object(path: str | os.PathLike, what: str, hint: str = "") -> dict
     if not data.strip():
         raise RunFolderError(f"{path} ({what}) is damaged: it is empty{hint}")
     try:
-        obj = json.loads(data.decode("utf-8"))
+        obj = loads_json(data.decode("utf-8"), "it")
     except UnicodeDecodeError:
         raise RunFolderError(
             f"{path} ({what}) is damaged: it is not text (not UTF-8){hint}"
@@ -184,9 +299,15 @@ class RunLock:
     is not inherited by spawned processes (evaluation workers never hold it).
     """
 
-    def __init__(self, folder: str | os.PathLike):
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        name: str = LOCK_NAME,
+        what: str = "run folder",
+    ):
         self.folder = Path(folder)
-        self.path = self.folder / LOCK_NAME
+        self.path = self.folder / name
+        self.what = what
         self.stale: dict | None = None
         self._fd: int | None = None
 
@@ -198,14 +319,14 @@ class RunLock:
         """Claim the folder, or raise :class:`RunFolderError` naming the folder
         and the process that holds it, followed by ``advice``."""
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            fd = _open_nofollow(self.path, os.O_RDWR | os.O_CREAT)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 holder = _holder(_read_fd(fd))
                 os.close(fd)
                 raise RunFolderError(
-                    f"run folder {str(self.folder)!r} is in use by {holder} "
+                    f"{self.what} {str(self.folder)!r} is in use by {holder} "
                     f"({self.path}); {advice}"
                 ) from None
             except BaseException:
@@ -289,6 +410,36 @@ def _holder(holder: str | dict) -> str:
     return f"process {holder['pid']} on {holder.get('host', '?')}{since}"
 
 
+ABLATION_LOCK_NAME = ".ablate.lock"
+"""The file of a runs folder that :func:`lock_runs_folder` holds."""
+
+
+def lock_runs_folder(runs_dir: str | os.PathLike) -> RunLock:
+    """Claim the runs folder of ``bdlab ablate`` for this process (a
+    :class:`RunLock` on ``<runs_dir>/.ablate.lock``), so a second ablate on
+    the same runs folder is refused at once instead of colliding with this
+    one's runs, copies and report step. Release it with
+    :meth:`RunLock.release` (a process that dies releases it too).
+
+    Args:
+        runs_dir: the runs folder (created if missing).
+
+    Returns:
+        The held lock.
+
+    Raises:
+        RunFolderError: another process holds it (the message names it), or
+            the lock file is a symbolic link.
+        OSError: the folder cannot be created.
+    """
+    runs_dir = Path(runs_dir)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    return RunLock(runs_dir, ABLATION_LOCK_NAME, "runs folder").acquire(
+        "another bdlab ablate is using it: wait for it to end, or give "
+        "another --runs-dir"
+    )
+
+
 def is_debris(path: Path) -> bool:
     """A temporary file of :func:`atomic_path` (``.<name>.<8 hex>.tmp``)."""
     name = path.name
@@ -298,11 +449,14 @@ def is_debris(path: Path) -> bool:
 def remove_debris(folder: str | os.PathLike) -> None:
     """Remove the temporary files that writers killed mid-write left in
     ``folder`` (call it holding the folder's :class:`RunLock`: no one else
-    writes there then)."""
+    writes there then). Nothing is removed through a symbolic link: a folder
+    that is one is left alone (its files may lie anywhere; a ``checkpoint/``
+    link is refused where it is used, see :func:`bdlab.checkpoint.load`), and
+    of its entries only plain files are removed."""
     folder = Path(folder)
-    if folder.is_dir():
+    if folder.is_dir() and not folder.is_symlink():
         for path in folder.iterdir():
-            if is_debris(path) and path.is_file():
+            if is_debris(path) and path.is_file() and not path.is_symlink():
                 path.unlink(missing_ok=True)
 
 

@@ -61,6 +61,9 @@ for every arm."""
 ARM_KEYS = {"label": str, "pg_settings": str}
 """Keys of an arm that are not config fields: a display label, and a PG preset
 (``pg_settings`` expands to ``rl.pg_steps`` and ``rl.pg_lr``)."""
+MAX_SEEDS = 1000
+"""The most seeds an ablation may have (each is a run per arm and task; the
+thesis's ablations have 5-10)."""
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 """Ablation and arm names name folders: one path component, no '..' tricks."""
 
@@ -158,8 +161,14 @@ class Ablation:
                     raise AblationError(
                         f"task {t!r} is not known; choose one of {sorted(TASKS)}"
                     )
+            _refuse_repeats("tasks", list(tasks), "task")
             changes["tasks"] = tuple(tasks)
         if seeds is not None:
+            if len(seeds) > MAX_SEEDS:
+                raise AblationError(
+                    f"{len(seeds):,} seeds is more than bdlab allows: an "
+                    f"ablation has at most {MAX_SEEDS:,} seeds"
+                )
             changes["seeds"] = tuple(seeds)
         return dataclasses.replace(self, **changes)
 
@@ -240,6 +249,72 @@ def job_config(job: Job) -> RunConfig:
 
 
 # ------------------------------------------------------------------ parsing
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Comma-separated seeds, e.g. ``"0,1,2"`` (``ablation_report``'s
+    ``seeds`` parameter), checked like an ablation file's.
+
+    Args:
+        text: the seeds, comma-separated.
+
+    Returns:
+        The seeds.
+
+    Raises:
+        AblationError: an entry that is not an integer in [0, 2**32), a
+            repeated seed, none, or more than :data:`MAX_SEEDS`.
+    """
+    parts = [part.strip() for part in str(text).split(",")]
+    seeds = []
+    for part in parts:
+        if not re.fullmatch(r"[0-9]+", part) or int(part) >= 2**32:
+            raise AblationError(
+                f"seeds = {str(text)[:80]!r}: {part[:40]!r} is not a seed (give "
+                "comma-separated integers in [0, 2**32), e.g. '0,1,2')"
+            )
+        seeds.append(int(part))
+    if len(seeds) > MAX_SEEDS:
+        raise AblationError(
+            f"{len(seeds):,} seeds is more than bdlab allows: an ablation has at "
+            f"most {MAX_SEEDS:,} seeds"
+        )
+    _refuse_repeats("seeds", seeds, "seed")
+    return seeds
+
+
+def _refuse_repeats(key: str, values: list, what: str, where: str = "") -> None:
+    """Refuse a value listed twice (two jobs would share one run folder)."""
+    repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
+    if repeated:
+        at = f"{where}: " if where else ""
+        raise AblationError(
+            f"{at}{key} lists {what} {', '.join(map(str, repeated))} more than "
+            "once; list each once"
+        )
+
+
+def _read_text(path: Path) -> str:
+    """The ablation file's text, or one line saying why it is not text."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise AblationError(
+            f"ablation file {str(path)!r} cannot be read: {err.strerror or err}"
+        ) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise AblationError(
+            f"{path}: not a text file (byte {err.start} is not UTF-8); an "
+            "ablation file is TOML text"
+        ) from None
+    if "\x00" in text:
+        raise AblationError(
+            f"{path}: not a text file (it holds NUL bytes); an ablation file "
+            "is TOML text"
+        )
+    return text
 
 
 def _line(text: str, key: str, section: str | None = None) -> int | None:
@@ -388,11 +463,16 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
     path = Path(path)
     if not path.is_file():
         raise AblationError(f"ablation file {str(path)!r} does not exist")
-    text = path.read_text()
+    text = _read_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise AblationError(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise AblationError(
+            f"{path}: arrays or tables nest too deep to read; an ablation "
+            "file's values nest at most a few levels"
+        ) from None
 
     def where(key: str, section: str | None = None) -> str:
         return _where(path, text, key, section)
@@ -454,14 +534,22 @@ def _check_axes(data: dict, where) -> None:
             )
     if not data["tasks"]:
         raise AblationError(f"{where('tasks')}: tasks is empty")
+    _refuse_repeats("tasks", data["tasks"], "task", where("tasks"))
     seeds = data["seeds"]
     if not seeds or any(
         not isinstance(s, int) or isinstance(s, bool) or not 0 <= s < 2**32
         for s in seeds
     ):
+        shown = repr(seeds)
+        shown = shown if len(shown) <= 120 else shown[:120] + "..."
         raise AblationError(
-            f"{where('seeds')}: seeds = {seeds!r} must be a non-empty "
+            f"{where('seeds')}: seeds = {shown} must be a non-empty "
             "list of integers in [0, 2**32)"
+        )
+    if len(seeds) > MAX_SEEDS:
+        raise AblationError(
+            f"{where('seeds')}: {len(seeds):,} seeds is more than bdlab allows: "
+            f"an ablation has at most {MAX_SEEDS:,} seeds"
         )
     if len(set(seeds)) != len(seeds):
         raise AblationError(f"{where('seeds')}: seeds {seeds!r} repeat")
