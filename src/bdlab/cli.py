@@ -49,7 +49,7 @@ from bdlab.config import (
     field_docs,
     make_config,
 )
-from bdlab.io import RunFolderError
+from bdlab.io import RunFolderError, lock_runs_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -453,11 +453,14 @@ def _ablate_parser(sub) -> None:
         "--workers", type=int, help="evaluation workers per run (default: cores / jobs)"
     )
     ablate.add_argument(
-        "--runs-dir", type=Path, default=Path("runs/ablations"), help="where runs go"
+        "--runs-dir",
+        type=_folder,
+        default=Path("runs/ablations"),
+        help="where runs go",
     )
     ablate.add_argument(
         "--reports-dir",
-        type=Path,
+        type=_folder,
         default=Path("runs/reports"),
         help="where the report and its index.md go (default: runs/reports, "
         "outside the tracked tree; the committed reports are written with "
@@ -774,6 +777,10 @@ def _ablate(args, parser) -> int:
         parser.error(f"--workers {args.workers} must be >= 1")
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds {args.seeds} must be >= 1")
+    for flag, folder in (("--runs-dir", args.runs_dir),
+                         ("--reports-dir", args.reports_dir)):  # fmt: skip
+        if folder.exists() and not folder.is_dir():
+            parser.error(f"{flag} {folder} is a file, not a folder")
     try:
         ablation = load_ablation(ablation_path(args.file)).with_overrides(
             budget=args.budget,
@@ -790,6 +797,16 @@ def _ablate(args, parser) -> int:
         from bdlab.executors import executor_for
 
         executor = executor_for(client)
+    try:
+        lock = lock_runs_folder(args.runs_dir)
+    except RunFolderError as err:
+        if client is not None:
+            client.close()
+        return _fail(str(err))
+    except OSError as err:
+        if client is not None:
+            client.close()
+        return _fail(f"cannot create --runs-dir {args.runs_dir}: {err}")
     try:
         run_ablation(
             ablation,
@@ -811,6 +828,7 @@ def _ablate(args, parser) -> int:
     except RuntimeError as err:
         return _fail(str(err))
     finally:
+        lock.release()
         if client is not None:
             client.close()
     return 0
@@ -863,18 +881,21 @@ def _init(args, parser) -> int:
     import shutil
 
     from bdlab.ablation import shipped
+    from bdlab.io import refuse_symlink
 
     copied, kept = 0, []
     for name, pattern in (("notebooks", "*.py"), ("ablations", "*.toml")):
         target = args.dir / name
-        try:
-            target.mkdir(parents=True, exist_ok=True)
+        try:  # never written through a link (dangling or not)
+            refuse_symlink(target).mkdir(parents=True, exist_ok=True)
             for path in sorted(shipped(name).glob(pattern)):
-                if (target / path.name).exists():
+                if refuse_symlink(target / path.name).exists():
                     kept.append(str(target / path.name))
                     continue
                 shutil.copy2(path, target / path.name)
                 copied += 1
+        except RunFolderError as err:
+            return _fail(str(err))
         except OSError as err:
             return _fail(f"cannot copy into {target}: {err}")
     print(f"{args.dir}: {copied} files copied (notebooks/, ablations/)")

@@ -284,6 +284,51 @@ def read_json_object(path: str | os.PathLike, what: str, hint: str = "") -> dict
     return obj
 
 
+def check_npz(path: str | os.PathLike) -> Path:
+    """``path``, checked to be an ``.npz`` file before numpy reads it (numpy
+    takes any other bytes for a pickle and advises ``allow_pickle``, which
+    would be unsafe advice for a damaged file).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        RunFolderError: a symbolic link, or not a zip file (damaged).
+        OSError: it cannot be read.
+    """
+    path = Path(path)
+    fd = _open_nofollow(path, os.O_RDONLY)
+    with os.fdopen(fd, "rb") as f:
+        head = f.read(4)
+    if head != b"PK\x03\x04":
+        raise RunFolderError(
+            f"{path} is damaged: it is not an .npz archive (a zip file); "
+            "delete it or copy it again from where it came"
+        )
+    return path
+
+
+def check_writable(folder: str | os.PathLike, what: str) -> None:
+    """Refuse, before any work, a folder that cannot be written (read-only,
+    no permission, or a read-only file system), by creating and removing a
+    temporary file in it.
+
+    Args:
+        folder: the folder.
+        what: what would be written there, for the message.
+
+    Raises:
+        RunFolderError: the folder cannot be written (the message says why).
+    """
+    try:
+        os.unlink(_create_temporary(Path(folder), "probe"))
+    except OSError as err:
+        raise RunFolderError(
+            f"{folder} cannot be written ({err.strerror or err}), so {what} "
+            "cannot be saved there; nothing was written"
+        ) from None
+
+
 LOCK_NAME = ".lock"
 """The file of a run folder that :class:`RunLock` holds."""
 

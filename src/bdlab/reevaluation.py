@@ -41,7 +41,14 @@ import numpy as np
 
 from bdlab import seeding
 from bdlab.archive import Archive
-from bdlab.io import RunFolderError, read_json_object, save_npz, write_json
+from bdlab.io import (
+    RunFolderError,
+    check_npz,
+    check_writable,
+    read_json_object,
+    save_npz,
+    write_json,
+)
 
 SUMMARY = "reevaluation.json"
 """The summary a re-evaluation writes into the run folder."""
@@ -126,8 +133,14 @@ def _load(folder: Path):
         task = config.task_spec()
     except (RunFolderError, ConfigError, TaskError, TypeError) as err:
         raise ReevaluationError(f"{folder}: {err}") from None
+    path = folder / "archive_final.npz"
     try:
-        archive = Archive.load(folder / "archive_final.npz")
+        archive = Archive.load(check_npz(path))
+    except RunFolderError as err:  # not numpy's allow_pickle advice
+        reason = str(err).removeprefix(f"{path} is ").removeprefix(f"{path} ")
+        raise ReevaluationError(
+            f"{path} cannot be read as an archive: {reason}"
+        ) from None
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
         raise ReevaluationError(
             f"{folder / 'archive_final.npz'} cannot be read as an archive: {err}"
@@ -155,6 +168,10 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
     _check(folder, rollouts)
     digest = archive_digest(folder)
     config, task, shape, archive = _load(folder)
+    try:  # before the rollouts: a read-only folder wastes no compute
+        check_writable(folder, "the re-evaluation")
+    except RunFolderError as err:
+        raise ReevaluationError(str(err)) from None
     cells = np.flatnonzero(archive.filled)
     n, d = len(cells), task.descriptor_dim
     seeds = reevaluation_seeds(config.seed, cells, rollouts)
@@ -176,13 +193,6 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
             f"{folder}: non-finite fitness or descriptors in the rollouts of "
             f"cells {cells[bad][:10].tolist()}; nothing written"
         )
-    save_npz(
-        folder / ARRAYS,
-        cells=cells,
-        recorded_fitness=archive.fitness[cells],
-        fitness=fitness,
-        descriptors=descriptors,
-    )
     summary = summarise(archive, cells, fitness, descriptors, task.qd_offset)
     summary |= {
         "rollouts": rollouts,
@@ -197,7 +207,20 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
             "counted_in_budget": False,
         },
     }
-    write_json(folder / SUMMARY, summary)
+    try:  # the arrays first: a summary is only ever beside its arrays
+        save_npz(
+            folder / ARRAYS,
+            cells=cells,
+            recorded_fitness=archive.fitness[cells],
+            fitness=fitness,
+            descriptors=descriptors,
+        )
+        write_json(folder / SUMMARY, summary)
+    except OSError as err:
+        raise ReevaluationError(
+            f"{folder}: the re-evaluation cannot be written "
+            f"({err.strerror or err}); no summary was written"
+        ) from None
     return summary
 
 

@@ -55,7 +55,9 @@ import numpy as np
 from bdlab.archive import Archive
 from bdlab.io import (
     RunFolderError,
+    check_npz,
     read_json_object,
+    refuse_symlink,
     save_npz,
     strip_paths,
     without_images,
@@ -206,11 +208,16 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     if partial.exists():
         shutil.rmtree(partial)
     partial.mkdir(parents=True)
+    for name in (*KEPT, SHOWN, "manifest.json"):  # never what a link points to
+        refuse_symlink(folder / name)
+    refuse_symlink(folder.with_name(folder.name + NOTEBOOK))
     for name in KEPT:
         if (folder / name).is_file():
             shutil.copy2(folder / name, partial / name)
     final = folder / "archive_final.npz"
     snapshots = sorted(folder.glob("archive_*.npz"), key=lambda p: p == final)
+    for snapshot in snapshots:
+        check_npz(snapshot)
     last = None  # the final archive, as loaded
     for snapshot in snapshots:  # archive_final last, to link it to its twin
         twin = next(

@@ -4,13 +4,18 @@
 executed ``ablation_report`` notebook and its HTML export, ``stats.md``, the
 tidy ``metrics.csv``, ``headline.json``, the figures and the report's
 ``manifest.json``; ``reports/index.md`` lists every report.
+
+The HTML export is sanitised (:func:`export_html`): the ablation's
+description and its arms' labels are the file author's text, shown as text,
+never run as HTML or script. A report whose manifest is damaged is left out
+of ``index.md`` with a warning; it never stops a later report.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -24,7 +29,14 @@ from bdlab.ablation.provenance import (
 )
 from bdlab.ablation.stats import headline
 from bdlab.ablation.tidy import write_table
-from bdlab.io import strip_paths, without_images, write_bytes, write_json
+from bdlab.io import (
+    RunFolderError,
+    read_json_object,
+    strip_paths,
+    without_images,
+    write_bytes,
+    write_json,
+)
 from bdlab.manifest import git_state, project_root
 
 
@@ -111,7 +123,6 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
         The report's folder.
     """
     import nbformat
-    from nbconvert import HTMLExporter
 
     for source in run_notebooks:
         # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
@@ -124,16 +135,74 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
     nb_path = folder / "ablation_report.ipynb"
     text = strip_paths(nb_path.read_text(), [*paths, folder.resolve()])
     write_bytes(nb_path, text.encode())
-    exporter = HTMLExporter(
-        exclude_input=True, exclude_input_prompt=True, exclude_output_prompt=True
-    )
-    html, _ = exporter.from_notebook_node(nbformat.reads(text, as_version=4))
+    html = export_html(nbformat.reads(text, as_version=4))
     write_bytes(folder / "index.html", html.encode())
     if final is not None:
         os.rename(folder, final)
         folder = Path(final)
     update_index(folder.parents[1])
     return folder
+
+
+def export_html(notebook) -> str:
+    """The report notebook as HTML without code, its user text escaped.
+
+    Markdown and HTML outputs and cells go through nbconvert's sanitiser
+    (bleach): tags outside a short safe list (``<script>``, ``<img
+    onerror=...>``, ``<iframe>`` ...) come out as text and scripts are
+    dropped, so an ablation file's ``description`` or an arm's ``label``
+    cannot run when the report is opened.
+
+    Args:
+        notebook: the executed report (an ``nbformat`` node).
+
+    Returns:
+        The HTML page.
+    """
+    from nbconvert import HTMLExporter
+
+    exporter = HTMLExporter(
+        exclude_input=True,
+        exclude_input_prompt=True,
+        exclude_output_prompt=True,
+        sanitize_html=True,
+        filters={"clean_html": clean_html},
+    )
+    html, _ = exporter.from_notebook_node(notebook)
+    return html
+
+
+SAFE_TAGS = (
+    "a", "abbr", "b", "blockquote", "br", "code", "del", "div", "em", "h1",
+    "h2", "h3", "h4", "h5", "h6", "hr", "i", "img", "li", "ol", "p", "pre",
+    "span", "strong", "sub", "sup", "table", "tbody", "td", "th", "thead",
+    "tr", "ul",
+)  # fmt: skip
+"""The tags a report's HTML keeps (what markdown makes); any other is text."""
+SAFE_ATTRIBUTES = {
+    "*": ["class", "id"],
+    "a": ["href", "title"],
+    "img": ["src", "alt", "title"],
+    "th": ["align", "style"],
+    "td": ["align", "style"],
+}
+"""The attributes it keeps (no ``on...`` handler, no ``javascript:`` link)."""
+
+
+def clean_html(element) -> str:
+    """``element`` (HTML) with every tag and attribute outside
+    :data:`SAFE_TAGS` and :data:`SAFE_ATTRIBUTES` escaped (nbconvert's own
+    ``clean_html`` filter, with the tags that markdown makes kept)."""
+    import bleach
+    from bleach.css_sanitizer import CSSSanitizer
+
+    text = element.decode() if isinstance(element, bytes) else str(element)
+    return bleach.clean(
+        text,
+        tags=SAFE_TAGS,
+        attributes=SAFE_ATTRIBUTES,
+        css_sanitizer=CSSSanitizer(allowed_css_properties=["text-align"]),
+    )
 
 
 def _headline_text(head) -> str:
@@ -158,13 +227,9 @@ def update_index(reports_dir: Path) -> None:
         folder = manifest_path.parent
         if folder.name.startswith("."):  # a report being built (or stopped)
             continue
-        m = json.loads(manifest_path.read_text())
-        head_path = folder / "headline.json"
-        head = json.loads(head_path.read_text()) if head_path.exists() else {}
-        head = migrate.headline(head)
-        arms = tuple(a.get("name", "") for a in m.get("arms", []))
-        group = (m["ablation"], tuple(m["tasks"]), m["budget"], tuple(m["seeds"]), arms)
-        entries.append((m.get("finished", ""), group, folder, m, head))
+        entry = _index_entry(folder)
+        if entry is not None:
+            entries.append(entry)
     entries.sort(key=lambda e: e[0], reverse=True)
     newest = {}
     for _, group, folder, _, _ in entries:
@@ -191,3 +256,34 @@ def update_index(reports_dir: Path) -> None:
             line += f". **Superseded by [{current.name}]({rel}/index.html).**"
         lines.append(line)
     write_bytes(reports_dir / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def _index_entry(folder: Path):
+    """``(finished, group, folder, manifest, headline)`` of the report in
+    ``folder`` for :func:`update_index`, or None (with a warning) when its
+    manifest.json or headline.json is damaged."""
+    manifest = folder / "manifest.json"
+    try:
+        m = read_json_object(manifest, "a report's manifest")
+        head_path = folder / "headline.json"
+        head = {}
+        if head_path.exists():
+            head = read_json_object(head_path, "a report's headline")
+        head = migrate.headline(head)
+        _headline_text(head)  # the numbers index.md shows are there
+        kinds = {"ablation": str, "budget": str, "tasks": list, "seeds": list}
+        for key, kind in kinds.items():
+            if not isinstance(m.get(key), kind):
+                raise ValueError(f"no {key} ({kind.__name__})")
+        arms = tuple(a.get("name", "") for a in m.get("arms", []))
+        group = (m["ablation"], tuple(m["tasks"]), m["budget"], tuple(m["seeds"]), arms)
+        hash(group)
+    except RunFolderError as err:
+        why = str(err)
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        why = f"{manifest} is damaged ({err})"
+    else:
+        return str(m.get("finished", "")), group, folder, m, head
+    print(f"bdlab: warning: {why}; that report is left out of index.md",
+          file=sys.stderr)  # fmt: skip
+    return None
