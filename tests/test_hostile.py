@@ -537,3 +537,58 @@ def test_the_ablation_lock_refuses_a_symlink(tmp_path):
     with pytest.raises(RunFolderError, match="symbolic link"):
         lock_runs_folder(runs)
     assert not (tmp_path / "target").exists()
+
+
+# ------------------------------------------------------------------ misleading
+
+
+def test_a_latest_json_naming_dotdot_is_called_corrupted(tmp_path, capsys):
+    folder = _stopped(tmp_path)
+    latest = folder / "checkpoint" / "latest.json"
+    for name in ("..", ".", ".lock"):
+        latest.write_text(json.dumps({**json.loads(latest.read_text()), "file": name}))
+        code, line = _exit(["run", "--resume", str(folder), "--no-progress"], capsys)
+        assert code == 2 and "latest.json is corrupted" in line, line
+        assert "cannot write" not in line
+    assert folder.is_dir() and (folder / "config.json").is_file()
+
+
+def test_saving_never_removes_what_a_damaged_latest_json_names(tmp_path):
+    folder = _stopped(tmp_path)
+    latest = folder / "checkpoint" / "latest.json"
+    latest.write_text(json.dumps({**json.loads(latest.read_text()), "file": ".."}))
+    state = torch.load(
+        next((folder / "checkpoint").glob("gen_*.pt")), weights_only=True
+    )
+    checkpoint.save(folder, {**state, "generation": 7})
+    assert checkpoint.latest_generation(folder) == 7 and folder.is_dir()
+
+
+def test_a_finished_run_without_its_checkpoint_is_not_called_unstarted(
+    tmp_path, capsys
+):
+    folder = _finished(tmp_path)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    (folder / "manifest.json").write_text(json.dumps({**manifest, "status": "running"}))
+    code, line = _exit(["run", "--resume", str(folder), "--no-progress"], capsys)
+    assert code == 2 and "reached its end" in line
+    assert "stopped before its first checkpoint" not in line
+
+
+def test_a_300_character_ablation_path_is_one_line(tmp_path, capsys):
+    code, line = _exit(["ablate", str(tmp_path / ("a" * 300 + ".toml"))], capsys)
+    assert code == 2 and "cannot be looked up: File name too long" in line
+
+
+def test_a_failed_run_of_an_ablation_is_one_line():
+    from bdlab.cli import _condensed
+
+    message = (
+        "1 run(s) of x failed, no report written; first: me point-omni seed 0: \n"
+        '-----------\nException encountered at "In [3]":\n  File ...\n'
+        "NonFiniteError: the critic loss is nan at generation 3\n"
+    )
+    line = _condensed(message)
+    assert "\n" not in line and line.startswith("1 run(s) of x failed")
+    assert "NonFiniteError: the critic loss is nan at generation 3" in line
+    assert _condensed("one line") == "one line"

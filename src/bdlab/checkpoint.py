@@ -161,14 +161,22 @@ def save(folder: str | Path, state: dict) -> Path:
             "evaluations": state["evaluations"],
         },
     )
-    if (
-        isinstance(previous, str)
-        and previous != name
-        and Path(previous).name == previous
-        and (folder / previous).exists()
-    ):
-        (folder / previous).unlink()
+    if _plain_name(previous) and previous != name:
+        stale = folder / previous
+        if stale.is_file() and not stale.is_symlink():
+            stale.unlink()
     return folder / name
+
+
+def _plain_name(name) -> bool:
+    """True for a file name of the checkpoint folder (not '', '.', '..', a
+    path or a hidden file)."""
+    return (
+        isinstance(name, str)
+        and bool(name)
+        and Path(name).name == name
+        and not name.startswith(".")
+    )
 
 
 def latest_generation(folder: str | Path) -> int | None:
@@ -230,6 +238,13 @@ def load(folder: str | Path, config: dict, run_manifest: dict | None = None) -> 
 def _newest(folder: Path) -> Path:
     """The checkpoint file ``latest.json`` names, its digest verified."""
     latest = _folder(folder) / "latest.json"
+    if not latest.exists() and (folder / "archive_final.npz").is_file():
+        raise CheckpointError(
+            f"{str(folder)!r} has no checkpoint ({latest} is missing) but holds "
+            "archive_final.npz: the run reached its end and was stopped while "
+            "writing its last files (or its checkpoint was removed), so it "
+            "cannot be resumed; start it again with a new --out"
+        )
     if not latest.exists():
         raise CheckpointError(
             f"{str(folder)!r} has no checkpoint ({latest} is missing): the run "
@@ -241,8 +256,11 @@ def _newest(folder: Path) -> Path:
     except RunFolderError as err:
         raise CheckpointError(f"{err}; refusing it") from None
     name, digest = meta.get("file"), meta.get("sha256")
-    if not isinstance(name, str) or Path(name).name != name or not name:
-        raise CheckpointError(f"{latest} is corrupted (no file name); refusing it")
+    if not _plain_name(name):
+        raise CheckpointError(
+            f"{latest} is corrupted (it names no checkpoint file of the folder: "
+            f"{str(name)[:80]!r}); refusing it"
+        )
     if not isinstance(digest, str):
         raise CheckpointError(f"{latest} is corrupted (no sha256); refusing it")
     if meta.get("schema") != SCHEMA:

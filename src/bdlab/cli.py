@@ -650,6 +650,20 @@ def _execute(make_runner, parser) -> int:
     return 0
 
 
+def _condensed(message: str) -> str:
+    """A failed ablation's message in one line: a run's notebook error carries
+    its whole traceback (papermill's), of which the first line and the error
+    itself (the last line) are kept; the traceback stays in the run's
+    executed notebook beside its folder."""
+    lines = [line.strip() for line in message.strip().splitlines() if line.strip()]
+    if len(lines) <= 1:
+        return message.strip()
+    return (
+        f"{lines[0]} {lines[-1]} (the traceback is in that run's executed "
+        "notebook, beside its folder)"
+    )
+
+
 def _fail(message: str) -> int:
     print(f"bdlab: error: {message}", file=sys.stderr)
     return 1
@@ -826,7 +840,7 @@ def _ablate(args, parser) -> int:
         )
         return 130
     except RuntimeError as err:
-        return _fail(str(err))
+        return _fail(_condensed(str(err)))
     finally:
         lock.release()
         if client is not None:

@@ -437,7 +437,14 @@ def ablation_path(value: str | os.PathLike) -> Path:
     ``ablations/greedy_actors.toml``). A path that holds no file and a name that
     bdlab does not ship are refused, naming the shipped ones."""
     path, folder = Path(value), shipped("ablations")
-    if path.is_file():
+    try:
+        is_file = path.is_file()
+    except OSError as err:  # a name too long for the file system
+        raise AblationError(
+            f"ablation file {str(value)[:80]!r}... cannot be looked up: "
+            f"{err.strerror or err}"
+        ) from None
+    if is_file:
         return path
     names = sorted(p.stem for p in folder.glob("*.toml"))
     if str(value) in names:  # a bare name: no folder, no suffix
