@@ -136,3 +136,81 @@ def test_any_run_flags_run_or_exit_2_with_one_line(flags, tmp_path, capsys):
         return
     assert code == 2, (argv, err)
     assert len(lines) == 1 and lines[0].startswith("bdlab run: error:"), err
+
+
+LEAVES = st.one_of(
+    st.none(), st.booleans(), st.integers(-3, 3), st.floats(), st.text(max_size=4)
+)
+TREES = st.recursive(
+    LEAVES,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3),
+        st.dictionaries(
+            st.sampled_from(
+                [
+                    "schema",
+                    "config",
+                    "archive",
+                    "buffer",
+                    "learner",
+                    "rows",
+                    "genomes",
+                    "size",
+                ]
+            ),
+            inner,
+            max_size=4,
+        ),  # fmt: skip
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(tree=TREES)
+def test_any_checkpoint_contents_are_accepted_or_refused_in_one_line(tree):
+    """A file with a matching digest but any contents: the layout check
+    accepts only what ``save`` writes, and says why it refuses the rest."""
+    from pathlib import Path
+
+    from bdlab.checkpoint import CheckpointError, check_layout
+
+    try:
+        check_layout(tree, Path("gen_000001.pt"))
+    except CheckpointError as err:
+        assert "\n" not in str(err) and "gen_000001.pt" in str(err)
+    else:
+        raise AssertionError(f"accepted {tree!r}")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    data=st.one_of(
+        st.binary(max_size=64),
+        st.integers(1, 3000).map(lambda n: ("[" * n + "]" * n).encode()),
+        st.integers(1, 3000).map(lambda n: ('{"a":' * n + "1" + "}" * n).encode()),
+        TREES.map(lambda t: json.dumps(t).encode()),
+    )
+)
+def test_any_json_file_bytes_are_an_object_or_one_line(data):
+    """Whatever bytes a config, manifest or latest.json holds: a JSON object
+    of bounded depth, or one RunFolderError line (never a RecursionError)."""
+    import tempfile
+    from pathlib import Path
+
+    from bdlab.io import (
+        JSON_DEPTH,
+        RunFolderError,
+        json_depth_exceeded,
+        read_json_object,
+    )
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "config.json"
+        path.write_bytes(data)
+        try:
+            obj = read_json_object(path, "the run's config")
+        except RunFolderError as err:
+            assert "\n" not in str(err) and "config.json" in str(err)
+        else:
+            assert isinstance(obj, dict) and not json_depth_exceeded(obj, JSON_DEPTH)

@@ -117,6 +117,10 @@ def json_depth_exceeded(obj: Any, limit: int = JSON_DEPTH) -> bool:
     return False
 
 
+class JSONDepthError(ValueError):
+    """JSON nested deeper than :data:`JSON_DEPTH`."""
+
+
 def loads_json(text: str | bytes, what: str) -> Any:
     """Parse JSON that bdlab wrote, bounded in depth (:data:`JSON_DEPTH`).
 
@@ -128,8 +132,9 @@ def loads_json(text: str | bytes, what: str) -> Any:
         The parsed value.
 
     Raises:
-        ValueError: not JSON, or nested deeper than :data:`JSON_DEPTH` (the
-            message names ``what``).
+        JSONDepthError: nested deeper than :data:`JSON_DEPTH` (the message
+            names ``what``).
+        ValueError: not JSON.
     """
     try:
         obj = json.loads(text)
@@ -139,7 +144,9 @@ def loads_json(text: str | bytes, what: str) -> Any:
     else:
         deep = json_depth_exceeded(obj)
     if deep:
-        raise ValueError(f"{what} nests lists or objects more than {JSON_DEPTH} deep")
+        raise JSONDepthError(
+            f"{what} nests lists or objects more than {JSON_DEPTH} deep"
+        )
     return obj
 
 
@@ -272,6 +279,8 @@ def read_json_object(path: str | os.PathLike, what: str, hint: str = "") -> dict
         raise RunFolderError(
             f"{path} ({what}) is damaged: it is not text (not UTF-8){hint}"
         ) from None
+    except JSONDepthError as err:
+        raise RunFolderError(f"{path} ({what}) is damaged: {err}{hint}") from None
     except ValueError as err:
         raise RunFolderError(
             f"{path} ({what}) is damaged: it is not valid JSON ({err}){hint}"
