@@ -187,7 +187,12 @@ def test_report_html_escapes_the_description_and_labels():
         (["--evaluations", "10000001"], "env steps, more than bdlab allows"),
         (["--n-cells", "10000000", "--cvt-samples", "100000000"],
          "cvt_samples = 100000000 is more than bdlab allows"),
-        (["--n-cells", "5000000", "--cvt-samples", "10000000"], "GiB of memory"),
+        (["--n-cells", "5000000", "--cvt-samples", "10000000"],
+         "the archive's genomes (n_cells x policy_hidden)"),
+        (["--evaluations", "1000000", "--initial-population", "1000000"],
+         "a generation's genomes (batch_size or initial_population"),
+        (["--task", "ant", "--algo", "pga-me", "--evaluations", "1000000",
+          "--buffer-capacity", "1000000000"], "the replay buffer (rl.buffer_capacity)"),
         (["--algo", "pga-me", "--critic-steps", "1000000", "--critic-batch",
           "1000000"], "rl.critic_steps x rl.critic_batch"),
         (["--policy-hidden", "100000"], "policy_hidden = (100000,) is more than"),
@@ -199,12 +204,14 @@ def test_report_html_escapes_the_description_and_labels():
         (["--workers", "5000"], "a run uses at most 4,096 cores"),
     ],
 )  # fmt: skip
-def test_a_run_past_the_limits_is_refused_in_one_line(flags, message, tmp_path, capsys):
-    out = tmp_path / "r"
-    code, line = _exit(["run", *SMOKE, *flags, "--out", str(out)], capsys)
-    assert code == 2 and message in line, line
+def test_a_run_past_the_limits_is_refused_in_one_line(flags, message, capsys):
+    from bdlab.cli import run_config
+
+    with pytest.raises(SystemExit) as stop:  # built, never run
+        run_config([*SMOKE, *flags])
+    line = _one_line(capsys.readouterr().err)
+    assert stop.value.code == 2 and message in line, line
     assert "never finish" not in line or "seed" not in flags[0]
-    assert not out.exists()
 
 
 def test_the_limits_say_what_is_allowed_for_seeds_and_workers():

@@ -611,8 +611,9 @@ class RunConfig:
         if sum(need.values()) > MAX_MEMORY_BYTES:
             raise ConfigError(
                 f"this run would need about {sum(need.values()) / 2**30:,.0f} GiB "
-                f"of memory ({largest} {need[largest] / 2**30:,.0f} GiB), more "
-                f"than bdlab allows ({MAX_MEMORY_BYTES // 2**30} GiB)"
+                f"of memory, more than bdlab allows ({MAX_MEMORY_BYTES // 2**30} "
+                f"GiB); the largest part, {largest}, is about "
+                f"{need[largest] / 2**30:,.0f} GiB"
             )
 
     def memory_estimate(self) -> dict[str, int]:
@@ -620,30 +621,33 @@ class RunConfig:
         bound of what it needs: enough to refuse a run that cannot fit).
 
         Returns:
-            ``{words naming the settings: bytes}``.
+            ``{what (the settings that size it): bytes}``.
         """
         from bdlab.policy import PolicyShape
 
         task = self.task_spec()
         d = task.descriptor_dim
         genome = PolicyShape(task.obs_dim + d, task.action_dim, self.policy_hidden)
+        genome_bytes = 4 * genome.n_params
+        batch = max(self.batch_size, self.initial_population)
         need = {
-            "n_cells x policy_hidden (the archive's genomes)": 4
-            * (self.n_cells + 2 * self.batch_size)
-            * genome.n_params,
+            "the archive's genomes (n_cells x policy_hidden)": self.n_cells
+            * genome_bytes,
+            "a generation's genomes (batch_size or initial_population x "
+            "policy_hidden)": 2 * batch * genome_bytes,
         }
         if self.archive == "cvt":
-            need["cvt_samples (the CVT's k-means)"] = 8 * 4 * self.cvt_samples * d
+            need["the CVT's k-means (cvt_samples)"] = 8 * 4 * self.cvt_samples * d
         if self.spec.critic is not None:
-            rows = min(self.rl.buffer_capacity, self.evaluations * task.episode_length)
-            need["rl.buffer_capacity (the replay buffer)"] = (
-                4 * rows * (2 * task.obs_dim + task.action_dim + 2 * d + 3)
-            )
+            rl = self.rl
+            rows = min(rl.buffer_capacity, self.evaluations * task.episode_length)
+            row = 4 * (2 * task.obs_dim + task.action_dim + 2 * d + 3)
+            need["the replay buffer (rl.buffer_capacity)"] = rows * row
             critic = PolicyShape(
-                task.obs_dim + task.action_dim + d, 1, self.rl.critic_hidden
+                task.obs_dim + task.action_dim + d, 1, rl.critic_hidden
             )
-            need["rl.critic_hidden (critics, targets, optimiser)"] = (
-                4 * 8 * critic.n_params + 4 * 4 * self.greedy_actors * genome.n_params
+            need["the networks (rl.critic_hidden, greedy_actors)"] = (
+                4 * 8 * critic.n_params + 4 * self.greedy_actors * genome_bytes
             )
         return need
 
