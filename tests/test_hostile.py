@@ -599,3 +599,22 @@ def test_a_failed_run_of_an_ablation_is_one_line():
     assert "\n" not in line and line.startswith("1 run(s) of x failed")
     assert "NonFiniteError: the critic loss is nan at generation 3" in line
     assert _condensed("one line") == "one line"
+
+
+def test_a_donor_run_holding_a_link_is_not_copied(tmp_path):
+    import dataclasses
+
+    from bdlab.ablation.jobs import copy_run, find_donor
+
+    runs = tmp_path / "runs"
+    job = load_ablation(_ablation(tmp_path)).jobs()[0]
+    donor = runs / "other" / "point-omni" / "smoke" / "me" / "s0"
+    Runner(dataclasses.replace(job.config, workers=1), donor).run()
+    assert find_donor(job, runs) == donor
+    secret = tmp_path / "secret.txt"
+    secret.write_text("password\n")
+    (donor / "notes.txt").symlink_to(secret)
+    assert find_donor(job, runs) is None  # the run is computed instead
+    copy_run(donor, job.folder(runs), runs)  # and a copy never follows it
+    copied = job.folder(runs) / "notes.txt"
+    assert copied.is_symlink() and os.readlink(copied) == str(secret)

@@ -94,9 +94,16 @@ def find_donor(job: Job, runs_dir: Path) -> Path | None:
             saved = read_json_object(folder / "config.json", "a run's config")
         except (RunFolderError, OSError):
             continue  # unreadable: not a donor (its own ablation reports it)
-        if comparable(saved) == wanted:
-            return folder
+        if comparable(saved) == wanted and not _links_in(folder):
+            return folder  # one holding a link is no donor: links are not copied
     return None
+
+
+def _links_in(folder: Path) -> list[Path]:
+    """The symbolic links in ``folder`` (at any depth) and its notebook."""
+    links = [p for p in folder.rglob("*") if p.is_symlink()]
+    executed = folder.with_suffix(".run_experiment.ipynb")
+    return links + ([executed] if executed.is_symlink() else [])
 
 
 def copy_run(donor: Path, folder: Path, runs_dir: Path) -> None:
@@ -113,13 +120,17 @@ def copy_run(donor: Path, folder: Path, runs_dir: Path) -> None:
     partial = folder.with_name(folder.name + ".copying")
     if partial.exists():
         shutil.rmtree(partial)
-    shutil.copytree(donor, partial, ignore=shutil.ignore_patterns(".lock"))
+    shutil.copytree(  # a link is copied as a link, never what it points to
+        donor, partial, symlinks=True, ignore=shutil.ignore_patterns(".lock")
+    )
     manifest = read_json_object(partial / "manifest.json", "the copied manifest")
     manifest["copied_from"] = donor.resolve().relative_to(runs_dir.resolve()).as_posix()
     write_json(partial / "manifest.json", manifest)
     executed = donor.with_suffix(".run_experiment.ipynb")
     if executed.exists():
-        shutil.copy2(executed, folder.with_suffix(".run_experiment.ipynb"))
+        shutil.copy2(
+            executed, folder.with_suffix(".run_experiment.ipynb"), follow_symlinks=False
+        )
     os.rename(partial, folder)
 
 
