@@ -618,3 +618,15 @@ def test_a_donor_run_holding_a_link_is_not_copied(tmp_path):
     copy_run(donor, job.folder(runs), runs)  # and a copy never follows it
     copied = job.folder(runs) / "notes.txt"
     assert copied.is_symlink() and os.readlink(copied) == str(secret)
+
+
+def test_a_lock_left_by_a_killed_ablate_is_taken_over_with_a_warning(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / ".ablate.lock").write_text('{"pid": 999999, "host": "h", "since": "x"}\n')
+    lock = lock_runs_folder(runs)
+    try:
+        assert "process 999999 on h" in lock.stale_message()
+        assert json.loads((runs / ".ablate.lock").read_text())["pid"] == os.getpid()
+    finally:
+        lock.release()

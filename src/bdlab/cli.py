@@ -821,6 +821,8 @@ def _ablate(args, parser) -> int:
         if client is not None:
             client.close()
         return _fail(f"cannot create --runs-dir {args.runs_dir}: {err}")
+    if lock.stale_message():  # left by an ablate that was killed
+        print(f"bdlab: warning: {lock.stale_message()}", file=sys.stderr)
     try:
         run_ablation(
             ablation,
