@@ -40,13 +40,14 @@ from IPython.display import Markdown, display
 
 from bdlab.ablation import load_ablation
 from bdlab.ablation.figures import write_figures
+from bdlab.ablation.file import parse_seeds
 from bdlab.ablation.publish import write_report_files
 from bdlab.ablation.tidy import collect
 
 ablation = load_ablation(ablation_file).with_overrides(
     budget=budget,
     tasks=tasks.split(","),
-    seeds=[int(s) for s in seeds.split(",")],
+    seeds=parse_seeds(seeds),
 )
 runs, folder = Path(runs_dir), Path(report_dir)
 rows = collect(ablation, runs)

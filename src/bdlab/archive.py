@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bdlab import seeding
-from bdlab.io import atomic_path, save_npz
+from bdlab.io import atomic_path, check_npz, save_npz
 
 REJECTED, IMPROVED, NEW = 0, 1, 2
 STATUS_NAMES = {REJECTED: "rejected", IMPROVED: "improved", NEW: "new"}
@@ -204,7 +204,7 @@ class Archive:
             A :class:`CVTArchive` or :class:`GridArchive` (its ``kind``); a
             results-only one with ``genomes = None`` (see :attr:`results_only`).
         """
-        with np.load(path) as data:
+        with np.load(check_npz(path)) as data:
             kind = str(data["kind"])
             archive_cls = GridArchive if kind == "grid" else CVTArchive
             archive = archive_cls.__new__(archive_cls)

@@ -89,13 +89,21 @@ def write_report_files(
     """
     runs = run_provenance(ablation, runs_dir)
     write_table(folder / "metrics.csv", rows)
+    commits = {r["git_sha"] for r in runs if r.get("git_sha")}
+    where = (
+        "at each run's commit (its manifest.json's `git_sha`; the report "
+        "manifest's `run_commits`)"
+        if len(commits) > 1
+        else "at the runs' commit"
+    )
     text = (
         f"# {ablation.name}\n\n{ablation.description}\n\n"
         f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
         f"`{ablation.baseline}`. {provenance_markdown(runs)} Made again (runs "
-        f"that exist are skipped) with `{reproduce_command(ablation)}` at the "
-        "runs' commit; on the same CPU type and lock the runs come out "
-        "bit-identical.\n\n" + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
+        f"that exist are skipped) with `{reproduce_command(ablation)}` {where}; "
+        "on the same instruction set (the manifests' `torch_cpu_capability`) "
+        "and lock the runs come out bit-identical.\n\n"
+        + stats_markdown(rows, ablation.tasks, ablation, runs_dir)
     )
     write_bytes(folder / "stats.md", text.encode())
     write_json(folder / "headline.json", headline(rows, ablation.tasks))
