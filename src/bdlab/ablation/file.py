@@ -30,6 +30,7 @@ import dataclasses
 import os
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -72,7 +73,17 @@ def shipped(name: str) -> Path:
     """bdlab's ``notebooks`` or ``ablations`` folder: the copy an installed
     package carries (``bdlab/notebooks``, ``bdlab/ablations``: pyproject.toml
     maps the checkout's top-level folders into the wheel), or, in a source
-    checkout (an editable install), the top-level folder itself."""
+    checkout (an editable install), the top-level folder itself.
+
+    Args:
+        name: ``"notebooks"`` or ``"ablations"``.
+
+    Returns:
+        The folder.
+
+    Raises:
+        FileNotFoundError: neither copy exists (a broken install).
+    """
     here = (
         Path(__file__).resolve().parents[1]
     )  # bdlab/ (this is bdlab/ablation/file.py)
@@ -106,10 +117,12 @@ class Arm:
 
     @property
     def algo(self) -> str:
+        """The arm's algorithm (``"me"`` where its settings name none)."""
         return dict(self.settings).get("algo", "me")
 
     @property
     def greedy_actors(self) -> int:
+        """The arm's number of greedy actors M (1 where its settings name none)."""
         return dict(self.settings).get("greedy_actors", 1)
 
     @property
@@ -144,8 +157,26 @@ class Ablation:
         """The arm called ``name``."""
         return next(a for a in self.arms if a.name == name)
 
-    def with_overrides(self, budget=None, tasks=None, seeds=None) -> Ablation:
-        """The same ablation at another budget, on other tasks or seeds (checked)."""
+    def with_overrides(
+        self,
+        budget: str | None = None,
+        tasks: Sequence[str] | None = None,
+        seeds: Sequence[int] | None = None,
+    ) -> Ablation:
+        """The same ablation at another budget, on other tasks or seeds.
+
+        Args:
+            budget: a budget preset's name (None: the file's).
+            tasks: task names, each once (None: the file's).
+            seeds: the seeds (None: the file's).
+
+        Returns:
+            A new :class:`Ablation`; this one is unchanged.
+
+        Raises:
+            AblationError: an unknown budget or task, a task named twice, or
+                more than ``MAX_SEEDS`` seeds.
+        """
         from bdlab.tasks import TASKS
 
         changes = {}
@@ -188,7 +219,19 @@ class Ablation:
         return list(self._jobs.values())
 
     def job(self, arm: str, task: str, seed: int) -> Job:
-        """The job of arm ``arm`` (its name) on ``task`` with ``seed``."""
+        """The job of one run.
+
+        Args:
+            arm: the arm's name.
+            task: the task's name.
+            seed: the seed.
+
+        Returns:
+            The :class:`Job` (the same object at every call).
+
+        Raises:
+            KeyError: no such (arm, task, seed) in this ablation.
+        """
         return self._jobs[arm, task, seed]
 
 
@@ -219,8 +262,15 @@ class Job:
         )
         return override(base, self.arm.overrides())
 
-    def folder(self, runs_dir: Path) -> Path:
-        """``<runs_dir>/<ablation>/<task>/<budget>/<arm>/s<seed>``."""
+    def folder(self, runs_dir: str | os.PathLike) -> Path:
+        """The run's folder.
+
+        Args:
+            runs_dir: the runs' folder (``--runs-dir``).
+
+        Returns:
+            ``<runs_dir>/<ablation>/<task>/<budget>/<arm>/s<seed>``.
+        """
         a = self.ablation
         return (
             Path(runs_dir)
@@ -434,8 +484,18 @@ def _check_name(name, where, what: str) -> None:
 def ablation_path(value: str | os.PathLike) -> Path:
     """The ablation file ``value`` names: a path to a file, or the bare name
     of one that bdlab ships (``greedy_actors`` for its
-    ``ablations/greedy_actors.toml``). A path that holds no file and a name that
-    bdlab does not ship are refused, naming the shipped ones."""
+    ``ablations/greedy_actors.toml``).
+
+    Args:
+        value: a path or a shipped ablation's name.
+
+    Returns:
+        The file's path.
+
+    Raises:
+        AblationError: a path that holds no file or a name that bdlab does
+            not ship (the message names the shipped ones).
+    """
     path, folder = Path(value), shipped("ablations")
     try:
         is_file = path.is_file()

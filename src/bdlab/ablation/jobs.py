@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
-from bdlab.ablation.file import AblationError, Job, job_config
+from bdlab.ablation.file import Ablation, AblationError, Job, job_config
 
 
 def job_state(job: Job, runs_dir: Path) -> str:
@@ -134,10 +135,23 @@ def copy_run(donor: Path, folder: Path, runs_dir: Path) -> None:
     os.rename(partial, folder)
 
 
-def reevaluate_runs(ablation, runs_dir: Path, workers: int = 1, log=print) -> None:
+def reevaluate_runs(
+    ablation: Ablation, runs_dir: Path, workers: int = 1, log: Callable = print
+) -> None:
     """Re-evaluate the final archive of every run of ``ablation`` on a
     stochastic task (``ablation.reevaluate`` rollouts per elite), skipping runs
-    that hold a current re-evaluation; nothing when ``reevaluate`` is 0."""
+    that hold a current re-evaluation; nothing when ``reevaluate`` is 0.
+
+    Args:
+        ablation: the ablation whose runs to re-evaluate.
+        runs_dir: the runs' folder.
+        workers: evaluation worker processes.
+        log: where progress lines go.
+
+    Raises:
+        ReevaluationError: a run whose archive cannot be re-evaluated
+            (:func:`bdlab.reevaluation.reevaluate`).
+    """
     from bdlab.reevaluation import needs_reevaluation, reevaluate
     from bdlab.tasks import get_task
 
