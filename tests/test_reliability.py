@@ -641,3 +641,49 @@ def test_the_final_archive_is_saved_anew_where_no_snapshot_or_no_hard_link(
     assert final.is_file() and not final.samefile(tmp_path / "archive_100.npz")
     assert Archive.load(final).n_cells == 16
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+KILLED_WHILE_REMOVING_THE_CHECKPOINT = """
+import os, signal, sys
+from bdlab import runner
+from bdlab.config import make_config
+
+def kill_instead(path, *args, **kwargs):  # kill -9 lands on this line
+    print(path, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+runner.shutil.rmtree = kill_instead
+config = make_config("smoke", task="point-omni", progress=False, evaluations=60)
+runner.Runner(config, sys.argv[1]).run()
+"""
+
+
+@pytest.mark.slow
+def test_a_kill_in_the_last_write_window_never_loses_a_finished_run(tmp_path):
+    """kill -9 while a finished run removes its checkpoint leaves it
+    finished (the manifest is written first), so ``bdlab ablate`` keeps it
+    (before that line a kill leaves it resumable, never 'restart', which
+    ablate would delete and recompute)."""
+    from bdlab.ablation.jobs import job_state
+
+    folder = tmp_path / "a"
+    done = subprocess.run(
+        [sys.executable, "-c", KILLED_WHILE_REMOVING_THE_CHECKPOINT, str(folder)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    assert done.stdout.strip() == str(folder / "checkpoint")
+    manifest = read_json_object(folder / "manifest.json", "the manifest")
+    assert manifest["status"] == "finished"
+    assert (folder / "archive_final.npz").exists()
+
+    class Job:  # what job_state reads of a job
+        def folder(self, runs_dir):
+            return folder
+
+    config = smoke(evaluations=60)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("bdlab.ablation.jobs.job_config", lambda job: config)
+        assert job_state(Job(), tmp_path) == "finished"

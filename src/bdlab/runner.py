@@ -427,8 +427,6 @@ class Runner:
         )
         if self.config.keep_checkpoint:
             self.checkpoint()
-        else:
-            shutil.rmtree(self.folder / "checkpoint", ignore_errors=True)
         self._manifest.update(
             status="finished",
             finished=now(),
@@ -440,6 +438,10 @@ class Runner:
             self._manifest.get("calibration"), measure_host("end")
         )
         write_json(self.folder / "manifest.json", self._manifest)
+        # Only now: a kill before this line leaves a resumable run, one after
+        # it a finished run (a leftover checkpoint/ is then just disk space).
+        if not self.config.keep_checkpoint:
+            shutil.rmtree(self.folder / "checkpoint", ignore_errors=True)
 
     # ------------------------------------------------------------ restarts
     @classmethod
