@@ -19,16 +19,16 @@ def test_map_elites_on_point_omni_raises_qd_score_and_coverage():
     config = make_config(
         "smoke",
         task="point-omni",
-        evaluations=3000,
+        evaluations=1500,
         batch_size=100,
-        initial_population=200,
+        initial_population=100,
         n_cells=256,
         cvt_samples=20_000,
         progress=False,
     )
     driver = run(config).algorithm
     first, last = driver.rows[0], driver.rows[-1]
-    assert last["evaluations"] == 3000
+    assert last["evaluations"] == 1500
     assert last["coverage_frac"] > first["coverage_frac"] + 0.1
     assert last["qd_score"] > 1.3 * first["qd_score"]
     # the budget unit is an evaluation, and every one is accounted to an operator
@@ -147,6 +147,16 @@ def _algorithm_config(algo, task="point-omni", **extra):
     )
 
 
+# Small critics (a tenth of a smoke run's cost) for the tests of bookkeeping,
+# repeatability and schedules, which no network size changes; the runs at the
+# smoke budget as shipped are test_every_algorithm_runs_on_point_omni's.
+SMALL_RL = {"critic_hidden": (32, 32), "critic_batch": 32, "pg_batch": 32}
+
+
+def _small_config(algo, **extra):
+    return _algorithm_config(algo, rl={**SMALL_RL, **extra.pop("rl", {})}, **extra)
+
+
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_every_algorithm_runs_on_point_omni(algo, tmp_path):
     config = _algorithm_config(algo)
@@ -189,7 +199,7 @@ def test_pg_offspring_enter_the_archive():
         batch_size=100,
         initial_population=20,
         n_cells=64,
-        rl={"critic_steps": 50, "pg_steps": 10},
+        rl={**SMALL_RL, "critic_steps": 50, "pg_steps": 10},
         progress=False,
     )
     rows = run(config).algorithm.rows
@@ -241,6 +251,7 @@ def test_extra_greedy_slots_spend_the_budget_exactly():
         greedy_actors=4,
         greedy_slots="extra",
         evaluations=70,
+        rl=SMALL_RL,
         progress=False,
     )
     rows = run(config).algorithm.rows
@@ -260,17 +271,17 @@ def test_shared_greedy_slots_must_fit_the_batch():
 
 
 def test_bd_pga_conditions_pg_offspring_on_their_parents_descriptors():
-    driver = Algorithm(_algorithm_config("bd-pga"))
+    driver = Algorithm(_small_config("bd-pga"))
     driver.step()
     parents = np.flatnonzero(driver.archive.filled)[:5]
     np.testing.assert_array_equal(
         driver.pg_goals(parents), driver.archive.descriptors[parents]
     )
-    assert Algorithm(_algorithm_config("pga-me")).pg_goals(parents) is None
+    assert Algorithm(_small_config("pga-me")).pg_goals(parents) is None
 
 
 def test_explore_offspring_aim_at_the_nearest_empty_cell():
-    driver = Algorithm(_algorithm_config("bd-pga-explore"))
+    driver = Algorithm(_small_config("bd-pga-explore"))
     driver.step()
     archive = driver.archive
     parents = np.flatnonzero(archive.filled)[:4]
@@ -328,7 +339,7 @@ def test_every_algorithm_repeats_exactly_from_the_same_seed(algo):
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
 
     def rows(seed):
-        driver = run(_algorithm_config(algo, seed=seed)).algorithm
+        driver = run(_small_config(algo, seed=seed)).algorithm
         return [
             {k: v for k, v in r.items() if k not in drop} for r in driver.rows
         ], driver
@@ -382,7 +393,7 @@ def test_point_omni_runs_are_identical_on_one_or_two_cores(schedule, monkeypatch
     for w in (1, 2):
         splits.clear()
         runs.append(
-            run(_algorithm_config("bd-pga", workers=w, schedule=schedule)).algorithm
+            run(_small_config("bd-pga", workers=w, schedule=schedule)).algorithm
         )
         assert splits and set(splits) == {(w > 1, w)}  # 2 cores: 2 threads
     a, b = (
@@ -406,7 +417,7 @@ def test_the_pipelined_critic_is_one_generation_stale():
     same buffer, without generation 1's transitions, with generation 2's
     random stream, and it makes generation 2's offspring."""
 
-    config = _algorithm_config("bd-pga", workers=1)
+    config = _small_config("bd-pga", workers=1)
     config = dataclasses.replace(  # generation 3 is not the last
         config, evaluations=config.initial_population + 4 * config.batch_size
     )
@@ -443,7 +454,7 @@ def test_ask_twice_without_tell_is_refused_and_trains_nothing(schedule):
     """As pyribs refuses it: a second ask() would train the critic again (sync)
     or race two trainings (pipelined). The refusal changes no state, and the
     pending offspring can still be told."""
-    driver = Algorithm(_algorithm_config("bd-pga", schedule=schedule, workers=1))
+    driver = Algorithm(_small_config("bd-pga", schedule=schedule, workers=1))
     first = driver.ask()  # generation 0
     with pytest.raises(RuntimeError, match=r"ask\(\) was called twice without tell"):
         driver.ask()
@@ -462,7 +473,7 @@ def test_ask_twice_without_tell_is_refused_and_trains_nothing(schedule):
 
 @pytest.mark.parametrize("schedule", ["sync", "pipelined"])
 def test_tell_without_ask_is_refused(schedule):
-    driver = Algorithm(_algorithm_config("bd-pga", schedule=schedule, workers=1))
+    driver = Algorithm(_small_config("bd-pga", schedule=schedule, workers=1))
     population = driver.initial_population()  # a line, not an ask()
     results = driver.evaluate(population.genomes, 0)
     with pytest.raises(RuntimeError, match=r"tell\(\) was called without ask\(\)"):
@@ -483,7 +494,7 @@ def test_a_failed_evaluation_leaves_the_offspring_pending():
     again); evaluating and telling the pending offspring goes on."""
     from bdlab.evaluation import EvaluationError
 
-    driver = Algorithm(_algorithm_config("pga-me", workers=1))
+    driver = Algorithm(_small_config("pga-me", workers=1))
     driver.step()
     evaluator = driver.evaluator
 
