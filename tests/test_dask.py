@@ -60,14 +60,10 @@ def test_evaluations_on_dask_equal_the_local_pool(algo, client):
 
 
 @pytest.mark.slow
-def test_ablation_jobs_run_on_dask(client, tmp_path):
+def test_ablation_jobs_run_on_dask(client, tmp_path, ablation_file):
     from bdlab.ablation import load_ablation, run_ablation
 
-    path = tmp_path / "a.toml"
-    path.write_text(
-        'name = "d"\ntasks = ["point-omni"]\nseeds = [0]\nbudget = "smoke"\n'
-        'baseline = "me"\n[arms.me]\nalgo = "me"\n[arms.bd]\nalgo = "bd-pga"\n'
-    )
+    path = ablation_file(ablation_file.text.replace("seeds = [0, 1]", "seeds = [0]"))
     executor = Counting(client.get_executor())
     folder = run_ablation(
         load_ablation(path),
@@ -79,13 +75,14 @@ def test_ablation_jobs_run_on_dask(client, tmp_path):
     assert len(executor.submitted) == 2  # each run is a job on the cluster
     assert (folder / "stats.md").exists() and (folder / "index.html").exists()
     local = run(
-        make_config("smoke", task="point-omni", algo="bd-pga", progress=False)
+        make_config(
+            "smoke", task="point-omni", algo="bd-pga", greedy_actors=2, progress=False
+        )
     ).algorithm
     from bdlab.io import read_metrics
 
-    m = read_metrics(
-        tmp_path / "runs" / "d" / "point-omni" / "smoke" / "bd" / "s0" / "metrics.csv"
-    )
+    bd = load_ablation(path).jobs()[-1].folder(tmp_path / "runs")  # arm bd, seed 0
+    m = read_metrics(bd / "metrics.csv")
     assert m["qd_score"][-1] == local.rows[-1]["qd_score"]
 
 

@@ -10,7 +10,6 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import textwrap
 import tomllib
 from pathlib import Path
 
@@ -69,21 +68,10 @@ def _run(args, **kwargs):
     return done
 
 
-TINY = """\
-name = "tiny"
-description = "one arm, one run"
-tasks = ["point-omni"]
-seeds = [0]
-budget = "smoke"
-baseline = "me"
-
-[arms.me]
-algo = "me"
-"""
-
-
 @pytest.mark.slow
-def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(tmp_path):
+def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(
+    tmp_path, ablation_file
+):
     """Build the wheel from a copy of the working tree (setuptools from this
     venv, offline), install it without dependencies into a fresh venv that
     borrows this venv's site-packages for them (through a .pth file, so the
@@ -135,7 +123,8 @@ def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(tmp_path):
     assert sorted(p.name for p in (lab / "ablations").iterdir()) == sorted(
         p.name for p in (ROOT / "ablations").glob("*.toml")
     )
-    (lab / "ablations" / "tiny.toml").write_text(textwrap.dedent(TINY))
+    tiny = ablation_file.text.replace("seeds = [0, 1]", "seeds = [0]")  # two runs
+    (lab / "ablations" / "tiny.toml").write_text(tiny)
     done = _run(
         [bdlab, "ablate", "ablations/tiny.toml", "--runs-dir", "runs",
          "--reports-dir", "reports"],

@@ -212,13 +212,12 @@ def test_an_ablation_reevaluates_once_and_reports_it(tmp_path):
 
 
 @pytest.mark.parametrize("value", ["-1", "true", "2000", '"10"'])
-def test_a_bad_reevaluate_value_names_its_line(value, tmp_path):
-    path = tmp_path / "a.toml"
-    path.write_text(
-        f'name = "x"\ntasks = ["walker"]\nseeds = [0]\nbudget = "smoke"\n'
-        f'baseline = "me"\nreevaluate = {value}\n\n[arms.me]\nalgo = "me"\n'
+def test_a_bad_reevaluate_value_names_its_line(value, ablation_file):
+    text = ablation_file.text.replace(
+        'baseline = "me"\n', f'baseline = "me"\nreevaluate = {value}\n'
     )
-    with pytest.raises(AblationError, match="line 6: reevaluate = "):
+    path = ablation_file(text)
+    with pytest.raises(AblationError, match="line 7: reevaluate = "):
         load_ablation(path)
 
 

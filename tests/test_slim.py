@@ -4,7 +4,6 @@ them is the report made from the full runs."""
 import dataclasses
 import hashlib
 import json
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -19,21 +18,6 @@ from bdlab.cli import main
 from bdlab.reevaluation import ReevaluationError, needs_reevaluation, reevaluate
 from bdlab.runner import Runner
 from bdlab.slim import SlimError, slim_runs
-
-TINY = """\
-name = "tiny"
-description = "two arms"
-tasks = ["point-omni"]
-seeds = [0]
-budget = "smoke"
-baseline = "me"
-
-[arms.me]
-algo = "me"
-
-[arms.bd]
-algo = "bd-pga"
-"""
 
 
 def _snapshot_bytes(folder):
@@ -69,14 +53,17 @@ def test_a_results_only_snapshot_keeps_everything_but_the_genomes(kind, tmp_path
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """An ablation's finished full runs, and one unfinished run beside them."""
-    root = tmp_path_factory.mktemp("slim")
-    path = root / "tiny.toml"
-    path.write_text(textwrap.dedent(TINY))
-    ablation = load_ablation(path)
-    runs = root / "runs"
-    run_ablation(ablation, runs, report=False, log=lambda m: None)
+def finished(tmp_path_factory, ablation_file):
+    """An ablation's finished full runs (two arms, seed 0), and one unfinished
+    run beside them. The baseline's run is its notebook's, in a kernel, as
+    `bdlab ablate` runs it; the other arm's is the runner's, as `bdlab run`
+    makes it (the ablation takes it as finished): one kernel start less."""
+    text = ablation_file.text.replace("seeds = [0, 1]", "seeds = [0]")
+    ablation = load_ablation(ablation_file(text))
+    runs = tmp_path_factory.mktemp("slim") / "runs"
+    _, bd = ablation.jobs()
+    Runner(dataclasses.replace(bd.config, workers=1), bd.folder(runs)).run()
+    run_ablation(ablation, runs, report=False, workers=1, log=lambda m: None)
     job = ablation.with_overrides(seeds=[7]).jobs()[0]
     driver = Runner(dataclasses.replace(job.config, workers=1), job.folder(runs))
     driver.step()
@@ -92,17 +79,21 @@ def test_a_report_from_slimmed_runs_has_the_full_runs_numbers(finished, tmp_path
         job.folder(runs).relative_to(runs) for job in ablation.jobs()
     )  # the unfinished seed-7 run is not copied
     assert _snapshot_bytes(slim) < 0.05 * _snapshot_bytes(runs)
+    notebooks = 0
     for job in ablation.jobs():
         full, copy = job.folder(runs), job.folder(slim)
         assert not (copy / "checkpoint").exists()
-        assert copy.with_suffix(".run_experiment.ipynb").is_file()
         manifest = json.loads((copy / "manifest.json").read_text())
         assert (
             manifest["slimmed"]["archive_final_sha256"]
             == hashlib.sha256((full / "archive_final.npz").read_bytes()).hexdigest()
         )
-        notebook = copy.with_suffix(".run_experiment.ipynb").read_text()
-        assert "image/png" not in notebook and str(runs) not in notebook
+        notebook = copy.with_suffix(".run_experiment.ipynb")
+        assert notebook.is_file() == full.with_suffix(".run_experiment.ipynb").is_file()
+        if notebook.is_file():  # the runs the ablation ran (not the runner's)
+            notebooks += 1
+            text = notebook.read_text()
+            assert "image/png" not in text and str(runs) not in text
         assert manifest["status"] == "finished"
         for fraction in (0.1, 0.5, 1.0):
             a, b = (
@@ -112,6 +103,7 @@ def test_a_report_from_slimmed_runs_has_the_full_runs_numbers(finished, tmp_path
             assert b.results_only
             np.testing.assert_array_equal(a.fitness, b.fitness)
             np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    assert notebooks == 1  # the baseline's, with its figures in the full run
     rows_full, rows_slim = (
         collect(ablation, runs),
         collect(ablation, slim),

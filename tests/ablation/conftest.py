@@ -1,41 +1,7 @@
-"""The fixtures of the ablation package's tests: one small ablation file, and
-tidy tables made by hand."""
-
-import textwrap
+"""The fixtures of the ablation package's tests: tidy tables made by hand (the
+small ablation file, ``ablation_file``, is tests/conftest.py's)."""
 
 import pytest
-
-TINY = """\
-name = "tiny"
-description = "two arms"
-tasks = ["point-omni"]
-seeds = [0, 1]
-budget = "smoke"
-baseline = "me"
-
-[arms.me]
-algo = "me"
-
-[arms.bd]
-algo = "bd-pga"
-greedy_actors = 2
-"""
-
-
-@pytest.fixture
-def ablation_file(tmp_path):
-    """``ablation_file(text=TINY, name="ablation.toml")`` writes an ablation
-    file into the test's folder and returns its path; ``ablation_file.text``
-    is the small file itself (two arms, point-omni, seeds 0 and 1, smoke), to
-    edit with ``str.replace``."""
-
-    def write(text: str = TINY, name: str = "ablation.toml"):
-        path = tmp_path / name
-        path.write_text(textwrap.dedent(text))
-        return path
-
-    write.text = TINY
-    return write
 
 
 @pytest.fixture
