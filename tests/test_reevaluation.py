@@ -2,7 +2,9 @@
 
 import json
 import os
+import shutil
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,6 +34,18 @@ def _run(folder, task, algo="me", seed=0):
     )  # fmt: skip
     Runner(config, folder).run()
     return folder
+
+
+@pytest.fixture(scope="module")
+def walker_run(tmp_path_factory):
+    """``walker_run(folder)``: a copy in ``folder`` of one walker run (made
+    once for the module), to re-evaluate or damage."""
+    run = _run(tmp_path_factory.mktemp("walker") / "run", "walker")
+
+    def copy(folder):
+        return Path(shutil.copytree(run, folder))
+
+    return copy
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -109,8 +123,8 @@ def test_the_deterministic_ant_reevaluates_to_its_recorded_archive(tmp_path):
     assert s["share_in_own_cell"] == 1.0 and s["median_fitness_std"] == 0.0
 
 
-def test_a_reevaluation_of_an_older_archive_is_redone(tmp_path):
-    folder = _run(tmp_path / "run", "walker")
+def test_a_reevaluation_of_an_older_archive_is_redone(walker_run, tmp_path):
+    folder = walker_run(tmp_path / "run")
     reevaluate(folder, rollouts=2)
     assert not needs_reevaluation(folder, 2)
     from bdlab.archive import Archive
@@ -125,8 +139,8 @@ def test_a_reevaluation_of_an_older_archive_is_redone(tmp_path):
     assert needs_reevaluation(folder, 2)
 
 
-def test_a_damaged_run_folder_gets_one_clear_message(tmp_path, capsys):
-    folder = _run(tmp_path / "run", "walker")
+def test_a_damaged_run_folder_gets_one_clear_message(walker_run, tmp_path, capsys):
+    folder = walker_run(tmp_path / "run")
     (folder / "archive_final.npz").write_bytes(b"not a zip")
     assert main(["reevaluate", str(folder)]) == 1
     err = capsys.readouterr().err
@@ -137,10 +151,10 @@ def test_a_damaged_run_folder_gets_one_clear_message(tmp_path, capsys):
     assert "task = 'mars' is not known" in capsys.readouterr().err
 
 
-def test_walker_reevaluation_is_reproducible_and_shows_the_luck(tmp_path):
+def test_walker_reevaluation_is_reproducible_and_shows_the_luck(walker_run, tmp_path):
     """Fresh seeds (not the run's), the same numbers on 1 or 2 workers, and
     the recorded QD-score above the expected one (elites kept their best draw)."""
-    folder = _run(tmp_path / "run", "walker")
+    folder = walker_run(tmp_path / "run")
     config = json.loads((folder / "config.json").read_text())
     one = reevaluate(folder, rollouts=4, workers=1)
     arrays = dict(np.load(folder / ARRAYS))
@@ -221,8 +235,8 @@ def test_a_bad_reevaluate_value_names_its_line(value, ablation_file):
         load_ablation(path)
 
 
-def test_the_cli_reevaluates_a_run_and_refuses_bad_input(tmp_path, capsys):
-    folder = _run(tmp_path / "run", "walker")
+def test_the_cli_reevaluates_a_run_and_refuses_bad_input(walker_run, tmp_path, capsys):
+    folder = walker_run(tmp_path / "run")
     assert main(["reevaluate", str(folder), "--rollouts", "2"]) == 0
     out = capsys.readouterr().out
     assert "x 2 rollouts" in out and "corrected" in out
