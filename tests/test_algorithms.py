@@ -148,8 +148,9 @@ def _algorithm_config(algo, task="point-omni", **extra):
 
 
 # Small critics (a tenth of a smoke run's cost) for the tests of bookkeeping,
-# repeatability and schedules, which no network size changes; the runs at the
-# smoke budget as shipped are test_every_algorithm_runs_on_point_omni's.
+# repeatability and schedules, which no network size changes; the shipped
+# sizes run in the fast suite too (the notebooks, test_slim, test_resume) and
+# in the slow tests below.
 SMALL_RL = {"critic_hidden": (32, 32), "critic_batch": 32, "pg_batch": 32}
 
 
@@ -159,7 +160,7 @@ def _small_config(algo, **extra):
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_every_algorithm_runs_on_point_omni(algo, tmp_path):
-    config = _algorithm_config(algo)
+    config = _small_config(algo)
     driver = run(config, tmp_path / algo).algorithm
     m = read_metrics(tmp_path / algo / "metrics.csv")
     assert m["evaluations"][-1] == config.evaluations
