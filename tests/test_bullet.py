@@ -52,7 +52,13 @@ def test_make_env_picks_the_simulator():
     )
 
 
-@pytest.mark.parametrize("name", LOCOMOTION)
+@pytest.mark.parametrize(
+    "name",
+    # halfcheetah's 3 x 1 000 steps in both simulators: slow; its fast suite
+    # counterpart is test_fast_equals_reference_under_a_policy[halfcheetah]
+    [n if n != "halfcheetah" else pytest.param(n, marks=pytest.mark.slow)
+     for n in LOCOMOTION],
+)  # fmt: skip
 def test_fast_equals_reference_on_fixed_action_sequences(name):
     ref_task = get_task(name, simulator="reference")
     fast_task = get_task(name)
