@@ -226,7 +226,7 @@ def _trained(mode, descriptor_dim):
     learner = ActorCritic(
         critic, greedy, mode, settings, torch.Generator().manual_seed(1)
     )
-    learner.train(buffer, 1000, np.random.default_rng(0))
+    learner.train(buffer, 400, np.random.default_rng(0))  # margins as at 1 000 steps
     return critic, descriptors
 
 
