@@ -462,9 +462,13 @@ def test_ask_twice_without_tell_is_refused_and_trains_nothing(schedule):
     driver.tell(first, driver.evaluate(first.genomes, 0))
     offspring = driver.ask()  # generation 1: trains the critic
     assert driver.pending is offspring
+    training = driver.pipeline.training  # pipelined: generation 2's, in flight
+    if training is not None:
+        training.result()  # it trains the learner read below: let it finish
     state = _learner_state(driver)
     with pytest.raises(RuntimeError, match="generation 1's offspring are pending"):
         driver.ask()
+    assert driver.pipeline.training is training  # no second training started
     for a, b in zip(state, _learner_state(driver), strict=True):
         np.testing.assert_array_equal(a, b)
     row = driver.tell(offspring, driver.evaluate(offspring.genomes, 1))
@@ -533,7 +537,10 @@ def test_pipelined_runs_repeat_and_differ_from_sync():
     drop = {"wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s"}
 
     def final(schedule):
-        d = run(_algorithm_config("pga-me", schedule=schedule)).algorithm
+        # 80 evaluations: at the smoke budget's 60 a small critic's generation
+        # 2 ends in the same archive on both schedules
+        config = _small_config("pga-me", schedule=schedule, evaluations=80)
+        d = run(config).algorithm
         return [{k: v for k, v in r.items() if k not in drop} for r in d.rows]
 
     a, b = final("pipelined"), final("pipelined")
