@@ -26,6 +26,13 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("BDLAB_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
+@pytest.fixture(autouse=True)
+def _no_host_calibration(monkeypatch):
+    """Runs skip the host calibration (about a second each, hundreds of tiny
+    runs); tests/test_calibration.py turns it back on where it checks it."""
+    monkeypatch.setenv("BDLAB_CALIBRATION", "0")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

@@ -26,7 +26,12 @@ from bdlab.runner import RunInterrupted, Runner, run
 SMOKE = ["--task", "point-omni", "--budget", "smoke", "--no-progress"]
 
 
+SMALL_RL = {"critic_hidden": (32, 32), "critic_batch": 32, "pg_batch": 32}
+"""Small critics: these tests check files and processes, not learning."""
+
+
 def smoke(**overrides):
+    overrides = {"rl": SMALL_RL, **overrides}
     return make_config("smoke", task="point-omni", progress=False, **overrides)
 
 
@@ -683,7 +688,7 @@ def test_a_kill_in_the_last_write_window_never_loses_a_finished_run(tmp_path):
         def folder(self, runs_dir):
             return folder
 
-    config = smoke(evaluations=60)
+    config = make_config("smoke", task="point-omni", progress=False, evaluations=60)
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr("bdlab.ablation.jobs.job_config", lambda job: config)
         assert job_state(Job(), tmp_path) == "finished"

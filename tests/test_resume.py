@@ -111,10 +111,17 @@ def test_sigterm_writes_a_checkpoint_and_exits_130(tmp_path):
 def _stopped_run(tmp_path, algo="bd-pga", generations=4, close=True, schedule="sync"):
     """A run stepped by hand, then (``close``) let go of, as a stopped process
     would."""
+    small = {"critic_hidden": (32, 32), "critic_batch": 32, "pg_batch": 32}
     config = make_config(
-        "smoke", task="point-omni", algo=algo, evaluations=240, checkpoint_every=2,
-        progress=False, schedule=schedule,
-    )  # fmt: skip
+        "smoke",
+        task="point-omni",
+        algo=algo,
+        evaluations=240,
+        checkpoint_every=2,
+        progress=False,
+        schedule=schedule,
+        rl=small,  # small critics: these tests check resumes, not learning
+    )
     driver = Runner(config, tmp_path / "run")
     for _ in range(generations):
         driver.step()
