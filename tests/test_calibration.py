@@ -23,7 +23,7 @@ from bdlab.calibration import (
 )
 from bdlab.config import make_config
 from bdlab.io import read_metrics
-from bdlab.manifest import CALIBRATION_SWITCH, measure_host
+from bdlab.manifest import CALIBRATION_ENV, measure_host
 from bdlab.runner import Runner, run
 
 TIMINGS = ("wall_time_s", "time_evaluation_s", "time_critic_s", "time_variation_s")
@@ -52,7 +52,7 @@ def test_speed_is_the_geometric_mean_of_the_reference_over_the_measured():
 
 
 def test_the_switch_for_tests_skips_it(monkeypatch):
-    monkeypatch.setenv(CALIBRATION_SWITCH, "0")
+    monkeypatch.setenv(CALIBRATION_ENV, "0")
     assert measure_host("start") is None
 
 
@@ -71,9 +71,9 @@ def test_a_fresh_run_records_it_at_start_and_end_and_its_results_do_not_change(
     tmp_path, monkeypatch
 ):
     config = make_config("smoke", task="point-omni", algo="bd-pga", progress=False)
-    monkeypatch.setenv(CALIBRATION_SWITCH, "0")
+    monkeypatch.setenv(CALIBRATION_ENV, "0")
     run(config, tmp_path / "without")
-    monkeypatch.delenv(CALIBRATION_SWITCH)
+    monkeypatch.delenv(CALIBRATION_ENV)
     run(config, tmp_path / "with")
     _same_results(tmp_path / "with", tmp_path / "without")
     recorded = json.loads((tmp_path / "with" / "manifest.json").read_text())

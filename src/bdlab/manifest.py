@@ -198,7 +198,7 @@ def differences(recorded: dict, here: dict, where: str) -> tuple[list[str], list
     return code, machine_
 
 
-CALIBRATION_SWITCH = "BDLAB_CALIBRATION"
+CALIBRATION_ENV = "BDLAB_CALIBRATION"
 """The environment variable that, set to ``0``, skips the host calibration
 (the manifest's ``calibration`` stays None). For bdlab's own tests only, whose
 hundreds of tiny runs would each spend seconds on it; a real run always
@@ -213,9 +213,9 @@ def measure_host(moment: str) -> dict | None:
 
     Returns:
         ``{"moment": moment, **calibrate(), "at": now()}``, or None where
-        :data:`CALIBRATION_SWITCH` is ``0``.
+        :data:`CALIBRATION_ENV` is ``0``.
     """
-    if os.environ.get(CALIBRATION_SWITCH) == "0":
+    if os.environ.get(CALIBRATION_ENV) == "0":
         return None
     return {"moment": moment, **calibrate(), "at": now()}
 
