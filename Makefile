@@ -8,7 +8,7 @@
 #   make test    set up, then run the whole test suite (what CI runs)
 #
 # make lab        open the notebooks in JupyterLab (kernel 'bdlab')
-# make test-fast  the suite without tests marked slow
+# make test-fast  the suite without tests marked slow, on every core
 # make lock       regenerate environment.lock from pyproject.toml
 
 PYTHON ?= python3.11
@@ -49,8 +49,10 @@ test: venv
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests (exit 5)"; exit 0; fi; \
 	exit $$rc
 
+# The quick suite spreads its tests over every core (pytest-xdist, -n auto);
+# make test, what CI runs, keeps one process.
 test-fast:
-	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" $(PYTEST_ARGS)'
+	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" -n auto $(PYTEST_ARGS)'
 
 lint: venv
 	$(BIN)/python -m ruff check src tests benchmarks notebooks
