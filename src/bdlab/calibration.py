@@ -202,12 +202,10 @@ def calibrated_cpu_s(cpu_s: float, speed: float) -> float:
     return cpu_s * speed
 
 
-def run_host(run_manifest: dict) -> str:
-    """The host a run computed on, as its manifest names it: the machine type
-    (CPU model and torch's CPU capability) where it started and where each
-    resume went on (joined by " then "), and the platform string of its start
-    (which tells apart hosts of one CPU model: kernel builds differ); "unknown"
-    where the manifest predates the record of the machine."""
+def machine_names(run_manifest: dict) -> list[str]:
+    """The machine types (CPU model, torch's CPU capability) a run computed
+    on: where it started and where each resume went on, each once; "unknown"
+    where its manifest predates the record."""
     names = []
     for r in [run_manifest, *(run_manifest.get("resumed") or [])]:
         if r.get("cpu_model") is None and r.get("torch_cpu_capability") is None:
@@ -218,7 +216,16 @@ def run_host(run_manifest: dict) -> str:
             )
         if name not in names:
             names.append(name)
-    host = " then ".join(names)
+    return names
+
+
+def run_host(run_manifest: dict) -> str:
+    """The host a run computed on, as its manifest names it: the machine type
+    (CPU model and torch's CPU capability) where it started and where each
+    resume went on (joined by " then "), and the platform string of its start
+    (which tells apart hosts of one CPU model: kernel builds differ); "unknown"
+    where the manifest predates the record of the machine."""
+    host = " then ".join(machine_names(run_manifest))
     if run_manifest.get("platform"):
         host += f", {run_manifest['platform']}"
     return host

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from bdlab.ablation.file import shipped
 from bdlab.ablation.tables import markdown_table
-from bdlab.calibration import TOLERANCE, compare_runs
+from bdlab.calibration import TOLERANCE, compare_runs, machine_names
 from bdlab.io import read_json_object
 from bdlab.manifest import (
     git_state,
@@ -60,19 +60,8 @@ def run_provenance(ablation, runs_dir: Path) -> list[dict]:
 def run_machines(run_manifest: dict) -> list[str]:
     """The machine types (CPU model, torch's CPU capability) a run computed
     on: where it started and where each resume went on; "unknown" where its
-    manifest predates the record."""
-    records = [run_manifest, *(run_manifest.get("resumed") or [])]
-    names = []
-    for r in records:
-        if r.get("cpu_model") is None and r.get("torch_cpu_capability") is None:
-            name = "unknown"
-        else:
-            name = (
-                f"{r.get('cpu_model') or '?'} ({r.get('torch_cpu_capability') or '?'})"
-            )
-        if name not in names:
-            names.append(name)
-    return names
+    manifest predates the record (:func:`bdlab.calibration.machine_names`)."""
+    return machine_names(run_manifest)
 
 
 def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict:
