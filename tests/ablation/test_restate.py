@@ -171,17 +171,28 @@ def test_a_report_with_committed_runs_gets_its_stats_md_back(tmp_path):
     )
 
 
-def test_tests_that_differ_from_the_folders_stats_md_are_said_to(tmp_path):
-    text = restate(_report(tmp_path / "a", _rows())).read_text()
+TIED = {"base": PACE["base"], "arm": [3.0, 5.0, 9.0, 8.0, 12.0]}
+"""Seed 0 of both arms ends at the same values."""
+
+
+@pytest.mark.parametrize(
+    ("pace", "why"),
+    [
+        (PACE, "."),
+        (TIED, ", where final values tie: today's p there is an exact permutation"),
+    ],
+)
+def test_tests_that_differ_from_the_folders_stats_md_are_said_to(tmp_path, pace, why):
+    text = restate(_report(tmp_path / "a", _rows(pace))).read_text()
     row = next(
         x for x in text.splitlines() if x.startswith("| coverage | arm | 5 vs 5 |")
     )
-    folder = _report(tmp_path / "b", _rows())  # its stats.md: one U changed
+    folder = _report(tmp_path / "b", _rows(pace))  # its stats.md: one U changed
     (folder / "stats.md").write_text(
         text.replace(row, row.replace("5 vs 5 | ", "5 vs 5 | 9"))
     )
     said = restate(folder).read_text()
     assert (
         "on QD-score, median fitness they are the rows of this folder's stats.md, "
-        "line for line; on coverage they differ from stats.md's." in said
+        f"line for line; on coverage (arm) they differ from stats.md's{why}" in said
     )

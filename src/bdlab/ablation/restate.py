@@ -24,7 +24,7 @@ from bdlab.ablation.markdown import (
     reach_markdown,
 )
 from bdlab.ablation.stats import tested_metrics
-from bdlab.ablation.tidy import NAMES, arms_of, has_offset, seeds_of
+from bdlab.ablation.tidy import NAMES, arms_of, finals, has_offset, seeds_of
 from bdlab.io import read_bytes, read_json_object, write_bytes
 from bdlab.manifest import git_state, project_root
 
@@ -115,7 +115,7 @@ def restate(report_folder: Path) -> Path:
     for task in tasks:
         tests = baseline_markdown(rows, task, ablation)
         lines += [f"## {task}", "", *final_markdown(rows, task), *tests]
-        lines += [_agreement(rows, task, tests, stats_text), ""]
+        lines += [_agreement(rows, task, base, tests, stats_text), ""]
         lines += effect_markdown(rows, task, base)
         lines += reach_markdown(rows, task, base)
     text = "\n".join(lines).rstrip("\n") + "\n"
@@ -236,21 +236,29 @@ def _table_rows(lines: list[str], header: str) -> list[str]:
     return rows
 
 
-def _agreement(rows, task: str, tests: list[str], stats_text: str | None) -> str:
+def _agreement(rows, task: str, base: str, tests, stats_text: str | None) -> str:
     """Whether the tests' rows recomputed here are the rows of the folder's
-    stats.md (per metric that stats.md tested)."""
+    stats.md (per metric that stats.md tested), and, where they differ, in
+    which arms' rows and whether values tie there."""
     if stats_text is None:
         return "This folder has no stats.md to compare these tests with."
     header = next(line for line in tests if line.startswith("| metric | arm | n | U |"))
     section = stats_text.split(f"\n## {task}\n", 1)[-1].split("\n## ", 1)[0]
     theirs = _table_rows(section.splitlines(), header)
     mine = _table_rows(tests, header)
-    same, differ, new = [], [], []
+    same, differ, new, tied = [], [], [], True
     for metric in tested_metrics(rows, task):
         name = NAMES[metric]
         own = [r for r in mine if r.startswith(f"| {name} | ")]
         old = [r for r in theirs if r.startswith(f"| {name} | ")]
-        (new if not old else same if own == old else differ).append(name)
+        if not old:
+            new.append(name)
+        elif own == old:
+            same.append(name)
+        else:
+            arms = [r.split(" | ")[1] for r in own if r not in old]
+            differ.append(f"{name} ({', '.join(arms) or 'its rows'})")
+            tied &= all(_ties(rows, task, base, arm, metric) for arm in arms)
     words = []
     if same:
         words.append(
@@ -259,9 +267,21 @@ def _agreement(rows, task: str, tests: list[str], stats_text: str | None) -> str
         )
     if differ:
         words.append(f"on {', '.join(differ)} they differ from stats.md's")
+        if tied:
+            words[-1] += (
+                ", where final values tie: today's p there is an exact permutation "
+                "test's, older bdlab versions took the normal approximation"
+            )
     if new:
         words.append(f"stats.md did not test {', '.join(new)}")
     offset = (
         " (the offset QD-score is a fourth family)" if has_offset(rows, task) else ""
     )
     return f"These tests, recomputed by today's code{offset}: {'; '.join(words)}."
+
+
+def _ties(rows, task: str, base: str, arm: str, metric: str) -> bool:
+    """Whether the final ``metric`` of ``arm`` and of ``base`` hold a value
+    twice."""
+    pooled = [*finals(rows, task, arm, metric), *finals(rows, task, base, metric)]
+    return len(set(pooled)) < len(pooled)
