@@ -4,8 +4,10 @@ for headline differences, the seeds behind the reward_offset_ant reading,
 the host speeds, the equal-wall-time order of DCRL-ME and bd-pga-dc, the
 thesis's good-solution counts and the operators' success rates.
 
-Runs come from ``reports/run-results``; the four reports made before it
-existed (Intel Xeon, 2026-12-13) are read from their own tidy ``metrics.csv``.
+Runs come from ``reports/run-results``; the five reports made before it
+existed (2026-12-13 and 14, runs not kept) are read from their own tidy
+``metrics.csv``, and what the page quotes of their intervals, paired tests and
+evaluations to reach is also checked against their ``uncertainty.md``.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import mannwhitneyu
+from scipy.stats import PermutationMethod, mannwhitneyu
 
 from bdlab.ablation.stats import bootstrap, median_ratio
 
@@ -55,8 +57,8 @@ def _seeds(ablation: str, task: str, budget: str, arm: str) -> dict[int, Path]:
 
 
 @cache
-def _report_finals(report: str) -> dict:
-    """(task, arm) -> {seed: final QD-score} from a report's tidy table."""
+def _report_finals(report: str, metric: str = "qd_score") -> dict:
+    """(task, arm) -> {seed: final ``metric``} from a report's tidy table."""
     last = {}
     with open(REPORTS / report / "metrics.csv", newline="") as f:
         for r in csv.DictReader(f):
@@ -67,7 +69,7 @@ def _report_finals(report: str) -> dict:
                 last[key] = r
     finals = defaultdict(dict)
     for (task, arm, seed), r in last.items():
-        finals[(task, arm)][seed] = float(r["qd_score"])
+        finals[(task, arm)][seed] = float(r[metric])
     return finals
 
 
@@ -76,7 +78,7 @@ def _finals(source, arm: str, metric: str = "qd_score") -> dict[int, float]:
     reports/run-results or (report folder, task)."""
     if len(source) == 3:
         return {s: _rows(p)[-1][metric] for s, p in _seeds(*source, arm).items()}
-    return _report_finals(source[0])[(source[1], arm)]
+    return _report_finals(source[0], metric)[(source[1], arm)]
 
 
 def ratio_interval(x, y, resamples: int = 10_000, seed: int = 0):
@@ -216,6 +218,7 @@ def test_every_quoted_interval_is_tested():
     pattern = r"ratio \d\.\d\d, 95 % bootstrap interval [\d.]+-[\d.]+, \d+ seeds"
     tested = {_interval(_finals(s, a), _finals(s, b)) for s, a, b in QUOTED}
     tested |= {_interval(_corrected(a), _corrected("pga-me")) for a in REEVALUATED}
+    tested |= {_interval(_finals(s, a, m), _finals(s, b, m)) for s, a, b, m in RESTATED}
     assert set(re.findall(pattern, TEXT)) <= tested
 
 
@@ -428,3 +431,144 @@ def test_only_the_reports_named_come_from_several_commits():
         if len(json.loads(p.read_text()).get("run_commits", [])) > 1
     }
     assert several == {"reward_offset_ant", "tasks"}
+
+
+# The five older reports whose runs were not kept: their numbers come from
+# their tidy metrics.csv and are restated in each folder's uncertainty.md.
+CO_PT_DEMO = ("contrastive_only/2026-12-13_5044c64_point-omni_demo", "point-omni")
+GA_PT = ("greedy_actors/2026-12-13_f09a219_point-omni_small", "point-omni")
+GS_PT = ("greedy_slots/2026-12-14_840a38a_point-omni_small", "point-omni")
+SLOTS = ["bd-pga-4-shared", "bd-pga-4-extra", "bd-pga-16-shared", "bd-pga-16-extra"]
+
+RESTATED = [
+    (CO_PT_DEMO, "bd-pga-1", "pga-me", "qd_score"),
+    (CO_PT_DEMO, "me", "pga-me", "qd_score"),
+    (CO_ANT_DEMO, "bd-pga-1", "pga-me", "qd_score_offset"),
+    (GA_PT, "bd-pga-1", "pga-me", "qd_score"),
+    (GA_PT, "bd-pga-16", "pga-me", "qd_score"),
+    *((GS_PT, arm, "bd-pga-1", "qd_score") for arm in SLOTS),
+]
+
+
+def _pairs(source, arm, against, metric="qd_score"):
+    """The two arms' final values, each in seed order (the same seeds)."""
+    x, y = _finals(source, arm, metric), _finals(source, against, metric)
+    assert sorted(x) == sorted(y)
+    return [x[s] for s in sorted(x)], [y[s] for s in sorted(x)]
+
+
+@pytest.mark.parametrize(
+    ("source", "arm", "against", "metric"),
+    RESTATED,
+    ids=[f"{s[0]}-{a}-{b}-{m}" for s, a, b, m in RESTATED],
+)
+def test_a_quoted_interval_of_an_older_report_is_its_uncertainty_md(
+    source, arm, against, metric
+):
+    x, y = _pairs(source, arm, against, metric)
+    ratio, low, high = ratio_interval(x, y)
+    assert _quote(ratio, low, high, len(x)) in TEXT
+    name = {"qd_score": "QD-score", "qd_score_offset": "offset QD-score"}[metric]
+    row = f"| {name} | {arm} | "
+    cell = f"| {ratio:.2f} [{low:.2f}, {high:.2f}] |"
+    table = (REPORTS / source[0] / "uncertainty.md").read_text().splitlines()
+    assert any(line.startswith(row) and cell in line for line in table)
+
+
+def _reach(source, base: str):
+    from bdlab.ablation.restate import read_tidy
+    from bdlab.ablation.stats import reach_table
+
+    return reach_table(read_tidy(REPORTS / source[0] / "metrics.csv"), source[1], base)
+
+
+REACH = [
+    (CO_PT_SMALL, "pga-me", "bd-pga-1"),
+    (CO_PT_DEMO, "pga-me", "bd-pga-1"),
+    (CO_ANT_DEMO, "pga-me", "bd-pga-1"),
+]
+
+
+@pytest.mark.parametrize(("source", "base", "arm"), REACH, ids=[r[0][0] for r in REACH])
+def test_a_quoted_evaluations_to_reach_is_the_reports(source, base, arm):
+    (e,) = [e for e in _reach(source, base)[1] if e["arm"] == arm]
+    high = "not reached" if np.isinf(e["ci"][1]) else _n(e["ci"][1])
+    assert (
+        f"after {_n(e['median'])} evaluations, {e['median'] / e['budget']:.2f} of the "
+        f"budget (95 % bootstrap interval {_n(e['ci'][0])} to {high}, {e['seeds']} seeds)"
+        in TEXT
+    )
+    if e["not_reached"]:
+        assert f"by {e['seeds'] - e['not_reached']} of {e['seeds']} seeds" in TEXT
+
+
+def test_the_quoted_reach_of_map_elites_and_of_every_m():
+    target, table = _reach(CO_PT_SMALL, "pga-me")
+    me = next(e for e in table if e["arm"] == "me")
+    assert all(e["not_reached"] == 0 for e in table[1:])
+    assert f"final median QD-score ({_n(target)})" in TEXT
+    assert (
+        f"MAP-Elites takes {_n(me['median'])} ({me['median'] / me['budget']:.2f})"
+        in TEXT
+    )
+    others = _reach(GA_PT, "pga-me")[1][1:]
+    assert all(e["not_reached"] == 0 for e in others)
+    shares = [e["median"] / e["budget"] for e in others]
+    assert others[0]["arm"] == "bd-pga-1" and min(shares) == shares[0]
+    assert (
+        f"after {min(shares):.2f}-{max(shares):.2f} of the budget (M = 1 first, after "
+        f"{_n(others[0]['median'])} evaluations)" in TEXT
+    )
+    table = _reach(GS_PT, "bd-pga-1")[1]
+    reached = sum(e["seeds"] - e["not_reached"] for e in table if e["arm"] in SLOTS)
+    assert f"of the 40 runs with 4 or 16 actors only {reached} reach" in TEXT
+
+
+def _paired(source, arm, against):
+    """(W, p) of the Wilcoxon test the reports use and Spearman's rho."""
+    from scipy.stats import spearmanr
+
+    from bdlab.ablation.stats import wilcoxon
+
+    x, y = _pairs(source, arm, against)
+    return (*wilcoxon(x, y), round(float(spearmanr(x, y)[0]), 2))
+
+
+def test_the_quoted_paired_tests_and_ratios_of_greedy_slots():
+    tests = [_paired(GS_PT, arm, "bd-pga-1") for arm in SLOTS]
+    p, rho = sorted(t[1] for t in tests), sorted(t[2] for t in tests)
+    assert f"(p {p[0]:.4f}-{p[-1]:.4f}," in TEXT
+    assert f"rho over the seeds +{rho[0]:.2f} to +{rho[-1]:.2f}" in TEXT
+    ratios = [ratio_interval(*_pairs(GS_PT, arm, "bd-pga-1")) for arm in SLOTS]
+    assert all(high < 1 for _, _, high in ratios)
+    low, high = min(r for r, _, _ in ratios), max(r for r, _, _ in ratios)
+    assert (
+        f"(ratios {low:.2f}-{high:.2f}, each 95 % bootstrap interval below 1;" in TEXT
+    )
+    below = f"{round(100 * (1 - high))}-{round(100 * (1 - low))} %"
+    assert f"end {below} below M = 1" in TEXT and f"by {below} in QD-score" in TEXT
+
+
+def test_the_quoted_paired_tests_of_five_seeds_are_at_their_floor():
+    actors = [_paired(GA_PT, f"bd-pga-{m}", "pga-me") for m in (1, 3, 4, 8, 16)]
+    assert {(w, round(p, 4)) for w, p, _ in actors} == {(0.0, 0.0625)}
+    rho = sorted(t[2] for t in actors)
+    assert f"negative ({rho[0]:.2f} to {rho[-1]:.2f})" in TEXT
+    small = {_paired(CO_PT_SMALL, arm, "pga-me") for arm in ("me", "bd-pga-1")}
+    assert {(w, round(p, 4)) for w, p, _ in small} == {(0.0, 0.0625)}
+    (rho,) = {t[2] for t in small}
+    assert f"seeds is {rho:.2f}: sharing" in TEXT
+
+
+def test_the_tied_coverage_test_of_the_point_omni_demo():
+    """Today's exact permutation p against the report's normal approximation."""
+    x, y = _pairs(CO_PT_DEMO, "me", "pga-me", "coverage_frac")
+    assert len(set(x + y)) < len(x + y)
+    exact = mannwhitneyu(x, y, method=PermutationMethod(n_resamples=np.inf)).pvalue
+    normal = mannwhitneyu(x, y, method="asymptotic").pvalue
+    assert (
+        f"exact permutation p of MAP-Elites against PGA-ME is {exact:.2f}, the "
+        f"report's normal approximation {normal:.2f}" in TEXT
+    )
+    stats = (REPORTS / CO_PT_DEMO[0] / "stats.md").read_text()
+    assert f"| coverage | me | 5 vs 5 | 14.0 | {normal:.4f} |" in stats
