@@ -2,6 +2,7 @@
 to reach, written from its own metrics.csv into a new uncertainty.md."""
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -114,10 +115,16 @@ def test_an_existing_file_is_kept_identical_or_refused(tmp_path, capsys):
     first = path.read_text()
     assert restate(folder) == path and path.read_text() == first
     assert "already holds this content" in capsys.readouterr().out
-    path.write_text(first + "edited\n")
+    other = re.sub(r"at commit `[0-9a-f]{7}`", "at commit `0123456`", first, count=1)
+    assert other != first
+    path.write_text(other)  # restated at another commit: the same numbers
+    assert restate(folder) == path and path.read_text() == other
+    assert "already holds these numbers" in capsys.readouterr().out
+    edited = other.replace("| QD-score | arm | 5 vs 5 |", "| QD-score | arm | 4 vs 5 |")
+    path.write_text(edited)
     with pytest.raises(FileExistsError, match="never overwrites"):
         restate(folder)
-    assert path.read_text() == first + "edited\n"
+    assert path.read_text() == edited
 
 
 def test_the_other_files_of_the_folder_are_left_as_they_are(tmp_path):
@@ -196,3 +203,24 @@ def test_tests_that_differ_from_the_folders_stats_md_are_said_to(tmp_path, pace,
         "on QD-score, median fitness they are the rows of this folder's stats.md, "
         f"line for line; on coverage (arm) they differ from stats.md's{why}" in said
     )
+
+
+RESTATED = [
+    "greedy_slots/2026-12-14_840a38a_point-omni_small",
+    "greedy_actors/2026-12-13_f09a219_point-omni_small",
+    "contrastive_only/2026-12-13_49ea7b4_point-omni_small",
+    "contrastive_only/2026-12-13_ea38d10_ant-omni_demo",
+    "contrastive_only/2026-12-13_5044c64_point-omni_demo",
+]
+"""The older reports whose runs were not kept, each with its uncertainty.md."""
+
+
+@pytest.mark.parametrize("report", RESTATED)
+def test_a_committed_uncertainty_md_is_what_restate_gives_today(report, capsys):
+    """Restating the folder again leaves its file as it is (the same numbers;
+    a difference would be refused, and nothing is written either way)."""
+    path = ROOT / "reports" / report / "uncertainty.md"
+    before = path.read_bytes()
+    assert restate(ROOT / "reports" / report) == path
+    assert "already holds" in capsys.readouterr().out
+    assert path.read_bytes() == before

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -89,7 +90,8 @@ def restate(report_folder: Path) -> Path:
     The folder's baseline, arms, tasks and seeds come from its
     ``manifest.json``; its ``stats.md`` is only compared with (the tests'
     rows it already has). An existing ``uncertainty.md`` is kept: one with
-    the same content is left as it is (and said so), another is refused.
+    the same content, or the same but for the commit that restated it, is
+    left as it is (and said so); another is refused.
 
     Args:
         report_folder: a report folder (``reports/<ablation>/<name>``).
@@ -121,8 +123,15 @@ def restate(report_folder: Path) -> Path:
     text = "\n".join(lines).rstrip("\n") + "\n"
     path = folder / NAME
     if path.exists():
-        if read_bytes(path).decode("utf-8") == text:
+        old = read_bytes(path).decode("utf-8", errors="replace")
+        if old == text:
             print(f"{path} already holds this content: left as it is")
+            return path
+        if _without_commit(old) == _without_commit(text):
+            print(
+                f"{path} already holds these numbers, restated at another commit "
+                "(today's code gives the same): left as it is"
+            )
             return path
         raise FileExistsError(
             f"{path} exists with other content: restate never overwrites it "
@@ -131,6 +140,16 @@ def restate(report_folder: Path) -> Path:
     write_bytes(path, text.encode())
     print(f"wrote {path}")
     return path
+
+
+_COMMIT = re.compile(
+    r"at (commit `[0-9a-f]{7}`( with uncommitted changes)?|a bdlab outside a git checkout) by"
+)
+
+
+def _without_commit(text: str) -> str:
+    """``text`` with the commit that restated it left out of its header."""
+    return _COMMIT.sub("at <commit> by", text, count=1)
 
 
 def _design(manifest: dict, rows: list[dict]) -> tuple[str, list[str], list[str]]:
