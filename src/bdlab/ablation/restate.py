@@ -80,7 +80,7 @@ def read_tidy(path: Path) -> list[dict]:
     return rows
 
 
-def restate(report_folder: Path) -> Path:
+def restate(report_folder: str | Path) -> Path:
     """Write ``uncertainty.md`` into a report folder: per task, the final
     metrics, the tests against the baseline (with the offset QD-score where
     the task has an offset), the size of each difference with its bootstrap
@@ -223,7 +223,9 @@ def _header(folder: Path, manifest: dict) -> list[str]:
         if machines
         else "these runs predate that record (the report's manifest names no machine)"
     )
-    title = manifest.get("ablation", folder.parent.name)
+    title = manifest.get("ablation")
+    if not isinstance(title, str) or not SAFE_NAME.fullmatch(title):
+        title = "a report"  # a heading, written unescaped: only a bdlab name
     return [
         f"# {title}: intervals, paired tests and evaluations to reach",
         "",
