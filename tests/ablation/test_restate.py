@@ -127,6 +127,15 @@ def test_an_existing_file_is_kept_identical_or_refused(tmp_path, capsys):
     assert path.read_text() == edited
 
 
+def test_a_copied_folder_keeps_its_file_restated_under_the_old_path(tmp_path, capsys):
+    path = restate(_report(tmp_path / "r", _rows()))
+    copy = shutil.copytree(tmp_path / "r", tmp_path / "copy")
+    assert f"`bdlab restate {tmp_path / 'r'}`" in (copy / "uncertainty.md").read_text()
+    assert restate(copy) == copy / "uncertainty.md"
+    assert "already holds these numbers" in capsys.readouterr().out
+    assert (copy / "uncertainty.md").read_bytes() == path.read_bytes()
+
+
 def test_the_other_files_of_the_folder_are_left_as_they_are(tmp_path):
     folder = _report(tmp_path / "r", _rows())
     before = {p.name: p.read_bytes() for p in folder.iterdir()}

@@ -90,8 +90,8 @@ def restate(report_folder: str | Path) -> Path:
     The folder's baseline, arms, tasks and seeds come from its
     ``manifest.json``; its ``stats.md`` is only compared with (the tests'
     rows it already has). An existing ``uncertainty.md`` is kept: one with
-    the same content, or the same but for the commit that restated it, is
-    left as it is (and said so); another is refused.
+    the same content, or the same but for the commit and the path that
+    restated it, is left as it is (and said so); another is refused.
 
     Args:
         report_folder: a report folder (``reports/<ablation>/<name>``).
@@ -127,10 +127,10 @@ def restate(report_folder: str | Path) -> Path:
         if old == text:
             print(f"{path} already holds this content: left as it is")
             return path
-        if _without_commit(old) == _without_commit(text):
+        if _numbers(old) == _numbers(text):
             print(
                 f"{path} already holds these numbers, restated at another commit "
-                "(today's code gives the same): left as it is"
+                "or as another path (today's code gives the same): left as it is"
             )
             return path
         raise FileExistsError(
@@ -142,14 +142,17 @@ def restate(report_folder: str | Path) -> Path:
     return path
 
 
-_COMMIT = re.compile(
-    r"at (commit `[0-9a-f]{7}`( with uncommitted changes)?|a bdlab outside a git checkout) by"
+_WHO = re.compile(
+    r"at (commit `[0-9a-f]{7}`( with uncommitted changes)?"
+    r"|a bdlab outside a git checkout) by `bdlab restate [^`\n]*`"
 )
+"""The part of the header that says which code restated the folder, and as
+what path."""
 
 
-def _without_commit(text: str) -> str:
-    """``text`` with the commit that restated it left out of its header."""
-    return _COMMIT.sub("at <commit> by", text, count=1)
+def _numbers(text: str) -> str:
+    """``text`` without the commit and path that restated it (:data:`_WHO`)."""
+    return _WHO.sub("at <commit> by `bdlab restate <folder>`", text, count=1)
 
 
 def _design(manifest: dict, rows: list[dict]) -> tuple[str, list[str], list[str]]:
