@@ -187,57 +187,108 @@ def plot_arm_curves(
         The figure.
     """
     rows, arm_of, host_of = _groups(rows, task, x, hosts)
-    groups = list(arm_of)
     colour = colours(list(dict.fromkeys(arm_of.values())))
     letters = list(dict.fromkeys(h for h in host_of.values() if h is not None))
-    split = len(letters) > 1
     fig, axes = plt.subplots(
         1, len(metrics), figsize=(4.2 * len(metrics), 3.5), squeeze=False
     )
+    band = (bootstrap, bootstrap_seed)
     for ax, metric in zip(axes[0], metrics, strict=True):
-        everything = []
-        for group in groups:
-            _, values = series(rows, task, group, metric)
-            xs = np.median(series(rows, task, group, x)[1], axis=0)
-            q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
-            c = colour[arm_of[group]]
-            style = HOST_STYLES[letters.index(host_of[group]) % 4] if split else "-"
-            ax.plot(xs, med, style, color=c, label=f"{group} (n={len(values)})")
-            ax.fill_between(xs, q1, q3, color=c, alpha=0.25, linewidth=0)
-            if bootstrap:
-                low, high = bootstrap_median_band(values, bootstrap, bootstrap_seed)
-                ax.fill_between(xs, low, high, color=c, alpha=0.45, linewidth=0)
-            everything.append(values[:, len(values[0]) // 10 :].ravel())
-        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
-        tail = np.concatenate(everything)
-        if _flat(tail):
-            value = float(np.nanmedian(tail))
-            within = FLAT * max(1.0, abs(value))  # as _flat measures it
-            ax.set_ylim(value - max(1.0, within), value + max(1.0, within))
-            ax.text(
-                0.5,
-                0.5,
-                f"all arms at {value:,.4g} (within {within:.2g})\n(after the first tenth)",
-                transform=ax.transAxes,
-                ha="center",
-                va="center",
+        tails = []
+        for group in arm_of:
+            style = _host_style(letters, host_of[group])
+            values = _draw_group(
+                ax, rows, task, (group, metric, x), colour[arm_of[group]], style, band
             )
-        ax.set_xlabel(LABELS.get(x, x))
-        ax.set_ylabel(LABELS.get(metric, metric))
-        ax.set_title(f"{LABELS.get(metric, metric)} vs {LABELS.get(x, x)}")
-        ax.grid(alpha=0.3)
+            tails.append(values[:, len(values[0]) // 10 :].ravel())
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        _mark_flat(ax, np.concatenate(tails))
+        _label_panel(ax, metric, x)
     axes[0, 0].legend(fontsize=8)
+    title = _curves_title(task, x, bootstrap, bootstrap_seed)
+    if x in SPLIT_BY_HOST:
+        title += "\n" + _hosts_line(letters, hosts is None)
+    fig.suptitle(title, fontsize=10 if x in SPLIT_BY_HOST or bootstrap else None)
+    fig.tight_layout()
+    return fig
+
+
+def _host_style(letters: list[str], host: str | None) -> str:
+    """A curve's line style: one per host when its figure has several hosts
+    (:data:`HOST_STYLES`, cycled), else solid."""
+    if len(letters) < 2:
+        return "-"
+    return HOST_STYLES[letters.index(host) % len(HOST_STYLES)]
+
+
+def _draw_group(ax, rows, task: str, what, colour, style: str, band) -> np.ndarray:
+    """Draw one group's median line, interquartile band and, when asked, the
+    bootstrap band of its median.
+
+    Args:
+        ax: the panel.
+        rows: the tidy table.
+        task: the task.
+        what: ``(group, metric, x)``: the curve's group (an arm, or an arm on
+            one host), the metrics.csv column drawn and the one it is drawn
+            against (each generation at its median over seeds).
+        colour: the arm's colour.
+        style: the line style.
+        band: ``(resamples, seed)`` of the bootstrap band; no band when
+            ``resamples`` is None or 0.
+
+    Returns:
+        ``(seeds, G)``: the group's values of the metric.
+    """
+    group, metric, x = what
+    _, values = series(rows, task, group, metric)
+    xs = np.median(series(rows, task, group, x)[1], axis=0)
+    q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
+    ax.plot(xs, med, style, color=colour, label=f"{group} (n={len(values)})")
+    ax.fill_between(xs, q1, q3, color=colour, alpha=0.25, linewidth=0)
+    resamples, seed = band
+    if resamples:
+        low, high = bootstrap_median_band(values, resamples, seed)
+        ax.fill_between(xs, low, high, color=colour, alpha=0.45, linewidth=0)
+    return values
+
+
+def _mark_flat(ax, tail: np.ndarray) -> None:
+    """When every arm holds the metric at one value (:func:`_flat` of
+    ``tail``, the values after each run's first tenth), scale the panel to
+    that value and say so on it."""
+    if not _flat(tail):
+        return
+    value = float(np.nanmedian(tail))
+    within = FLAT * max(1.0, abs(value))  # as _flat measures it
+    ax.set_ylim(value - max(1.0, within), value + max(1.0, within))
+    ax.text(
+        0.5,
+        0.5,
+        f"all arms at {value:,.4g} (within {within:.2g})\n(after the first tenth)",
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+    )
+
+
+def _label_panel(ax, metric: str, x: str) -> None:
+    """A curves panel's axis names, title and grid."""
+    ax.set_xlabel(LABELS.get(x, x))
+    ax.set_ylabel(LABELS.get(metric, metric))
+    ax.set_title(f"{LABELS.get(metric, metric)} vs {LABELS.get(x, x)}")
+    ax.grid(alpha=0.3)
+
+
+def _curves_title(task: str, x: str, bootstrap: int | None, bootstrap_seed: int) -> str:
+    """A curves figure's title, without its hosts line."""
     title = f"{task}: median and interquartile range over seeds"
     if bootstrap:
         title += (
             f"; darker: {BOOTSTRAP_LEVEL:.0%} bootstrap band of the median "
             f"({bootstrap} resamples, seed {bootstrap_seed})"
         )
-    if x in SPLIT_BY_HOST:
-        title += "\n" + _hosts_line(letters, hosts is None)
-    fig.suptitle(title, fontsize=10 if x in SPLIT_BY_HOST or bootstrap else None)
-    fig.tight_layout()
-    return fig
+    return title
 
 
 def _hosts_line(hosts: list[str], unknown: bool) -> str:
