@@ -114,3 +114,25 @@ display(Markdown((folder / "stats.md").read_text()))
 # %%
 for task in ablation.tasks:
     show(task, "final_archives", "final archive of every seed")
+
+# %% [markdown]
+# ## Behaviours: each arm's best elite and two distant ones
+#
+# Of each arm's median-QD seed's final archive: the best elite and two from
+# cells far from it and from each other, their episodes replayed
+# (`bdlab.render`), a frame every quarter of the episode, with fitness,
+# descriptor and what the descriptor measures. `bdlab render RUN` makes the
+# animation of any of them.
+
+# %%
+from bdlab.ablation.figures import write_elite_strips
+
+strips = write_elite_strips(folder, ablation, rows, runs)
+for task in ablation.tasks:
+    for arm in ablation.arms:
+        strip = strips[f"{task}_{arm.name}"]
+        if isinstance(strip, str):
+            display(Markdown(f"**{task}: {strip}**"))
+        else:
+            path = strip.relative_to(folder).as_posix()
+            display(Markdown(f"**{task}: {arm.name}**\n\n![{task} {arm.name} elites]({path})"))

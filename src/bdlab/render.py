@@ -26,8 +26,10 @@ and rendering only reads the simulation, so nothing of the episode changes.
 :func:`select_cells` picks the elites to show (``"best"``, ``N`` elites that
 are each the best of one of N distant regions of the archive, or cell ids),
 :func:`annotate` writes fitness, descriptor and what the descriptor means
-under a frame, :func:`write_gif` encodes frames with Pillow, and
-:func:`render_run` does all of it for ``bdlab render``.
+under a frame, :func:`write_gif` encodes frames with Pillow,
+:func:`render_run` does all of it for ``bdlab render``, and :func:`strip`
+draws an episode as one still row of frames (the reports' elites,
+:func:`bdlab.ablation.figures.write_elite_strips`).
 """
 
 from __future__ import annotations
@@ -337,6 +339,39 @@ def rollout(
     )
 
 
+def rollouts(
+    run_or_archive: str | os.PathLike | Archive | Algorithm | _Source,
+    cells: Sequence[int],
+    *,
+    every: int | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    config: RunConfig | None = None,
+) -> list[Rollout]:
+    """:func:`rollout` of several cells, the run read once.
+
+    Args:
+        run_or_archive: as :func:`rollout`'s.
+        cells: filled cells; of a results-only copy, cells it kept.
+        every: env steps between frames (as :func:`rollout`'s).
+        width: frame width in pixels (as :func:`rollout`'s).
+        height: frame height in pixels (as :func:`rollout`'s).
+        config: the run's ``RunConfig`` (as :func:`rollout`'s).
+
+    Returns:
+        One :class:`Rollout` per cell, in order.
+
+    Raises:
+        RenderError: as :func:`rollout`; the cells a results-only copy did
+            not keep are named all at once, before any is played.
+    """
+    source = run_or_archive
+    if not isinstance(source, _Source):
+        source = _source(run_or_archive, config)
+    source.check_kept(list(cells))
+    return [rollout(source, c, every=every, width=width, height=height) for c in cells]
+
+
 def _frame_interval(task: Task, every: int | None) -> int:
     """Env steps between two frames: ``every``, or :func:`default_every`'s
     when None; refused below 1."""
@@ -532,14 +567,20 @@ def caption(result: Rollout, step: int) -> list[str]:
         when they differ); the descriptor in raw units; what it measures.
     """
     task = result.task
-    fitness = f"fitness {result.fitness:.1f}"
-    if result.fitness != result.recorded_fitness:  # a stochastic task's other draw
-        fitness += f" (archive: {result.recorded_fitness:.1f}, another start)"
     where = f"step {step}/{task.episode_length}"
     if step == result.steps < task.episode_length:
         where = f"fell at step {step}"
+    return [f"{task.name} · cell {result.cell} · {where}", *_facts(result)]
+
+
+def _facts(result: Rollout) -> list[str]:
+    """The replayed fitness (and the archive's when they differ), the
+    descriptor in raw units and what it measures."""
+    task = result.task
+    fitness = f"fitness {result.fitness:.1f}"
+    if result.fitness != result.recorded_fitness:  # a stochastic task's other draw
+        fitness += f" (archive: {result.recorded_fitness:.1f}, another start)"
     return [
-        f"{task.name} · cell {result.cell} · {where}",
         fitness,
         task.describe_descriptor(result.descriptor),
         f"({task.descriptor_meaning})" if task.descriptor_meaning else "",
@@ -605,6 +646,60 @@ def annotated_frames(result: Rollout) -> np.ndarray:
         annotate(frame, lines, band)
         for frame, lines in zip(result.frames, captions, strict=True)
     ])  # fmt: skip
+
+
+def strip(
+    result: Rollout, frames: int = 4, size: int | None = None, title: str = ""
+) -> np.ndarray:
+    """One elite's episode as a still picture: a row of frames, each with its
+    step, above a caption (``title``, task, cell, how long the episode ran,
+    fitness, descriptor and what it measures).
+
+    Args:
+        result: a rollout with frames ``(n_frames, h, w, 3)``.
+        frames: how many of its frames to show, spread evenly from the first
+            (after reset) to the last (fewer when it has fewer).
+        size: each frame's width and height in pixels, resized from the
+            rollout's with Pillow's Lanczos filter (default: as rendered).
+        title: a first line of the caption (none when empty).
+
+    Returns:
+        ``(H, k * size, 3)`` uint8 for the ``k`` frames shown; ``H`` is the
+        frame, its step's line and the wrapped caption.
+    """
+    from PIL import Image
+
+    n = min(max(1, int(frames)), len(result.frames))
+    picks = np.linspace(0, len(result.frames) - 1, n).round().astype(int)
+    tiles = []
+    for i in picks:
+        frame = result.frames[i]
+        if size is not None and frame.shape[:2] != (size, size):
+            resized = Image.fromarray(frame).resize((size, size), Image.LANCZOS)
+            frame = np.asarray(resized)
+        tiles.append(annotate(frame, [f"step {result.frame_steps[i]}"]))
+    task = result.task
+    ran = f"{result.steps} steps"
+    if result.steps < task.episode_length:
+        ran = f"fell at step {result.steps} of {task.episode_length}"
+    head = f"{task.name} · cell {result.cell} · {ran}"
+    return annotate(np.concatenate(tiles, axis=1), [title, head, *_facts(result)])
+
+
+def stack(pictures: list[np.ndarray]) -> np.ndarray:
+    """Pictures one above the other, left-aligned, white where one is narrower.
+
+    Args:
+        pictures: ``[(h_i, w_i, 3), ...]`` uint8.
+
+    Returns:
+        ``(sum h_i, max w_i, 3)`` uint8.
+    """
+    width = max(p.shape[1] for p in pictures)
+    pad = [((0, 0), (0, width - p.shape[1]), (0, 0)) for p in pictures]
+    return np.concatenate(
+        [np.pad(p, w, constant_values=255) for p, w in zip(pictures, pad, strict=True)]
+    )
 
 
 def tile(animations: list[np.ndarray], columns: int | None = None) -> np.ndarray:
@@ -700,10 +795,7 @@ def render_run(
     source = _source(run)
     among = None if source.kept is None else list(source.kept)
     chosen = select_cells(source.archive, cells, among)
-    source.check_kept(chosen)
-    results = [
-        rollout(source, c, every=every, width=width, height=height) for c in chosen
-    ]
+    results = rollouts(source, chosen, every=every, width=width, height=height)
     animations = [annotated_frames(r) for r in results]
     band = max(a.shape[1] for a in animations)
     animations = [_pad_height(a, band) for a in animations]

@@ -1,6 +1,27 @@
 """The report's figures (bdlab.ablation.figures)."""
 
-from bdlab.ablation.figures import plot_arm_curves, plot_operators
+import io
+import shutil
+
+import pytest
+from PIL import Image
+
+from bdlab import render
+from bdlab.ablation import load_ablation
+from bdlab.ablation.figures import (
+    ELITES,
+    STRIP_BUDGET,
+    STRIP_SIZES,
+    elite_cells,
+    encode_strip,
+    plot_arm_curves,
+    plot_operators,
+    write_elite_strips,
+)
+from bdlab.ablation.tidy import collect
+from bdlab.archive import Archive
+from bdlab.runner import Runner
+from bdlab.slim import SHOWN, slim_runs
 
 
 def test_a_flat_metric_says_so_instead_of_drawing_noise():
@@ -123,3 +144,90 @@ def test_the_equal_compute_figure_draws_comparable_runs_only():
     assert list(b) == [12.5 * k * 2.5 for k in (1, 2, 3, 4)]  # seeds 0-3: 125 s
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert labels == ["a (n=5)", "b (n=4)"]
+
+
+# ---------------------------------------------------------------- elites
+
+ELITE_ABLATION = """\
+name = "elites"
+description = "one MAP-Elites arm"
+tasks = ["point-omni"]
+seeds = [0]
+budget = "smoke"
+baseline = "me"
+
+[arms.me]
+algo = "me"
+"""
+
+
+@pytest.fixture(scope="module")
+def elite_runs(tmp_path_factory, ablation_file):
+    """A tiny ablation's run (point-omni MAP-Elites at smoke, seed 0), its
+    results-only copy (``bdlab slim``) and the tidy table."""
+    ablation = load_ablation(ablation_file(ELITE_ABLATION))
+    runs = tmp_path_factory.mktemp("elite_runs") / "runs"
+    for job in ablation.jobs():
+        Runner(job.config, job.folder(runs)).run()
+    slim = runs.with_name("slim")
+    slim_runs(runs, slim, log=lambda *a: None)
+    return ablation, runs, slim, collect(ablation, runs)
+
+
+def test_an_arms_three_distant_elites_are_drawn_the_same_from_its_slimmed_copy(
+    elite_runs, tmp_path
+):
+    ablation, runs, slim, rows = elite_runs
+    full = write_elite_strips(tmp_path / "full", ablation, rows, runs)
+    again = write_elite_strips(tmp_path / "again", ablation, rows, runs)
+    copied = write_elite_strips(tmp_path / "copy", ablation, rows, slim)
+    assert list(full) == ["point-omni_me"]
+    path = full["point-omni_me"]
+    assert path == tmp_path / "full" / "elites" / "point-omni_me.png"
+    png = path.read_bytes()
+    # deterministic, and made from the results-only copy alone
+    assert png == again["point-omni_me"].read_bytes()
+    assert png == copied["point-omni_me"].read_bytes()
+    assert len(png) <= STRIP_BUDGET
+    frames, pixels = STRIP_SIZES[0]
+    with Image.open(io.BytesIO(png)) as image:
+        assert image.format == "PNG" and image.width == frames * pixels
+        assert image.height > ELITES * pixels  # each row's captions
+    archive = Archive.load(
+        ablation.job("me", "point-omni", 0).folder(runs) / "archive_final.npz"
+    )
+    cells = elite_cells(archive)
+    assert len(cells) == ELITES and cells[0] == render.select_cells(archive)[0]
+    # three regions' best among the policies a slimmed copy keeps
+    shown = render.select_cells(archive, 4)
+    assert len(set(cells)) == ELITES and set(cells) <= set(shown)
+
+
+def test_a_strip_over_its_budget_is_drawn_smaller_or_refused(elite_runs):
+    ablation, runs, _, _ = elite_runs
+    folder = ablation.job("me", "point-omni", 0).folder(runs)
+    cells = elite_cells(Archive.load(folder / "archive_final.npz"))
+    frames, pixels = STRIP_SIZES[0]
+    plays = render.rollouts(folder, cells, every=25, width=pixels, height=pixels)
+    titles = [f"elite {c}" for c in cells]
+    png, size = encode_strip(plays, titles)
+    assert size == STRIP_SIZES[0]
+    smaller, size = encode_strip(plays, titles, budget=len(png) - 1)
+    assert size in STRIP_SIZES[1:] and len(smaller) < len(png)
+    with Image.open(io.BytesIO(smaller)) as image:
+        assert image.width == size[0] * size[1]
+    with pytest.raises(ValueError, match="over its budget of 100"):
+        encode_strip(plays, titles, budget=100)
+
+
+def test_a_copy_slimmed_without_shown_elites_says_how_to_get_them(elite_runs, tmp_path):
+    ablation, _, slim, rows = elite_runs
+    older = tmp_path / "older"
+    shutil.copytree(slim, older)
+    (ablation.job("me", "point-omni", 0).folder(older) / SHOWN).unlink()
+    said = write_elite_strips(tmp_path / "report", ablation, rows, older)[
+        "point-omni_me"
+    ]
+    assert isinstance(said, str) and "no strip" in said
+    assert "`bdlab rerun RUNS/elites/point-omni/smoke/me/s0 --out NEW`" in said
+    assert not (tmp_path / "report" / "elites").exists()

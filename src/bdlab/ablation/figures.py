@@ -26,7 +26,7 @@ from bdlab.ablation.tidy import (
 )
 from bdlab.archive import Archive
 from bdlab.calibration import PREDATES, TOLERANCE, compare_runs
-from bdlab.io import atomic_path, read_json_object
+from bdlab.io import atomic_path, read_json_object, write_bytes
 from bdlab.metrics import GROWING, TARGETED, TARGETS
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
@@ -590,3 +590,164 @@ def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Pat
             plt.close(fig)
             paths[f"{task}_{name}"] = path
     return paths
+
+
+# ------------------------------------------------------------------ elites
+
+ELITES = 3
+"""Elites shown per arm: the best and two from far-apart regions."""
+
+STRIP_BUDGET = 64 * 1024
+"""Bytes one arm's strip (one task) may take: ``elites/<task>_<arm>.png``."""
+
+STRIP_SIZES = ((5, 128), (4, 112), (4, 96), (3, 80), (3, 64))
+"""``(frames, pixels)`` of a strip, tried in turn until it fits in
+:data:`STRIP_BUDGET`: the first is drawn, the others only when it is too big."""
+
+STRIP_COLOURS = 64
+"""Colours of a strip's palette (PNG, no dithering)."""
+
+
+def elite_cells(archive: Archive) -> list[int]:
+    """The elites a report shows of an archive: of the cells whose policies a
+    results-only copy keeps (:func:`bdlab.render.select_cells` with
+    :data:`bdlab.slim.SHOWN_CELLS`, which needs no genome), the best and the
+    :data:`ELITES` - 1 farthest apart from it and from each other; so a run
+    and its slimmed copy show the same elites.
+
+    Args:
+        archive: a final archive with at least one elite (genomes or not).
+
+    Returns:
+        Up to :data:`ELITES` cell ids, the fittest first.
+    """
+    from bdlab.render import select_cells
+    from bdlab.slim import SHOWN_CELLS
+
+    return select_cells(archive, ELITES, among=select_cells(archive, SHOWN_CELLS))
+
+
+def _png(picture: np.ndarray) -> bytes:
+    """``(h, w, 3)`` uint8 as a :data:`STRIP_COLOURS`-colour PNG (the same
+    bytes for the same picture: no dates, a deterministic palette)."""
+    import io
+
+    from PIL import Image
+
+    image = Image.fromarray(picture).quantize(
+        STRIP_COLOURS, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+    out = io.BytesIO()
+    image.save(out, format="PNG", optimize=True)
+    return out.getvalue()
+
+
+def encode_strip(
+    plays, titles: list[str], budget: int = STRIP_BUDGET
+) -> tuple[bytes, tuple[int, int]]:
+    """The PNG of one arm's elites, one :func:`bdlab.render.strip` under
+    another, at the first of :data:`STRIP_SIZES` that fits in ``budget``.
+
+    Args:
+        plays: the elites' :class:`bdlab.render.Rollout`, rendered at
+            :data:`STRIP_SIZES`' first size or larger.
+        titles: one caption line per elite.
+        budget: the most bytes the PNG may take.
+
+    Returns:
+        ``(png, (frames, pixels))``: the file's bytes and the size used.
+
+    Raises:
+        ValueError: even the smallest size is over ``budget``.
+    """
+    from bdlab.render import stack, strip
+
+    for frames, pixels in STRIP_SIZES:
+        rows = [strip(p, frames, pixels, t) for p, t in zip(plays, titles, strict=True)]
+        png = _png(stack(rows))
+        if len(png) <= budget:
+            return png, (frames, pixels)
+    raise ValueError(
+        f"the strip of {len(plays)} elites takes {len(png):,} bytes at "
+        f"{frames} frames of {pixels} px, over its budget of {budget:,}"
+    )
+
+
+def elite_strip(folder: Path, head: str, budget: int = STRIP_BUDGET) -> bytes | None:
+    """One run's :func:`elite_cells`, replayed and drawn as a PNG strip.
+
+    Each elite's episode is rendered once (:func:`bdlab.render.rollouts`), a
+    frame every quarter of the episode, at :data:`STRIP_SIZES`' first size:
+    on ant-omni, 1 000 simulated steps and 5 pictures an elite.
+
+    Args:
+        folder: a finished run's folder, or its results-only copy.
+        head: the start of each elite's caption line (arm and seed).
+        budget: the most bytes the PNG may take (:func:`encode_strip`).
+
+    Returns:
+        The PNG's bytes; None when the run is a results-only copy that kept
+        no policy (slimmed before ``elites_shown.npz`` existed).
+    """
+    from bdlab import render
+    from bdlab.slim import read_shown
+
+    archive = Archive.load(folder / "archive_final.npz")
+    if archive.results_only and read_shown(folder) is None:
+        return None
+    cells = elite_cells(archive)
+    frames, pixels = STRIP_SIZES[0]
+    length = read_json_object(folder / "config.json", "the run's config")
+    every = max(1, math.ceil(_episode_length(length) / (frames - 1)))
+    plays = render.rollouts(folder, cells, every=every, width=pixels, height=pixels)
+    titles = [f"{head}: the best elite"] + [
+        f"{head}: a distant elite ({k} of {len(cells) - 1})"
+        for k in range(1, len(cells))
+    ]
+    return encode_strip(plays, titles, budget)[0]
+
+
+def _episode_length(config: dict) -> int:
+    """The episode length of a run's task (its config as read from JSON)."""
+    from bdlab.config import RunConfig
+
+    return RunConfig.from_dict(config).task_spec().episode_length
+
+
+def write_elite_strips(
+    folder: Path, ablation, rows, runs_dir: Path, budget: int = STRIP_BUDGET
+) -> dict[str, Path | str]:
+    """Write each arm's elites of its median-QD seed's final archive, per
+    task, as ``elites/<task>_<arm>.png`` (:func:`elite_strip`).
+
+    Args:
+        folder: the report folder.
+        ablation: the ablation.
+        rows: the tidy table (for the median seeds).
+        runs_dir: the runs' folder (full runs or results-only copies).
+        budget: the most bytes one strip may take.
+
+    Returns:
+        By ``<task>_<arm>``: the strip's path, or a sentence saying why the
+        run has none and how to get one.
+    """
+    strips = {}
+    for task in ablation.tasks:
+        for arm in ablation.arms:
+            seed = median_seed(rows, task, arm.name)
+            run = ablation.job(arm.name, task, seed).folder(runs_dir)
+            made = elite_strip(run, f"{arm.name}, seed {seed}", budget)
+            key = f"{task}_{arm.name}"
+            if made is None:
+                where = run.relative_to(runs_dir).as_posix()
+                strips[key] = (
+                    f"{arm.name} (median-QD seed {seed}): no strip: its "
+                    "results-only copy was slimmed before `bdlab slim` kept "
+                    f"the shown elites' policies; `bdlab rerun RUNS/{where} "
+                    "--out NEW` makes the run again, policies and all"
+                )
+                continue
+            path = folder / "elites" / f"{key}.png"
+            write_bytes(path, made)
+            strips[key] = path
+    return strips
