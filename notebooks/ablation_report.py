@@ -128,11 +128,19 @@ for task in ablation.tasks:
 from bdlab.ablation.figures import write_elite_strips
 
 strips = write_elite_strips(folder, ablation, rows, runs)
+missing = []
 for task in ablation.tasks:
     for arm in ablation.arms:
         strip = strips[f"{task}_{arm.name}"]
         if isinstance(strip, str):
-            display(Markdown(f"**{task}: {strip}**"))
-        else:
-            path = strip.relative_to(folder).as_posix()
-            display(Markdown(f"**{task}: {arm.name}**\n\n![{task} {arm.name} elites]({path})"))
+            missing.append(f"- {task}, {strip}")
+            continue
+        path = strip.relative_to(folder).as_posix()
+        display(Markdown(f"**{task}: {arm.name}**\n\n![{task} {arm.name}]({path})"))
+if missing:
+    display(Markdown(
+        "**No strip** of these arms: their runs are results-only copies "
+        "slimmed before `bdlab slim` kept the shown elites' policies "
+        "(`elites_shown.npz`); the command makes the run again (`RUNS`: "
+        "the runs' folder), policies and all:\n\n" + "\n".join(missing)
+    ))

@@ -228,6 +228,6 @@ def test_a_copy_slimmed_without_shown_elites_says_how_to_get_them(elite_runs, tm
     said = write_elite_strips(tmp_path / "report", ablation, rows, older)[
         "point-omni_me"
     ]
-    assert isinstance(said, str) and "no strip" in said
+    assert isinstance(said, str) and said.startswith("me, median-QD seed 0: ")
     assert "`bdlab rerun RUNS/elites/point-omni/smoke/me/s0 --out NEW`" in said
     assert not (tmp_path / "report" / "elites").exists()

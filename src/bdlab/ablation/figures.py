@@ -728,8 +728,10 @@ def write_elite_strips(
         budget: the most bytes one strip may take.
 
     Returns:
-        By ``<task>_<arm>``: the strip's path, or a sentence saying why the
-        run has none and how to get one.
+        By ``<task>_<arm>``: the strip's path; or, where the run is a
+        results-only copy slimmed before ``bdlab slim`` kept the shown elites'
+        policies, the command that makes the run again, policies and all
+        (``RUNS``: the runs' folder).
     """
     strips = {}
     for task in ablation.tasks:
@@ -741,10 +743,8 @@ def write_elite_strips(
             if made is None:
                 where = run.relative_to(runs_dir).as_posix()
                 strips[key] = (
-                    f"{arm.name} (median-QD seed {seed}): no strip: its "
-                    "results-only copy was slimmed before `bdlab slim` kept "
-                    f"the shown elites' policies; `bdlab rerun RUNS/{where} "
-                    "--out NEW` makes the run again, policies and all"
+                    f"{arm.name}, median-QD seed {seed}: `bdlab rerun "
+                    f"RUNS/{where} --out NEW`"
                 )
                 continue
             path = folder / "elites" / f"{key}.png"
