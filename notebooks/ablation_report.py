@@ -120,8 +120,8 @@ for task in ablation.tasks:
 #
 # Of each arm's median-QD seed's final archive: the best elite and two from
 # cells far from it and from each other, their episodes replayed
-# (`bdlab.render`), a frame every quarter of the episode, with fitness,
-# descriptor and what the descriptor measures. `bdlab render RUN` makes the
+# (`bdlab.render`), five frames from the start to the end of each episode,
+# with fitness, descriptor and what the descriptor measures. `bdlab render RUN` makes the
 # animation of any of them.
 
 # %%

@@ -604,6 +604,11 @@ STRIP_SIZES = ((5, 128), (4, 112), (4, 96), (3, 80), (3, 64))
 """``(frames, pixels)`` of a strip, tried in turn until it fits in
 :data:`STRIP_BUDGET`: the first is drawn, the others only when it is too big."""
 
+STRIP_RENDERED = 40
+"""Frames rendered over a whole episode (one every 1/40 of it), of which a
+strip shows a few, spread evenly from the reset to the last step: an episode
+that ends early (a robot that fell) still shows several."""
+
 STRIP_COLOURS = 64
 """Colours of a strip's palette (PNG, no dithering)."""
 
@@ -676,9 +681,10 @@ def encode_strip(
 def elite_strip(folder: Path, head: str, budget: int = STRIP_BUDGET) -> bytes | None:
     """One run's :func:`elite_cells`, replayed and drawn as a PNG strip.
 
-    Each elite's episode is rendered once (:func:`bdlab.render.rollouts`), a
-    frame every quarter of the episode, at :data:`STRIP_SIZES`' first size:
-    on ant-omni, 1 000 simulated steps and 5 pictures an elite.
+    Each elite's episode is replayed once (:func:`bdlab.render.rollouts`),
+    :data:`STRIP_RENDERED` frames over a whole episode at
+    :data:`STRIP_SIZES`' first size: on ant-omni 1 000 simulated steps and 41
+    pictures an elite, about 2 s.
 
     Args:
         folder: a finished run's folder, or its results-only copy.
@@ -696,9 +702,9 @@ def elite_strip(folder: Path, head: str, budget: int = STRIP_BUDGET) -> bytes | 
     if archive.results_only and read_shown(folder) is None:
         return None
     cells = elite_cells(archive)
-    frames, pixels = STRIP_SIZES[0]
+    pixels = STRIP_SIZES[0][1]
     length = read_json_object(folder / "config.json", "the run's config")
-    every = max(1, math.ceil(_episode_length(length) / (frames - 1)))
+    every = max(1, math.ceil(_episode_length(length) / STRIP_RENDERED))
     plays = render.rollouts(folder, cells, every=every, width=pixels, height=pixels)
     titles = [f"{head}: the best elite"] + [
         f"{head}: a distant elite ({k} of {len(cells) - 1})"
