@@ -407,3 +407,22 @@ def test_a_kept_file_that_does_not_match_the_archive_is_refused(point_run, tmp_p
     np.savez(slim / SHOWN, **arrays)
     with pytest.raises(render.RenderError, match="does not match archive_final"):
         render.rollout(slim, int(arrays["cells"][0]))
+
+
+def test_a_strip_shows_frames_from_reset_to_the_end_above_its_caption(point_run):
+    archive = Archive.load(point_run / "archive_final.npz")
+    (best,) = render.select_cells(archive, "best")
+    result = render.rollout(point_run, best, every=10, width=64, height=64)
+    picture = render.strip(result, frames=4, size=48)
+    assert picture.shape[1] == 4 * 48 and picture.dtype == np.uint8
+    titled = render.strip(result, frames=4, size=48, title="the best elite")
+    assert titled.shape[0] > picture.shape[0]  # one more caption line
+    assert render.strip(result, frames=100).shape[1] == len(result.frames) * 64
+    # the first tile is the state after reset, resized
+    first = np.asarray(
+        Image.fromarray(result.frames[0]).resize((48, 48), Image.LANCZOS)
+    )
+    assert np.array_equal(picture[:48, :48], first)
+    both = render.stack([picture, titled[:, :96]])
+    assert both.shape == (picture.shape[0] + titled.shape[0], 4 * 48, 3)
+    assert (both[picture.shape[0] :, 96:] == 255).all()  # white beside the narrower
