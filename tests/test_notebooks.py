@@ -52,17 +52,15 @@ def _checks_hold(name: str, summary: dict) -> None:
     assert summary["seconds"] > 0
 
 
-# At smoke the first three take 19-27 s each and the last three 24-33 s (2
-# busy AMD EPYC cores; replaying their elites costs each 2-4 s of it); the
-# slow twin below runs them (and every check this one makes) at their
-# defaults, so the fast suite keeps the first three.
-@pytest.mark.parametrize(
-    "name",
-    [
-        n if i < 3 else pytest.param(n, marks=pytest.mark.slow)
-        for i, n in enumerate(TEACHING)
-    ],
-)
+# At smoke each took 18-47 s on 2 AMD EPYC cores busy with an ablation
+# (load average 7-8), 04-06 no longer than 01-03 in one run of this file
+# (32-44 s against 32-47 s). Far less of it is the runs (2-9 s) than what
+# every notebook pays once: the kernel's start and imports (6-10 s), torch's
+# first optimiser (about 5 s: it imports torch._dynamo) and the replay of
+# three elites (3-5 s); so a smaller setting saves little (05 with M = 1 and
+# 4 instead of 1 and 16: 25-36 s against 36-45 s in the same hour). The slow
+# twin below asserts their RESULTS at their defaults.
+@pytest.mark.parametrize("name", TEACHING)
 def test_teaching_notebooks_run_at_the_smoke_budget(name, tmp_path):
     summary, images = _execute(name, tmp_path, {"budget": "smoke"})
     _checks_hold(name, summary)
