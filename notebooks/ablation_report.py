@@ -114,3 +114,33 @@ display(Markdown((folder / "stats.md").read_text()))
 # %%
 for task in ablation.tasks:
     show(task, "final_archives", "final archive of every seed")
+
+# %% [markdown]
+# ## Behaviours: each arm's best elite and two distant ones
+#
+# Of each arm's median-QD seed's final archive: the best elite and two from
+# cells far from it and from each other, their episodes replayed
+# (`bdlab.render`), five frames from the start to the end of each episode,
+# with fitness, descriptor and what the descriptor measures. `bdlab render RUN` makes the
+# animation of any of them.
+
+# %%
+from bdlab.ablation.figures import write_elite_strips
+
+strips = write_elite_strips(folder, ablation, rows, runs)
+missing = []
+for task in ablation.tasks:
+    for arm in ablation.arms:
+        strip = strips[f"{task}_{arm.name}"]
+        if isinstance(strip, str):
+            missing.append(f"- {task}, {strip}")
+            continue
+        path = strip.relative_to(folder).as_posix()
+        display(Markdown(f"**{task}: {arm.name}**\n\n![{task} {arm.name}]({path})"))
+if missing:
+    display(Markdown(
+        "**No strip** of these arms: their runs are results-only copies "
+        "slimmed before `bdlab slim` kept the shown elites' policies "
+        "(`elites_shown.npz`); the command makes the run again (`RUNS`: "
+        "the runs' folder), policies and all:\n\n" + "\n".join(missing)
+    ))

@@ -26,7 +26,7 @@ from bdlab.ablation.tidy import (
 )
 from bdlab.archive import Archive
 from bdlab.calibration import PREDATES, TOLERANCE, compare_runs
-from bdlab.io import atomic_path, read_json_object
+from bdlab.io import atomic_path, read_json_object, write_bytes
 from bdlab.metrics import GROWING, TARGETED, TARGETS
 
 CURVES = ("qd_score", "coverage_frac", "max_fitness", "median_fitness")
@@ -187,57 +187,108 @@ def plot_arm_curves(
         The figure.
     """
     rows, arm_of, host_of = _groups(rows, task, x, hosts)
-    groups = list(arm_of)
     colour = colours(list(dict.fromkeys(arm_of.values())))
     letters = list(dict.fromkeys(h for h in host_of.values() if h is not None))
-    split = len(letters) > 1
     fig, axes = plt.subplots(
         1, len(metrics), figsize=(4.2 * len(metrics), 3.5), squeeze=False
     )
+    band = (bootstrap, bootstrap_seed)
     for ax, metric in zip(axes[0], metrics, strict=True):
-        everything = []
-        for group in groups:
-            _, values = series(rows, task, group, metric)
-            xs = np.median(series(rows, task, group, x)[1], axis=0)
-            q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
-            c = colour[arm_of[group]]
-            style = HOST_STYLES[letters.index(host_of[group]) % 4] if split else "-"
-            ax.plot(xs, med, style, color=c, label=f"{group} (n={len(values)})")
-            ax.fill_between(xs, q1, q3, color=c, alpha=0.25, linewidth=0)
-            if bootstrap:
-                low, high = bootstrap_median_band(values, bootstrap, bootstrap_seed)
-                ax.fill_between(xs, low, high, color=c, alpha=0.45, linewidth=0)
-            everything.append(values[:, len(values[0]) // 10 :].ravel())
-        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
-        tail = np.concatenate(everything)
-        if _flat(tail):
-            value = float(np.nanmedian(tail))
-            within = FLAT * max(1.0, abs(value))  # as _flat measures it
-            ax.set_ylim(value - max(1.0, within), value + max(1.0, within))
-            ax.text(
-                0.5,
-                0.5,
-                f"all arms at {value:,.4g} (within {within:.2g})\n(after the first tenth)",
-                transform=ax.transAxes,
-                ha="center",
-                va="center",
+        tails = []
+        for group in arm_of:
+            style = _host_style(letters, host_of[group])
+            values = _draw_group(
+                ax, rows, task, (group, metric, x), colour[arm_of[group]], style, band
             )
-        ax.set_xlabel(LABELS.get(x, x))
-        ax.set_ylabel(LABELS.get(metric, metric))
-        ax.set_title(f"{LABELS.get(metric, metric)} vs {LABELS.get(x, x)}")
-        ax.grid(alpha=0.3)
+            tails.append(values[:, len(values[0]) // 10 :].ravel())
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        _mark_flat(ax, np.concatenate(tails))
+        _label_panel(ax, metric, x)
     axes[0, 0].legend(fontsize=8)
+    title = _curves_title(task, x, bootstrap, bootstrap_seed)
+    if x in SPLIT_BY_HOST:
+        title += "\n" + _hosts_line(letters, hosts is None)
+    fig.suptitle(title, fontsize=10 if x in SPLIT_BY_HOST or bootstrap else None)
+    fig.tight_layout()
+    return fig
+
+
+def _host_style(letters: list[str], host: str | None) -> str:
+    """A curve's line style: one per host when its figure has several hosts
+    (:data:`HOST_STYLES`, cycled), else solid."""
+    if len(letters) < 2:
+        return "-"
+    return HOST_STYLES[letters.index(host) % len(HOST_STYLES)]
+
+
+def _draw_group(ax, rows, task: str, what, colour, style: str, band) -> np.ndarray:
+    """Draw one group's median line, interquartile band and, when asked, the
+    bootstrap band of its median.
+
+    Args:
+        ax: the panel.
+        rows: the tidy table.
+        task: the task.
+        what: ``(group, metric, x)``: the curve's group (an arm, or an arm on
+            one host), the metrics.csv column drawn and the one it is drawn
+            against (each generation at its median over seeds).
+        colour: the arm's colour.
+        style: the line style.
+        band: ``(resamples, seed)`` of the bootstrap band; no band when
+            ``resamples`` is None or 0.
+
+    Returns:
+        ``(seeds, G)``: the group's values of the metric.
+    """
+    group, metric, x = what
+    _, values = series(rows, task, group, metric)
+    xs = np.median(series(rows, task, group, x)[1], axis=0)
+    q1, med, q3 = np.nanpercentile(values, [25, 50, 75], axis=0)
+    ax.plot(xs, med, style, color=colour, label=f"{group} (n={len(values)})")
+    ax.fill_between(xs, q1, q3, color=colour, alpha=0.25, linewidth=0)
+    resamples, seed = band
+    if resamples:
+        low, high = bootstrap_median_band(values, resamples, seed)
+        ax.fill_between(xs, low, high, color=colour, alpha=0.45, linewidth=0)
+    return values
+
+
+def _mark_flat(ax, tail: np.ndarray) -> None:
+    """When every arm holds the metric at one value (:func:`_flat` of
+    ``tail``, the values after each run's first tenth), scale the panel to
+    that value and say so on it."""
+    if not _flat(tail):
+        return
+    value = float(np.nanmedian(tail))
+    within = FLAT * max(1.0, abs(value))  # as _flat measures it
+    ax.set_ylim(value - max(1.0, within), value + max(1.0, within))
+    ax.text(
+        0.5,
+        0.5,
+        f"all arms at {value:,.4g} (within {within:.2g})\n(after the first tenth)",
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+    )
+
+
+def _label_panel(ax, metric: str, x: str) -> None:
+    """A curves panel's axis names, title and grid."""
+    ax.set_xlabel(LABELS.get(x, x))
+    ax.set_ylabel(LABELS.get(metric, metric))
+    ax.set_title(f"{LABELS.get(metric, metric)} vs {LABELS.get(x, x)}")
+    ax.grid(alpha=0.3)
+
+
+def _curves_title(task: str, x: str, bootstrap: int | None, bootstrap_seed: int) -> str:
+    """A curves figure's title, without its hosts line."""
     title = f"{task}: median and interquartile range over seeds"
     if bootstrap:
         title += (
             f"; darker: {BOOTSTRAP_LEVEL:.0%} bootstrap band of the median "
             f"({bootstrap} resamples, seed {bootstrap_seed})"
         )
-    if x in SPLIT_BY_HOST:
-        title += "\n" + _hosts_line(letters, hosts is None)
-    fig.suptitle(title, fontsize=10 if x in SPLIT_BY_HOST or bootstrap else None)
-    fig.tight_layout()
-    return fig
+    return title
 
 
 def _hosts_line(hosts: list[str], unknown: bool) -> str:
@@ -539,3 +590,170 @@ def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Pat
             plt.close(fig)
             paths[f"{task}_{name}"] = path
     return paths
+
+
+# ------------------------------------------------------------------ elites
+
+ELITES = 3
+"""Elites shown per arm: the best and two from far-apart regions."""
+
+STRIP_BUDGET = 64 * 1024
+"""Bytes one arm's strip (one task) may take: ``elites/<task>_<arm>.png``."""
+
+STRIP_SIZES = ((5, 128), (4, 112), (4, 96), (3, 80), (3, 64))
+"""``(frames, pixels)`` of a strip, tried in turn until it fits in
+:data:`STRIP_BUDGET`: the first is drawn, the others only when it is too big."""
+
+STRIP_RENDERED = 40
+"""Frames rendered over a whole episode (one every 1/40 of it), of which a
+strip shows a few, spread evenly from the reset to the last step: an episode
+that ends early (a robot that fell) still shows several."""
+
+STRIP_COLOURS = 64
+"""Colours of a strip's palette (PNG, no dithering)."""
+
+
+def elite_cells(archive: Archive) -> list[int]:
+    """The elites a report shows of an archive: of the cells whose policies a
+    results-only copy keeps (:func:`bdlab.render.select_cells` with
+    :data:`bdlab.slim.SHOWN_CELLS`, which needs no genome), the best and the
+    :data:`ELITES` - 1 farthest apart from it and from each other; so a run
+    and its slimmed copy show the same elites.
+
+    Args:
+        archive: a final archive with at least one elite (genomes or not).
+
+    Returns:
+        Up to :data:`ELITES` cell ids, the fittest first.
+    """
+    from bdlab.render import select_cells
+    from bdlab.slim import SHOWN_CELLS
+
+    return select_cells(archive, ELITES, among=select_cells(archive, SHOWN_CELLS))
+
+
+def _png(picture: np.ndarray) -> bytes:
+    """``(h, w, 3)`` uint8 as a :data:`STRIP_COLOURS`-colour PNG (the same
+    bytes for the same picture: no dates, a deterministic palette)."""
+    import io
+
+    from PIL import Image
+
+    image = Image.fromarray(picture).quantize(
+        STRIP_COLOURS, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+    out = io.BytesIO()
+    image.save(out, format="PNG", optimize=True)
+    return out.getvalue()
+
+
+def encode_strip(
+    plays, titles: list[str], budget: int = STRIP_BUDGET
+) -> tuple[bytes, tuple[int, int]]:
+    """The PNG of one arm's elites, one :func:`bdlab.render.strip` under
+    another, at the first of :data:`STRIP_SIZES` that fits in ``budget``.
+
+    Args:
+        plays: the elites' :class:`bdlab.render.Rollout`, rendered at
+            :data:`STRIP_SIZES`' first size or larger.
+        titles: one caption line per elite.
+        budget: the most bytes the PNG may take.
+
+    Returns:
+        ``(png, (frames, pixels))``: the file's bytes and the size used.
+
+    Raises:
+        ValueError: even the smallest size is over ``budget``.
+    """
+    from bdlab.render import stack, strip
+
+    for frames, pixels in STRIP_SIZES:
+        rows = [strip(p, frames, pixels, t) for p, t in zip(plays, titles, strict=True)]
+        png = _png(stack(rows))
+        if len(png) <= budget:
+            return png, (frames, pixels)
+    raise ValueError(
+        f"the strip of {len(plays)} elites takes {len(png):,} bytes at "
+        f"{frames} frames of {pixels} px, over its budget of {budget:,}"
+    )
+
+
+def elite_strip(folder: Path, head: str, budget: int = STRIP_BUDGET) -> bytes | None:
+    """One run's :func:`elite_cells`, replayed and drawn as a PNG strip.
+
+    Each elite's episode is replayed once (:func:`bdlab.render.rollouts`),
+    :data:`STRIP_RENDERED` frames over a whole episode at
+    :data:`STRIP_SIZES`' first size: on ant-omni 1 000 simulated steps and 41
+    pictures an elite, about 2 s.
+
+    Args:
+        folder: a finished run's folder, or its results-only copy.
+        head: the start of each elite's caption line (arm and seed).
+        budget: the most bytes the PNG may take (:func:`encode_strip`).
+
+    Returns:
+        The PNG's bytes; None when the run is a results-only copy that kept
+        no policy (slimmed before ``elites_shown.npz`` existed).
+    """
+    from bdlab import render
+    from bdlab.slim import read_shown
+
+    archive = Archive.load(folder / "archive_final.npz")
+    if archive.results_only and read_shown(folder) is None:
+        return None
+    cells = elite_cells(archive)
+    pixels = STRIP_SIZES[0][1]
+    length = read_json_object(folder / "config.json", "the run's config")
+    every = max(1, math.ceil(_episode_length(length) / STRIP_RENDERED))
+    plays = render.rollouts(folder, cells, every=every, width=pixels, height=pixels)
+    titles = [f"{head}: the best elite"] + [
+        f"{head}: a distant elite ({k} of {len(cells) - 1})"
+        for k in range(1, len(cells))
+    ]
+    return encode_strip(plays, titles, budget)[0]
+
+
+def _episode_length(config: dict) -> int:
+    """The episode length of a run's task (its config as read from JSON)."""
+    from bdlab.config import RunConfig
+
+    return RunConfig.from_dict(config).task_spec().episode_length
+
+
+def write_elite_strips(
+    folder: Path, ablation, rows, runs_dir: Path, budget: int = STRIP_BUDGET
+) -> dict[str, Path | str]:
+    """Write each arm's elites of its median-QD seed's final archive, per
+    task, as ``elites/<task>_<arm>.png`` (:func:`elite_strip`).
+
+    Args:
+        folder: the report folder.
+        ablation: the ablation.
+        rows: the tidy table (for the median seeds).
+        runs_dir: the runs' folder (full runs or results-only copies).
+        budget: the most bytes one strip may take.
+
+    Returns:
+        By ``<task>_<arm>``: the strip's path; or, where the run is a
+        results-only copy slimmed before ``bdlab slim`` kept the shown elites'
+        policies, the command that makes the run again, policies and all
+        (``RUNS``: the runs' folder).
+    """
+    strips = {}
+    for task in ablation.tasks:
+        for arm in ablation.arms:
+            seed = median_seed(rows, task, arm.name)
+            run = ablation.job(arm.name, task, seed).folder(runs_dir)
+            made = elite_strip(run, f"{arm.name}, seed {seed}", budget)
+            key = f"{task}_{arm.name}"
+            if made is None:
+                where = run.relative_to(runs_dir).as_posix()
+                strips[key] = (
+                    f"{arm.name}, median-QD seed {seed}: `bdlab rerun "
+                    f"RUNS/{where} --out NEW`"
+                )
+                continue
+            path = folder / "elites" / f"{key}.png"
+            write_bytes(path, made)
+            strips[key] = path
+    return strips
