@@ -17,7 +17,7 @@ import pytest
 from bdlab.evaluation import run_episode
 from bdlab.policy import policy_shape_for
 from bdlab.tasks import get_task, make_env
-from bdlab.tasks.bullet import BulletLocomotionEnv
+from bdlab.tasks.bullet import BulletLocomotionEnv, pairwise_sum
 from bdlab.tasks.locomotion import QDLocomotionEnv
 
 LOCOMOTION = ("walker", "ant", "ant-omni", "halfcheetah", "hopper")
@@ -102,3 +102,19 @@ def test_fast_env_refuses_a_bad_action():
         env.step(action)
     with pytest.raises(ValueError, match="must be 8 finite numbers"):
         env.step(np.zeros(6, np.float32))
+
+
+def test_pairwise_sum_is_numpys_sum_bit_for_bit():
+    # the fast env's body-part mean sums in Python as numpy's np.add.reduce
+    # would (the reference takes parts_xyz[0::3].mean()): check the order on
+    # every short length (fewer than 8, up to 128, halves above) and on sums
+    # whose rounding depends on it
+    rng = np.random.default_rng(0)
+    for n in [*range(0, 140), 255, 256, 300, 1000]:
+        for _ in range(20):
+            x = rng.normal(size=n) * 10.0 ** rng.integers(-8, 9, size=n)
+            assert pairwise_sum(x.tolist()) == np.add.reduce(x), n
+    for zeros in ([-0.0], [-0.0] * 9, []):
+        assert np.copysign(1.0, pairwise_sum(zeros)) == np.copysign(
+            1.0, np.add.reduce(np.array(zeros, dtype=np.float64))
+        )

@@ -121,6 +121,55 @@ WALK_TARGET = (1e3, 0.0)  # the progress reward's target, a kilometre ahead
 ELECTRICITY_COST = -2.0
 STALL_TORQUE_COST = -0.1
 JOINTS_AT_LIMIT_COST = -0.1
+AT_LIMIT = float(np.float32(0.99))  # |position| > 0.99, compared in float32
+
+
+def pairwise_sum(values: list[float]) -> float:
+    """``np.add.reduce`` of float64 numbers, bit for bit, without an array.
+
+    numpy sums pairwise (``pairwise_sum`` in its ``loops_utils.h.src``):
+    fewer than 8 numbers one after the other; up to 128, in 8 interleaved
+    partial sums combined as a tree, then the remainder one by one; more, as
+    two halves (the first a multiple of 8 long) summed so. The reduction
+    starts from 0.0 (so ``-0.0`` sums to ``0.0``). ``tests/test_bullet.py``
+    checks this against numpy.
+
+    Args:
+        values: the numbers, ``(n,)``.
+
+    Returns:
+        Their sum, as ``float(np.add.reduce(np.array(values)))``.
+    """
+    return 0.0 + _pairwise(values)
+
+
+def _pairwise(v: list[float]) -> float:
+    n = len(v)
+    if n < 8:
+        total = 0.0
+        for x in v:
+            total += x
+        return total
+    if n > 128:
+        half = n // 2 - (n // 2) % 8
+        return _pairwise(v[:half]) + _pairwise(v[half:])
+    end = n - n % 8
+    r0, r1, r2, r3, r4, r5, r6, r7 = v[:8]
+    for i in range(8, end, 8):
+        x0, x1, x2, x3, x4, x5, x6, x7 = v[i : i + 8]
+        r0 += x0
+        r1 += x1
+        r2 += x2
+        r3 += x3
+        r4 += x4
+        r5 += x5
+        r6 += x6
+        r7 += x7
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for x in v[end:]:
+        total += x
+    return total
+
 
 RENDER_WIDTH, RENDER_HEIGHT = 240, 180
 """Default size of a rendered frame, in pixels."""
@@ -278,7 +327,22 @@ class BulletLocomotionEnv(gymnasium.Env):
         ]
         self._floor_x = [xyz[0] for xyz in floor_xyz]
         self._floor_y = [xyz[1] for xyz in floor_xyz]
+        # Arrays the step writes into (the same numbers as fresh ones each
+        # step, without making them) and their views.
         self._to_target = np.zeros(2)
+        self._target_views = (self._to_target[0:1], self._to_target[1:2])
+        self._theta = np.zeros(1)
+        self._angles = np.zeros(3)
+        self._sin_cos = (np.zeros(3), np.zeros(3))
+        self._rotation = np.eye(3)
+        self._speed = np.zeros(3)
+        self._heading_speed = np.zeros(3)
+        self._joints = np.zeros(2 * len(joints), np.float32)
+        self._positions, self._speeds = self._joints[0::2], self._joints[1::2]
+        self._costs = np.zeros((2, len(joints)), np.float32)
+        self._cost_rows = (self._costs[0], self._costs[1])
+        self._cost_means = np.zeros(2, np.float32)
+        self._n_joints = np.float32(len(joints))
         self._link_ids = [link for link in self._part_links if link >= 0]
         # Row of each robot part in getLinkStates' answer (-1: the base).
         self._part_rows = [
@@ -372,7 +436,7 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._feet_contact = [0.0] * len(self._feet)
         self._initial_z = None
         self._start_xy = None
-        obs = self._clip(self._observe())
+        obs = self._observe()
         self._potential = -self._target_dist / DT
         self._t = 0
         self._fitness = 0.0
@@ -414,35 +478,46 @@ class BulletLocomotionEnv(gymnasium.Env):
         )
 
     def _observe(self) -> np.ndarray:
-        """WalkerBase.calc_state's observation before its clipping, as float32.
+        """WalkerBase.calc_state's observation, clipped to [-5, 5], as float32.
+
+        Also fills ``self._joints`` (the joint positions and speeds before
+        clipping, float32, which the step's costs read). For ant-omni, the
+        heading and (x, y) - (x0, y0) as QDgym_extended puts them in.
 
         Scalars are Python floats, which round exactly as the reference's
-        float64 numpy scalars do; numpy is kept where the reference reduces
-        arrays (means, norms) or calls numpy's trig functions, whose results
-        can differ in the last bit from ``math``'s. So every number matches the
-        reference bit for bit (tests/test_bullet.py checks it).
+        float64 numpy scalars do; numpy is kept where the reference calls
+        numpy's trig functions or BLAS (``dot``), whose results can differ in
+        the last bit from ``math``'s or from a plain sum, on arrays made once.
+        The float32 rounding and the clipping happen once, for the whole
+        observation: rounding is monotonic and -5 and 5 are float32 numbers,
+        so clipping before it is clipping after it. So every number matches
+        the reference bit for bit (tests/test_bullet.py checks it).
         """
-        j = [
-            v
-            for (pos, vel, _, _), (low, span) in zip(
-                self._joint_states(), self._joint_limits, strict=True
-            )
-            for v in (2 * (pos - low) / span - 1.0, 0.1 * vel)
-        ]
+        j = []
+        append = j.append
+        for (pos, vel, _, _), (low, span) in zip(
+            self._joint_states(), self._joint_limits, strict=True
+        ):
+            append(2 * (pos - low) / span - 1.0)
+            append(0.1 * vel)
+        self._joints[:] = j
         links = self._link_states()
         if self._base_part:
             base = self._base_pose()
             poses = [links[i] if i >= 0 else base for i in self._part_rows]
         else:
             poses = links
-        # The mean over body parts (floor included) as numpy's pairwise sum.
-        xs = np.array([pose[0][0] for pose in poses] + self._floor_x)
-        ys = np.array([pose[0][1] for pose in poses] + self._floor_y)
-        x = float(np.add.reduce(xs) / len(xs))
-        y = float(np.add.reduce(ys) / len(ys))
+        # The mean over body parts (floor included), as numpy's mean.
+        xs = [pose[0][0] for pose in poses]
+        xs += self._floor_x
+        ys = [pose[0][1] for pose in poses]
+        ys += self._floor_y
+        x = pairwise_sum(xs) / len(xs)
+        y = pairwise_sum(ys) / len(ys)
         torso = poses[self._torso_row]
         z = torso[0][2]
-        sx, sy, sz = torso[6] if self._vel else self._base_velocity()[0]
+        speed = self._speed
+        speed[:] = torso[6] if self._vel else self._base_velocity()[0]
         roll, pitch, yaw = pybullet.getEulerFromQuaternion(torso[1])
         self._xy = (x, y)
         self._pitch = pitch
@@ -452,33 +527,30 @@ class BulletLocomotionEnv(gymnasium.Env):
         to_target = self._to_target
         to_target[0], to_target[1] = WALK_TARGET[1] - y, WALK_TARGET[0] - x
         self._target_dist = math.sqrt(to_target.dot(to_target))  # = np.linalg.norm
-        angles = np.array([np.arctan2(*to_target.tolist()) - yaw, -yaw, yaw])
-        sin, cos = np.sin(angles).tolist(), np.cos(angles).tolist()
-        self._yaw_sin_cos = (sin[2], cos[2])
+        np.arctan2(*self._target_views, out=self._theta)
+        angles = self._angles
+        angles[0], angles[1], angles[2] = self._theta.item() - yaw, -yaw, yaw
+        sin, cos = self._sin_cos
+        sin0, sin1, sin2 = np.sin(angles, out=sin).tolist()
+        cos0, cos1, cos2 = np.cos(angles, out=cos).tolist()
         # The torso's velocity in its own heading, as np.dot(rotation, speed).
-        vx, vy, vz = np.dot(
-            np.array([[cos[1], -sin[1], 0.0], [sin[1], cos[1], 0.0], [0.0, 0.0, 1.0]]),
-            (sx, sy, sz),
-        ).tolist()
-        more = [z - self._initial_z, sin[0], cos[0], 0.3 * vx, 0.3 * vy, 0.3 * vz]
-        return np.array(more + [roll, pitch] + j + self._feet_contact, np.float32)
-
-    def _clip(self, state: np.ndarray) -> np.ndarray:
-        """Clip to [-5, 5]; for ant-omni, then put in the heading and (x, y) - (x0, y0)."""
-        np.minimum(state, 5, out=state)
-        np.maximum(state, -5, out=state)
-        if not self.omni:
-            return state
-        x, y = self._xy
-        if self._start_xy is None:
-            self._start_xy = (x, y)
-        obs = state.tolist()
-        obs[1], obs[2] = self._yaw_sin_cos
-        obs[8:8] = [x - self._start_xy[0], y - self._start_xy[1]]
-        obs = np.array(obs, dtype=np.float32)
-        np.minimum(obs, 5, out=obs)
-        np.maximum(obs, -5, out=obs)
-        return obs
+        rotation = self._rotation
+        rotation[0, 0] = rotation[1, 1] = cos1
+        rotation[0, 1], rotation[1, 0] = -sin1, sin1
+        vx, vy, vz = np.dot(rotation, speed, out=self._heading_speed).tolist()
+        head = [z - self._initial_z, sin0, cos0, 0.3 * vx, 0.3 * vy, 0.3 * vz]
+        head += (roll, pitch)
+        if self.omni:  # the heading, then (x, y) - (x0, y0) after the first 8
+            if self._start_xy is None:
+                self._start_xy = (x, y)
+            head[1], head[2] = sin2, cos2
+            head += (x - self._start_xy[0], y - self._start_xy[1])
+        head += j
+        head += self._feet_contact
+        # (a NaN stays NaN)
+        return np.array(
+            [5.0 if v > 5.0 else -5.0 if v < -5.0 else v for v in head], np.float32
+        )
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float32)
@@ -489,27 +561,32 @@ class BulletLocomotionEnv(gymnasium.Env):
             )
         self._set_torques(
             forces=[
-                g * min(max(v, -1.0), 1.0)
+                g * (1.0 if v > 1.0 else -1.0 if v < -1.0 else v)
                 for g, v in zip(self._gains, values, strict=True)
             ]
         )
         self._step_simulation()
 
-        state = self._observe()
-        n = len(values)
-        joints = state[8 : 8 + 2 * n]  # positions and speeds, before clipping
-        electricity = ELECTRICITY_COST * float(
-            np.add.reduce(np.abs(a * joints[1::2])) / n
+        obs = self._observe()
+        # The costs, in float32 on the joints before clipping: the means of
+        # |a * speed| and of a * a, in one reduction (row by row, as two).
+        power, stall = self._cost_rows
+        np.multiply(a, self._speeds, out=power)
+        np.abs(power, out=power)
+        np.multiply(a, a, out=stall)
+        means = self._cost_means
+        np.add.reduce(self._costs, 1, None, means)
+        np.divide(means, self._n_joints, out=means)
+        power, stall = means.tolist()
+        electricity = ELECTRICITY_COST * power
+        electricity += STALL_TORQUE_COST * stall
+        at_limit = JOINTS_AT_LIMIT_COST * sum(
+            abs(p) > AT_LIMIT for p in self._positions.tolist()
         )
-        electricity += STALL_TORQUE_COST * float(np.add.reduce(a * a) / n)
-        at_limit = JOINTS_AT_LIMIT_COST * int(
-            np.count_nonzero(np.abs(joints[0::2]) > 0.99)
-        )
-        state = self._clip(state)
-        alive = self._alive(float(state[0]) + self._initial_z, self._pitch)
-        terminated = (alive < 0 and self.robot.terminates) or math.isnan(
-            np.add.reduce(state)
-        )
+        state = obs.tolist()
+        alive = self._alive(state[0] + self._initial_z, self._pitch)
+        # (clipped, obs has no infinity: its sum is NaN when one number is)
+        terminated = (alive < 0 and self.robot.terminates) or math.isnan(sum(state))
         potential_old = self._potential
         self._potential = -self._target_dist / DT
         progress = 0.0 if self.omni else self._potential - potential_old
@@ -525,7 +602,7 @@ class BulletLocomotionEnv(gymnasium.Env):
             for c, i in zip(self._counts, self._descriptor_feet, strict=True)
         ]
         truncated, info = end_of_step(self, terminated)
-        return state, reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
     def _alive(self, z: float, pitch: float) -> float:
         """The robot's alive bonus, +1 or -1; contacts are the previous step's,
