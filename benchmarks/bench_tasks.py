@@ -13,6 +13,8 @@ batch with 1 vs N worker processes (N = the cores) and the parallel efficiency.
 
     .venv/bin/python benchmarks/bench_tasks.py            # full (a few minutes)
     .venv/bin/python benchmarks/bench_tasks.py --quick    # a rough look
+    .venv/bin/python benchmarks/bench_tasks.py --task ant-omni --repeats 7
+                                   # only (a)-(c) for the ant, about a minute
 
 Figures are medians of ``--repeats`` runs, measured side by side in one run;
 a batch's throughput is the median of up to 5 batches on the same warm pool.
@@ -31,6 +33,7 @@ from bdlab.evaluation import Evaluator, guided_chunks, run_episodes
 from bdlab.policy import policy_shape_for
 from bdlab.seeding import episode_seeds
 from bdlab.tasks import get_task, make_env
+from bdlab.tasks.bullet import ROBOTS
 
 LOCOMOTION = ("walker", "ant-omni", "ant")
 
@@ -189,6 +192,13 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument(
+        "--task",
+        action="append",
+        choices=sorted(ROBOTS),
+        help="only this locomotion task's env-steps row, no point-omni and no "
+        "parallel part (repeatable)",
+    )
+    parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="N of 1 vs N"
     )
     args = parser.parse_args()
@@ -206,7 +216,7 @@ def main() -> None:
             f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8} "
             f"{'raw resting':>12} {'fast/rest':>9}"
         )
-        for name in LOCOMOTION:
+        for name in args.task or LOCOMOTION:
             rates = [
                 (
                     *env_step_rates(name, steps, "fast", False),
@@ -224,6 +234,8 @@ def main() -> None:
                 f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f} "
                 f"{resting:>12,.0f} {fast / resting:>9.2f}"
             )
+        if args.task:
+            return
         rate, gen = point_rates(max(repeats, 5))
         print(
             f"{'point-omni':<10} {'(numpy, vectorised)':>21} {rate:>18,.0f}   "

@@ -338,17 +338,18 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._speed = np.zeros(3)
         self._heading_speed = np.zeros(3)
         self._joints = np.zeros(2 * len(joints), np.float32)
-        self._positions, self._speeds = self._joints[0::2], self._joints[1::2]
+        self._speeds = self._joints[1::2]
+        first = 10 if self.omni else 8  # the joints' place in an observation
+        self._position_slice = slice(first, first + 2 * len(joints), 2)
         self._costs = np.zeros((2, len(joints)), np.float32)
         self._cost_rows = (self._costs[0], self._costs[1])
         self._cost_means = np.zeros(2, np.float32)
         self._n_joints = np.float32(len(joints))
         self._link_ids = [link for link in self._part_links if link >= 0]
-        # Row of each robot part in getLinkStates' answer (-1: the base).
-        self._part_rows = [
-            self._link_ids.index(link) if link >= 0 else -1 for link in self._part_links
-        ]
+        # The parts are the links in order, with the base among them where it
+        # is a part: its row there.
         self._base_part = -1 in self._part_links
+        self._base_row = self._part_links.index(-1) if self._base_part else None
         self._torso_row = self._part_links.index(torso)
         self._vel = int(torso >= 0)  # the torso is a link: read its velocity there
         self._feet = [parts[f][1] for f in self.robot.feet]
@@ -437,7 +438,7 @@ class BulletLocomotionEnv(gymnasium.Env):
         self._initial_z = None
         self._start_xy = None
         obs = self._observe()
-        self._potential = -self._target_dist / DT
+        self._potential = 0.0 if self.omni else -self._target_dist / DT
         self._t = 0
         self._fitness = 0.0
         self._counts = [0.0] * len(self._descriptor_feet)
@@ -447,7 +448,12 @@ class BulletLocomotionEnv(gymnasium.Env):
         """The batched pybullet calls of a step, bound to this world once.
 
         (``BulletClient`` builds a ``functools.partial`` on every attribute
-        access, which alone costs more than some of these calls.)
+        access, which alone costs more than some of these calls.) Arguments
+        are positional where pybullet allows it, which its argument parsing
+        reads faster than keywords: ``getLinkStates(body, links,
+        computeLinkVelocity, computeForwardKinematics=0, client)``,
+        ``getContactPoints(bodyA, bodyB, linkIndexA=-2, linkIndexB=-2, client)``
+        (-2: any link).
         """
         cid, body = self._p._client, self._body
         call = functools.partial
@@ -458,23 +464,15 @@ class BulletLocomotionEnv(gymnasium.Env):
             pybullet.TORQUE_CONTROL,
             physicsClientId=cid,
         )
-        self._step_simulation = call(pybullet.stepSimulation, physicsClientId=cid)
-        self._joint_states = call(
-            pybullet.getJointStates, body, self._joint_ids, physicsClientId=cid
-        )
+        self._step_simulation = call(pybullet.stepSimulation, cid)
+        self._joint_states = call(pybullet.getJointStates, body, self._joint_ids, cid)
         self._link_states = call(
-            pybullet.getLinkStates,
-            body,
-            self._link_ids,
-            computeLinkVelocity=self._vel,
-            physicsClientId=cid,
+            pybullet.getLinkStates, body, self._link_ids, self._vel, 0, cid
         )
-        self._base_pose = call(
-            pybullet.getBasePositionAndOrientation, body, physicsClientId=cid
-        )
-        self._base_velocity = call(pybullet.getBaseVelocity, body, physicsClientId=cid)
+        self._base_pose = call(pybullet.getBasePositionAndOrientation, body, cid)
+        self._base_velocity = call(pybullet.getBaseVelocity, body, cid)
         self._floor_contacts = call(
-            pybullet.getContactPoints, body, self._floor, physicsClientId=cid
+            pybullet.getContactPoints, body, self._floor, -2, -2, cid
         )
 
     def _observe(self) -> np.ndarray:
@@ -502,9 +500,9 @@ class BulletLocomotionEnv(gymnasium.Env):
             append(0.1 * vel)
         self._joints[:] = j
         links = self._link_states()
-        if self._base_part:
-            base = self._base_pose()
-            poses = [links[i] if i >= 0 else base for i in self._part_rows]
+        if self._base_part:  # the base among the links, in the parts' order
+            poses = list(links)
+            poses.insert(self._base_row, self._base_pose())
         else:
             poses = links
         # The mean over body parts (floor included), as numpy's mean.
@@ -524,12 +522,15 @@ class BulletLocomotionEnv(gymnasium.Env):
         if self._initial_z is None:
             self._initial_z = z
 
-        to_target = self._to_target
-        to_target[0], to_target[1] = WALK_TARGET[1] - y, WALK_TARGET[0] - x
-        self._target_dist = math.sqrt(to_target.dot(to_target))  # = np.linalg.norm
-        np.arctan2(*self._target_views, out=self._theta)
         angles = self._angles
-        angles[0], angles[1], angles[2] = self._theta.item() - yaw, -yaw, yaw
+        if self.omni:  # no walk target: its angle and distance are unused
+            angles[1], angles[2] = -yaw, yaw
+        else:
+            to_target = self._to_target
+            to_target[0], to_target[1] = WALK_TARGET[1] - y, WALK_TARGET[0] - x
+            self._target_dist = math.sqrt(to_target.dot(to_target))  # np.linalg.norm
+            np.arctan2(*self._target_views, out=self._theta)
+            angles[0], angles[1], angles[2] = self._theta.item() - yaw, -yaw, yaw
         sin, cos = self._sin_cos
         sin0, sin1, sin2 = np.sin(angles, out=sin).tolist()
         cos0, cos1, cos2 = np.cos(angles, out=cos).tolist()
@@ -580,16 +581,20 @@ class BulletLocomotionEnv(gymnasium.Env):
         power, stall = means.tolist()
         electricity = ELECTRICITY_COST * power
         electricity += STALL_TORQUE_COST * stall
-        at_limit = JOINTS_AT_LIMIT_COST * sum(
-            abs(p) > AT_LIMIT for p in self._positions.tolist()
-        )
+        # (the positions in obs: clipping to 5 keeps |p| > 0.99 as it was)
         state = obs.tolist()
+        at_limit = JOINTS_AT_LIMIT_COST * len(
+            [p for p in state[self._position_slice] if abs(p) > AT_LIMIT]
+        )
         alive = self._alive(state[0] + self._initial_z, self._pitch)
         # (clipped, obs has no infinity: its sum is NaN when one number is)
         terminated = (alive < 0 and self.robot.terminates) or math.isnan(sum(state))
-        potential_old = self._potential
-        self._potential = -self._target_dist / DT
-        progress = 0.0 if self.omni else self._potential - potential_old
+        if self.omni:  # QDgym_extended: no progress reward
+            progress = 0.0
+        else:
+            potential_old = self._potential
+            self._potential = -self._target_dist / DT
+            progress = self._potential - potential_old
 
         touching = {c[3] for c in self._floor_contacts() if c[4] == -1}
         self._feet_contact = [1.0 if foot in touching else 0.0 for foot in self._feet]
@@ -597,10 +602,11 @@ class BulletLocomotionEnv(gymnasium.Env):
 
         self._t += 1
         self._fitness += reward
-        self._counts = [
-            c + self._feet_contact[i]
-            for c, i in zip(self._counts, self._descriptor_feet, strict=True)
-        ]
+        if self._descriptor_feet:
+            self._counts = [
+                c + self._feet_contact[i]
+                for c, i in zip(self._counts, self._descriptor_feet, strict=True)
+            ]
         truncated, info = end_of_step(self, terminated)
         return obs, reward, terminated, truncated, info
 
@@ -611,7 +617,8 @@ class BulletLocomotionEnv(gymnasium.Env):
         ok = robot.min_z is None or z > robot.min_z
         if robot.max_pitch is not None:
             ok = ok and abs(pitch) < robot.max_pitch
-        ok = ok and not any(self._feet_contact[i] for i in robot.deadly_contacts)
+        if ok and robot.deadly_contacts:
+            ok = not any(self._feet_contact[i] for i in robot.deadly_contacts)
         return 1.0 if ok else -1.0
 
     def descriptor(self) -> np.ndarray:
