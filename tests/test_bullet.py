@@ -79,6 +79,20 @@ def test_fast_equals_reference_on_fixed_action_sequences(name):
         assert max(lengths) == T
 
 
+@pytest.mark.parametrize("name", ["walker", "ant-omni"])
+def test_fast_equals_reference_on_actions_beyond_the_torque_limits(name):
+    # the torques clip actions to [-1, 1], the electricity and stall costs
+    # take them unclipped (in float32): the other tests' actions stay inside
+    ref_task = get_task(name, simulator="reference")
+    ref, fast = make_env(ref_task), make_env(get_task(name))
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-3, 3, (ref_task.episode_length, ref_task.action_dim))
+    actions = actions.astype(np.float32)
+    a, b = rollout(ref, 3, actions), rollout(fast, 3, actions)
+    assert_same_episode(a, b)
+    assert (np.abs(actions[: len(a["reward"])]) > 1).mean() > 0.5
+
+
 @pytest.mark.parametrize("name", ["walker", "ant-omni", "halfcheetah", "hopper"])
 def test_fast_equals_reference_under_a_policy(name, rng):
     # actions computed from observations: any difference would compound
