@@ -17,7 +17,7 @@ import pytest
 from bdlab.evaluation import run_episode
 from bdlab.policy import policy_shape_for
 from bdlab.tasks import get_task, make_env
-from bdlab.tasks.bullet import BulletLocomotionEnv
+from bdlab.tasks.bullet import BulletLocomotionEnv, pairwise_sum
 from bdlab.tasks.locomotion import QDLocomotionEnv
 
 LOCOMOTION = ("walker", "ant", "ant-omni", "halfcheetah", "hopper")
@@ -79,6 +79,20 @@ def test_fast_equals_reference_on_fixed_action_sequences(name):
         assert max(lengths) == T
 
 
+@pytest.mark.parametrize("name", ["walker", "ant-omni"])
+def test_fast_equals_reference_on_actions_beyond_the_torque_limits(name):
+    # the torques clip actions to [-1, 1], the electricity and stall costs
+    # take them unclipped (in float32): the other tests' actions stay inside
+    ref_task = get_task(name, simulator="reference")
+    ref, fast = make_env(ref_task), make_env(get_task(name))
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-3, 3, (ref_task.episode_length, ref_task.action_dim))
+    actions = actions.astype(np.float32)
+    a, b = rollout(ref, 3, actions), rollout(fast, 3, actions)
+    assert_same_episode(a, b)
+    assert (np.abs(actions[: len(a["reward"])]) > 1).mean() > 0.5
+
+
 @pytest.mark.parametrize("name", ["walker", "ant-omni", "halfcheetah", "hopper"])
 def test_fast_equals_reference_under_a_policy(name, rng):
     # actions computed from observations: any difference would compound
@@ -102,3 +116,19 @@ def test_fast_env_refuses_a_bad_action():
         env.step(action)
     with pytest.raises(ValueError, match="must be 8 finite numbers"):
         env.step(np.zeros(6, np.float32))
+
+
+def test_pairwise_sum_is_numpys_sum_bit_for_bit():
+    # the fast env's body-part mean sums in Python as numpy's np.add.reduce
+    # would (the reference takes parts_xyz[0::3].mean()): check the order on
+    # every short length (fewer than 8, up to 128, halves above) and on sums
+    # whose rounding depends on it
+    rng = np.random.default_rng(0)
+    for n in [*range(0, 140), 255, 256, 300, 1000]:
+        for _ in range(20):
+            x = rng.normal(size=n) * 10.0 ** rng.integers(-8, 9, size=n)
+            assert pairwise_sum(x.tolist()) == np.add.reduce(x), n
+    for zeros in ([-0.0], [-0.0] * 9, []):
+        assert np.copysign(1.0, pairwise_sum(zeros)) == np.copysign(
+            1.0, np.add.reduce(np.array(zeros, dtype=np.float64))
+        )
