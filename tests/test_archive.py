@@ -22,7 +22,7 @@ def test_add_statuses_follow_local_competition():
     g = np.arange(12, dtype=np.float32).reshape(4, 3)
     d = np.array([[0.1, 0.1], [0.2, 0.2], [0.3, 0.1], [0.9, 0.9]])
     f = np.array([1.0, 2.0, 2.0, -5.0])
-    status = archive.add(g, d, f)
+    status = archive.add(genomes=g, descriptors=d, fitness=f)
     # same cell three times: new, then strictly better, then equal (rejected)
     assert status.tolist() == [NEW, IMPROVED, REJECTED, NEW]
     assert archive.filled_cells == 2
@@ -38,7 +38,7 @@ def test_an_elite_never_gets_worse(rng):
     for _ in range(30):
         d = rng.random((25, 2))
         f = rng.normal(size=25)
-        archive.add(rng.normal(size=(25, 2)), d, f)
+        archive.add(genomes=rng.normal(size=(25, 2)), descriptors=d, fitness=f)
         for cell, value in zip(archive.index_of(d), f, strict=True):
             best[cell] = max(best[cell], value)
         assert np.all(archive.fitness[archive.filled] >= best[archive.filled] - 1e-12)
@@ -50,13 +50,97 @@ def test_an_elite_never_gets_worse(rng):
 def test_non_finite_candidates_are_refused():
     archive = small_archive()
     with pytest.raises(ValueError, match="non-finite"):
-        archive.add(np.zeros((1, 3)), [[0.1, 0.1]], [np.nan])
+        archive.add(
+            genomes=np.zeros((1, 3)), descriptors=[[0.1, 0.1]], fitness=[np.nan]
+        )
     assert archive.filled_cells == 0
+
+
+def test_add_is_keyword_only():
+    """pyribs' add(solution, objective, measures) order cannot slip in."""
+    with pytest.raises(TypeError, match="positional"):
+        small_archive().add(np.zeros((1, 3)), [[0.1, 0.1]], [1.0])
+
+
+@pytest.mark.parametrize(
+    ("genomes", "descriptors", "fitness", "message"),
+    [
+        # n mismatch: one row per genome
+        (np.zeros((2, 3)), [[0.1, 0.1]], [1.0, 2.0], r"descriptors has shape \(1, 2\)"),
+        (np.zeros((2, 3)), [[0.1, 0.1]] * 2, [1.0], r"fitness has shape \(1,\)"),
+        # wrong genome width, wrong descriptor dimension
+        (np.zeros((1, 4)), [[0.1, 0.1]], [1.0], r"genomes has shape \(1, 4\)"),
+        (np.zeros((1, 3)), [[0.1, 0.1, 0.1]], [1.0], r"descriptors has shape \(1, 3\)"),
+        # 1-D where 2-D is needed, 2-D where 1-D is needed
+        (np.zeros(3), [[0.1, 0.1]], [1.0], r"genomes has shape \(3,\)"),
+        (np.zeros((1, 3)), [0.1, 0.1], [1.0], r"descriptors has shape \(2,\)"),
+        (np.zeros((1, 3)), [[0.1, 0.1]], [[1.0]], r"fitness has shape \(1, 1\)"),
+        # outside [0, 1]; non-finite
+        (
+            np.zeros((2, 3)),
+            [[0.1, 0.1], [0.5, 1.5]],
+            [1.0, 2.0],
+            r"descriptors\[1, 1\] = 1.5",
+        ),
+        (
+            np.zeros((1, 3)),
+            [[-1e-9, 0.1]],
+            [1.0],
+            r"outside the archive's range \[0, 1\]",
+        ),
+        (np.zeros((1, 3)), [[np.inf, 0.1]], [1.0], "non-finite descriptors"),
+        (np.zeros((1, 3)), [[0.1, 0.1]], [np.nan], "non-finite fitness"),
+    ],
+)
+def test_a_wrong_argument_is_named_and_nothing_is_added(
+    genomes, descriptors, fitness, message
+):
+    archive = small_archive()
+    with pytest.raises(ValueError, match=message):
+        archive.add(genomes=genomes, descriptors=descriptors, fitness=fitness)
+    assert archive.filled_cells == 0
+
+
+def test_swapped_fitness_and_descriptors_on_a_one_dimensional_task_are_refused():
+    """The hopper's 1-D archive: a fitness vector (n,) given as descriptors
+    (and descriptors (n, 1) as fitness) used to be reshaped into place."""
+    archive = CVTArchive(np.linspace(0.05, 0.95, 10)[:, None], 2)
+    with pytest.raises(ValueError, match=r"descriptors has shape \(3,\).*\(3, 1\)"):
+        archive.add(
+            genomes=np.zeros((3, 2)),
+            descriptors=np.array([10.0, 20.0, 30.0]),
+            fitness=np.array([[0.1], [0.5], [0.9]]),
+        )
+    assert archive.filled_cells == 0
+
+
+def test_descriptors_on_the_bounds_are_accepted_and_an_empty_batch_adds_nothing():
+    archive = GridArchive(2, 2, genome_dim=1)
+    status = archive.add(
+        genomes=np.zeros((2, 1)), descriptors=[[0.0, 0.0], [1.0, 1.0]], fitness=[1, 2]
+    )
+    assert status.tolist() == [NEW, NEW]
+    empty = archive.add(
+        genomes=np.zeros((0, 1)), descriptors=np.zeros((0, 2)), fitness=np.zeros(0)
+    )
+    assert empty.shape == (0,) and archive.filled_cells == 2
+
+
+def test_a_results_only_snapshot_cannot_be_added_to(tmp_path):
+    archive = small_archive()
+    archive.save(tmp_path / "slim.npz", genomes=False)
+    slim = type(archive).load(tmp_path / "slim.npz")
+    with pytest.raises(ValueError, match="results-only"):
+        slim.add(genomes=np.zeros((1, 3)), descriptors=[[0.1, 0.1]], fitness=[1.0])
 
 
 def test_sample_is_uniform_over_filled_cells_and_seeded():
     archive = small_archive()
-    archive.add(np.zeros((3, 3)), [[0.1, 0.1], [0.9, 0.1], [0.1, 0.9]], [1.0, 2.0, 3.0])
+    archive.add(
+        genomes=np.zeros((3, 3)),
+        descriptors=[[0.1, 0.1], [0.9, 0.1], [0.1, 0.9]],
+        fitness=[1.0, 2.0, 3.0],
+    )
     a = archive.sample(3000, np.random.default_rng(0))
     b = archive.sample(3000, np.random.default_rng(0))
     np.testing.assert_array_equal(a, b)
@@ -106,7 +190,11 @@ def test_grid_archive_indexes_cells():
 
 def test_save_and_load_round_trip(tmp_path):
     archive = GridArchive(3, 2, genome_dim=2)
-    archive.add(np.ones((2, 2)), [[0.1, 0.1], [0.9, 0.5]], [1.5, -2.0])
+    archive.add(
+        genomes=np.ones((2, 2)),
+        descriptors=[[0.1, 0.1], [0.9, 0.5]],
+        fitness=[1.5, -2.0],
+    )
     archive.save(tmp_path / "a.npz")
     loaded = type(archive).load(tmp_path / "a.npz")
     assert isinstance(loaded, GridArchive) and loaded.resolution == 3
@@ -126,7 +214,11 @@ def test_a_one_dimensional_archive_is_drawn_as_fitness_over_the_descriptor(rng):
     from bdlab.plotting import plot_archive
 
     archive = CVTArchive(np.linspace(0.05, 0.95, 10)[:, None], 2)
-    archive.add(rng.normal(size=(3, 2)), [[0.06], [0.52], [0.94]], [1.0, 2.0, 3.0])
+    archive.add(
+        genomes=rng.normal(size=(3, 2)),
+        descriptors=[[0.06], [0.52], [0.94]],
+        fitness=[1.0, 2.0, 3.0],
+    )
     _, ax = plt.subplots()
     plot_archive(archive, ax=ax, labels=("foot",), bounds=((0.0, 1.0),))
     x, y = ax.lines[0].get_data()

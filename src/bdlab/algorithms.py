@@ -635,7 +635,9 @@ class Algorithm:
             keep = operators != "dc"
         status = np.full(len(genomes), REJECTED, dtype=np.int8)
         status[keep] = self.archive.add(
-            genomes[keep], results.descriptors[keep], results.fitness[keep]
+            genomes=genomes[keep],
+            descriptors=results.descriptors[keep],
+            fitness=results.fitness[keep],
         )
         if self.buffer is not None and results.transitions is not None:
             stored = None

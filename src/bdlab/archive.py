@@ -9,7 +9,10 @@ order, so two landing in the same cell compete as if they came one by one.
     >>> archive = CVTArchive(cvt_centroids(64, 2, 5_000, seed=0), genome_dim=3)
     >>> genomes = np.zeros((2, 3), np.float32)
     >>> descriptors = np.array([[0.2, 0.2], [0.21, 0.2]])  # the same cell
-    >>> [STATUS_NAMES[s] for s in archive.add(genomes, descriptors, np.array([1.0, 2.0]))]
+    >>> status = archive.add(
+    ...     genomes=genomes, descriptors=descriptors, fitness=np.array([1.0, 2.0])
+    ... )
+    >>> [STATUS_NAMES[s] for s in status]
     ['new', 'improved']
     >>> archive.filled_cells
     1
@@ -74,40 +77,29 @@ class Archive:
 
     # -------------------------------------------------------------- add
     def add(
-        self, genomes: np.ndarray, descriptors: np.ndarray, fitness: np.ndarray
+        self, *, genomes: np.ndarray, descriptors: np.ndarray, fitness: np.ndarray
     ) -> np.ndarray:
         """Local competition for each candidate, in order.
 
+        Keyword-only: pyribs' ``add(solution, objective, measures)`` takes
+        another order, and on a 1-D task swapped fitness and descriptors
+        would otherwise have the same size and go in unnoticed.
+
         Args:
             genomes: ``(n, genome_dim)`` the candidates.
-            descriptors: ``(n, d)`` in [0, 1], their descriptors.
+            descriptors: ``(n, d)`` in [0, 1], their descriptors (the tasks
+                clip raw ones to their bounds: :meth:`bdlab.tasks.base.Task.normalise`).
             fitness: ``(n,)`` their fitness.
 
         Returns:
             ``(n,)`` int8 status of each: ``NEW``, ``IMPROVED`` or ``REJECTED``.
 
         Raises:
-            ValueError: the lengths differ, or a fitness or descriptor is not
-                finite (nothing is added).
+            ValueError: an argument has the wrong shape, a fitness or
+                descriptor is not finite, or a descriptor lies outside
+                [0, 1]; the message names the argument, and nothing is added.
         """
-        genomes = np.asarray(genomes, dtype=np.float32).reshape(-1, self.genome_dim)
-        descriptors = np.asarray(descriptors, dtype=np.float64).reshape(
-            -1, self.descriptor_dim
-        )
-        fitness = np.asarray(fitness, dtype=np.float64).reshape(-1)
-        if not (len(genomes) == len(descriptors) == len(fitness)):
-            raise ValueError(
-                f"add() got {len(genomes)} genomes, {len(descriptors)} descriptors "
-                f"and {len(fitness)} fitness values; they must match"
-            )
-        if not (np.isfinite(fitness).all() and np.isfinite(descriptors).all()):
-            bad = np.flatnonzero(
-                ~(np.isfinite(fitness) & np.isfinite(descriptors).all(axis=1))
-            )
-            raise ValueError(
-                f"non-finite fitness or descriptor for candidates {bad.tolist()}: "
-                f"fitness {fitness[bad].tolist()}"
-            )
+        genomes, descriptors, fitness = self._checked(genomes, descriptors, fitness)
         cells = self.index_of(descriptors)
         status = np.empty(len(fitness), dtype=np.int8)
         for i, cell in enumerate(cells):
@@ -123,6 +115,48 @@ class Archive:
             self.descriptors[cell] = descriptors[i]
             self.genomes[cell] = genomes[i]
         return status
+
+    def _checked(self, genomes, descriptors, fitness) -> tuple:
+        """:meth:`add`'s arguments as float32, float64 and float64 arrays, or
+        a ValueError naming the first wrong one."""
+        if self.results_only:
+            raise ValueError(
+                "add(): this archive is a results-only snapshot (no genomes); "
+                "load a full archive_*.npz to add to it"
+            )
+        genomes = np.asarray(genomes, dtype=np.float32)
+        descriptors = np.asarray(descriptors, dtype=np.float64)
+        fitness = np.asarray(fitness, dtype=np.float64)
+        n = len(genomes) if genomes.ndim else 0
+        for name, array, shape, text in (
+            ("genomes", genomes, (n, self.genome_dim), "(n, genome_dim)"),
+            ("descriptors", descriptors, (n, self.descriptor_dim), "(n, d)"),
+            ("fitness", fitness, (n,), "(n,)"),
+        ):
+            if array.shape != shape:
+                raise ValueError(
+                    f"add(): {name} has shape {array.shape}; this archive needs "
+                    f"{text} = {shape} (n = {n} genomes, genome_dim = "
+                    f"{self.genome_dim}, d = {self.descriptor_dim})"
+                )
+        for name, array in (("fitness", fitness), ("descriptors", descriptors)):
+            finite = np.isfinite(array)
+            bad = np.flatnonzero(~(finite if array.ndim == 1 else finite.all(axis=1)))
+            if len(bad):
+                raise ValueError(
+                    f"add(): non-finite {name} for candidates {bad.tolist()}: "
+                    f"{array[bad].tolist()}"
+                )
+        outside = (descriptors < 0.0) | (descriptors > 1.0)
+        if outside.any():
+            i, j = np.argwhere(outside)[0]
+            raise ValueError(
+                f"add(): descriptors[{i}, {j}] = {float(descriptors[i, j])!r} is outside "
+                f"the archive's range [0, 1] ({int(outside.any(axis=1).sum())} of "
+                f"{n} candidates are); descriptors are normalised: "
+                "Task.normalise clips raw ones to the task's bounds"
+            )
+        return genomes, descriptors, fitness
 
     # -------------------------------------------------------------- select
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
