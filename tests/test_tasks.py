@@ -24,6 +24,34 @@ def test_gym_id_is_registered_and_dims_match(name):
     env.close()
 
 
+def _episode_length(env, seed):
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for t in range(1, 10**5):
+        *_, terminated, truncated, info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            return t, terminated, truncated, info["fitness"]
+    raise AssertionError("the episode never ended")
+
+
+@pytest.mark.parametrize("name", ["point-omni", "halfcheetah", "hopper"])
+def test_registered_ids_carry_the_time_limit_and_keep_the_episode_length(name):
+    """gymnasium's TimeLimit (``max_episode_steps``) truncates on the very step
+    the env truncates itself: a registered id's episode equals make_env's
+    (halfcheetah never terminates: it ends on the limit; hopper falls)."""
+    task = get_task(name)
+    wrapped = gymnasium.make(task.gym_id)
+    assert wrapped.spec.max_episode_steps == task.episode_length
+    for seed in (0, 1):
+        episode = _episode_length(wrapped, seed)
+        assert episode == _episode_length(make_env(task), seed)
+        if name == "hopper":  # random actions: it falls long before the limit
+            assert episode[0] < task.episode_length and episode[1:3] == (True, False)
+        else:
+            assert episode[:3] == (task.episode_length, False, True)
+    wrapped.close()
+
+
 @pytest.mark.parametrize("name", LOCOMOTION)
 def test_locomotion_descriptors_stay_in_bounds(name, rng):
     task = get_task(name)
