@@ -176,6 +176,42 @@ def test_cvt_is_deterministic_spread_and_cached(monkeypatch, tmp_path):
     assert np.max(np.linalg.norm(pts - a[near], axis=1)) < 0.15
 
 
+@pytest.mark.parametrize(
+    "damage",
+    ["garbage", "empty", "pickle", "other shape", "float32", "nan", "outside"],
+)
+def test_a_damaged_cvt_cache_is_computed_again_and_replaced(
+    damage, monkeypatch, tmp_path
+):
+    monkeypatch.setenv("BDLAB_CACHE_DIR", str(tmp_path))
+    fresh = cvt_centroids(8, 2, 500, seed=0, use_cache=False)
+    path = tmp_path / "centroids" / "cvt_k8_d2_n500_s0.npy"
+    path.parent.mkdir()
+    if damage in ("garbage", "empty", "pickle"):
+        data = {"garbage": b"\x93NUMPY\x01garbage", "empty": b""}.get(damage)
+        if data is None:
+            np.save(path, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+        else:
+            path.write_bytes(data)
+    else:
+        wrong = {
+            "other shape": np.zeros((4, 2)),
+            "float32": fresh.astype(np.float32),
+            "nan": np.where(fresh > 0.5, np.nan, fresh),
+            "outside": fresh + 1.0,
+        }[damage]
+        np.save(path, wrong)
+    np.testing.assert_array_equal(cvt_centroids(8, 2, 500, seed=0), fresh)
+    np.testing.assert_array_equal(np.load(path), fresh)  # the file was replaced
+
+
+def test_an_unwritable_cvt_cache_only_costs_the_k_means(monkeypatch, tmp_path):
+    (tmp_path / "a-file").write_text("not a folder")
+    monkeypatch.setenv("BDLAB_CACHE_DIR", str(tmp_path / "a-file"))
+    fresh = cvt_centroids(8, 2, 500, seed=0, use_cache=False)
+    np.testing.assert_array_equal(cvt_centroids(8, 2, 500, seed=0), fresh)
+
+
 def test_grid_archive_indexes_cells():
     archive = GridArchive(4, 2, genome_dim=1)
     assert archive.n_cells == 16

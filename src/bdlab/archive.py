@@ -379,17 +379,38 @@ def cvt_centroids(
         )
     key = f"cvt_k{n_cells}_d{descriptor_dim}_n{n_samples}_s{seed}"
     path = cache_dir() / "centroids" / f"{key}.npy"
-    if use_cache and path.exists():
-        centroids = np.load(path)
-        if centroids.shape == (n_cells, descriptor_dim):
-            return centroids
+    if use_cache:
+        cached = _cached_centroids(path, (n_cells, descriptor_dim))
+        if cached is not None:
+            return cached
     rng = seeding.generator(seed, "centroids", n_cells, descriptor_dim, n_samples)
     samples = rng.random((n_samples, descriptor_dim))
     centroids = kmeans(samples, n_cells, rng)
     if use_cache:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, centroids)
+        try:
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, centroids)
+        except OSError:  # a read-only or full cache only costs the next k-means
+            pass
+    return centroids
+
+
+def _cached_centroids(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The centroids cached at ``path``, or None where there are none that
+    fit: missing, unreadable, damaged, of another shape or dtype, or not
+    finite in [0, 1] (then they are computed again and the file replaced)."""
+    try:
+        centroids = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    if not (
+        isinstance(centroids, np.ndarray)
+        and centroids.shape == shape
+        and centroids.dtype == np.float64
+        and np.all((centroids >= 0.0) & (centroids <= 1.0))
+    ):
+        return None
     return centroids
 
 

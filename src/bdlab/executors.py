@@ -3,8 +3,9 @@
 bdlab talks to both through the ``concurrent.futures.Executor`` seam: the
 evaluator maps episodes over it, the ablation runner submits whole runs to it.
 A Dask cluster's executor is ``distributed.Client(address).get_executor()``;
-on SLURM or PBS, ``dask-jobqueue`` starts one (see the README). Dask is the
-optional extra ``bdlab[dask]``; nothing else needs it.
+on SLURM or PBS, ``dask-jobqueue`` starts one (docs/clusters.md). Dask is the
+optional extra ``dask`` (``pip install -e '.[dask]'`` from a checkout: bdlab is
+not on PyPI); nothing else needs it.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
         from distributed import Client, LocalCluster
     except ImportError:
         raise ExecutorError(
-            "--executor dask needs Dask: pip install 'bdlab[dask]' (or the lock)"
+            "--executor dask needs Dask: run 'pip install -e .[dask]' in a bdlab "
+            "checkout (bdlab is not on PyPI), or 'make venv' there"
         ) from None
     if scheduler:
         try:
