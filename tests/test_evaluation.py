@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -143,12 +145,55 @@ def test_workers_end_when_their_run_is_killed(tmp_path):
     assert not alive, f"workers {alive} outlived their run"
 
 
-def _alive(pid: int) -> bool:
-    import os
+EARLY_KILL = """\
+import os, signal
+from multiprocessing import resource_tracker
+from bdlab.evaluation import make_pool
+if __name__ == "__main__":
+    pool = make_pool(2)
+    for _ in range(2):  # each submit spawns one worker (spawn context)
+        pool.submit(os.getpid)
+    tracker = resource_tracker._resource_tracker._pid
+    print(*pool._processes, *([tracker] if tracker else []), flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)  # before the workers reach their code
+"""
 
+
+@pytest.mark.slow  # 3 s: a fresh interpreter imports bdlab
+def test_workers_killed_with_their_run_as_the_pool_starts_end_too(tmp_path):
+    """kill -9 of a run while its workers are still starting (their
+    initializer not yet run): they end anyway, and the pool's resource tracker
+    with them (they used to outlive it under PID 1, waiting for work)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "early.py"
+    script.write_text(EARLY_KILL)
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True
+    )
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert proc.wait(timeout=60) == -signal.SIGKILL
+    assert len(pids) >= 2, pids  # two workers (and the tracker)
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        deadline = time.time() + 5
+        alive = pids
+        while alive and time.time() < deadline:
+            time.sleep(0.1)
+            alive = [p for p in pids if _alive(p)]
+        assert not alive, f"processes {alive} of {pids} outlived their run"
+    finally:
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie that no one reaps does not)."""
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
         return False
-    state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
-    return state != "Z"
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"

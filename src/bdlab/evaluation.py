@@ -156,16 +156,44 @@ class _Hung(Exception):
     pass
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
+    """The first instruction of an evaluation worker: end with the run.
+
+    A worker whose run was SIGKILLed would wait for work for ever (80 MB
+    each, and the pool's resource tracker with them): the pipe it waits on
+    stays open, since every worker holds its ends too. So the kernel kills the
+    worker when its parent dies (Linux), and a thread checks every second
+    (elsewhere). ``parent`` comes from the parent itself: a worker that starts
+    after its run died already has another parent, and ends at once.
+
+    Args:
+        parent: the pid of the process that made the pool.
+    """
+    _kill_me_with_my_parent()
+    if os.getppid() != parent:  # it died before the line above
+        os._exit(0)
+    threading.Thread(target=_end_with_parent, args=(parent,), daemon=True).start()
     # Ctrl-C reaches the whole process group: the main process decides.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Workers run numpy policies only: they never import torch (about 190 MB
     # and a second of start-up each); one BLAS thread, as set before spawning.
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
-    # A worker whose run was SIGKILLed would wait for work for ever: it ends
-    # when its parent is gone.
-    threading.Thread(target=_end_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _kill_me_with_my_parent() -> bool:
+    """Ask Linux for SIGKILL when this process's parent ends
+    (``prctl(PR_SET_PDEATHSIG)``); False where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def _end_with_parent(parent: int, every_s: float = 1.0) -> None:
@@ -175,7 +203,20 @@ def _end_with_parent(parent: int, every_s: float = 1.0) -> None:
 
 
 def make_pool(workers: int) -> Executor:
-    """A local process pool of ``workers`` evaluation workers (spawned, 1 thread each)."""
+    """A local process pool of ``workers`` evaluation workers (spawned, 1 thread each).
+
+    The workers end with this process, even one killed while they start
+    (:func:`_worker_init`). On Linux they end with the *thread* that started
+    them: submit to the pool from a thread that outlives it (the main thread,
+    as bdlab does), or a worker dies with its thread and the evaluator
+    replaces the pool (the same results, a retry's cost).
+
+    Args:
+        workers: the number of worker processes.
+
+    Returns:
+        A ``ProcessPoolExecutor``.
+    """
     # Spawned children read these at interpreter start, before numpy loads BLAS.
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
@@ -183,6 +224,7 @@ def make_pool(workers: int) -> Executor:
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_worker_init,
+        initargs=(os.getpid(),),
     )
 
 
