@@ -154,3 +154,122 @@ def _cmdline(pid: int) -> bytes:
         return Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return b""
+
+
+KILLED_AT = """\
+import os, signal, sys
+from concurrent.futures import ProcessPoolExecutor
+from bdlab.config import make_config
+from bdlab.runner import Runner
+
+where, folder, how = sys.argv[1:]
+
+
+def die():
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+if where in ("archive_final.npz", "manifest.json"):  # the last writes
+    replace = os.replace
+
+    def replace_or_die(src, dst, *args, **kwargs):
+        if os.path.basename(dst) == where and (
+            where != "manifest.json" or '"status": "finished"' in open(src).read()
+        ):
+            die()  # the temporary file written, not yet in place
+        return replace(src, dst, *args, **kwargs)
+
+    os.replace = replace_or_die
+elif where == "pool":  # the workers spawned, none of them started yet
+    submit = ProcessPoolExecutor.submit
+
+    def submit_or_die(self, *args, **kwargs):
+        future = submit(self, *args, **kwargs)
+        if len(self._processes) == self._max_workers:
+            print(*self._processes, flush=True)
+            die()
+        return future
+
+    ProcessPoolExecutor.submit = submit_or_die
+if how == "new":
+    config = make_config(
+        "smoke", task="walker", algo="pga-me", workers=2, progress=False
+    )
+    Runner(config, folder).run()
+else:
+    Runner.resume(folder, workers=2, progress=False).run()
+"""
+
+
+def _run_killed_at(where: str, folder: Path, how: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", KILLED_AT, where, str(folder), how],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def _results(folder: Path) -> dict:
+    """metrics.csv without its timing columns, and every archive snapshot's
+    arrays: what a resume must reproduce bit for bit."""
+    import numpy as np
+
+    from bdlab.io import read_metrics
+
+    metrics = read_metrics(folder / "metrics.csv")
+    out = {k: v.tobytes() for k, v in metrics.items() if "time" not in k}
+    for path in sorted(folder.glob("archive_*.npz")):
+        with np.load(path) as data:
+            out[path.name] = {k: data[k].tobytes() for k in data.files}
+    return out
+
+
+@pytest.mark.slow
+def test_kills_in_the_last_writes_and_in_pool_start_up_resume_to_the_same_run(
+    tmp_path,
+):
+    """A walker pga-me run with 2 workers, kill -9ed before its final archive
+    and its finished manifest are moved into place and while a resumed run's
+    workers are starting (they end with it), resumes to the undisturbed run's
+    metrics and archives, bit for bit."""
+    from bdlab.io import read_json_object
+
+    undisturbed = tmp_path / "undisturbed"
+    done = _run_killed_at("nowhere", undisturbed, "new")
+    assert done.returncode == 0, done.stderr
+    folder = tmp_path / "killed"
+    for where, how in [
+        ("archive_final.npz", "new"),
+        ("pool", "resume"),
+        ("manifest.json", "resume"),
+    ]:
+        killed = _run_killed_at(where, folder, how)
+        assert killed.returncode == -signal.SIGKILL, (where, killed.stderr)
+        status = read_json_object(folder / "manifest.json", "manifest")["status"]
+        assert status != "finished" and (folder / "checkpoint").is_dir(), where
+        if where == "pool":
+            workers = [int(p) for p in killed.stdout.split()]
+            assert len(workers) == 2
+            deadline = time.time() + 5
+            while any(map(_alive, workers)) and time.time() < deadline:
+                time.sleep(0.1)
+            assert not any(map(_alive, workers)), "workers outlived their run"
+    done = _run_killed_at("nowhere", folder, "resume")
+    assert done.returncode == 0, done.stderr
+    assert read_json_object(folder / "manifest.json", "manifest")["status"] == (
+        "finished"
+    )
+    assert len(read_json_object(folder / "manifest.json", "manifest")["resumed"]) == 3
+    assert _results(folder) == _results(undisturbed)
+    names = {p.name for p in folder.iterdir()} - {".lock"}
+    assert names == {p.name for p in undisturbed.iterdir()} - {".lock"}
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie that no one reaps does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
