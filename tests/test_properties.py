@@ -214,3 +214,51 @@ def test_any_json_file_bytes_are_an_object_or_one_line(data):
             assert "\n" not in str(err) and "config.json" in str(err)
         else:
             assert isinstance(obj, dict) and not json_depth_exceeded(obj, JSON_DEPTH)
+
+
+ARRAYS = st.tuples(
+    st.one_of(st.none(), st.lists(st.integers(0, 4), max_size=3)),  # None: right
+    st.sampled_from([0.5, 0.0, 1.0, -0.1, 1.5, math.nan, math.inf]),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(0, 4), genomes=ARRAYS, descriptors=ARRAYS, fitness=ARRAYS)
+def test_any_archive_add_is_accepted_or_refused_naming_the_argument(
+    n, genomes, descriptors, fitness
+):
+    """Arrays of any shape and value: ``Archive.add`` adds them, exactly when
+    they are ``(n, 3)``, ``(n, 2)`` in [0, 1] and ``(n,)`` finite, or refuses
+    them naming the wrong argument, the archive unchanged."""
+    import numpy as np
+
+    from bdlab.archive import CVTArchive
+
+    archive = CVTArchive(np.array([[0.25, 0.25], [0.75, 0.75]]), genome_dim=3)
+    right = {"genomes": (n, 3), "descriptors": (n, 2), "fitness": (n,)}
+    arrays = {
+        name: np.full(right[name] if shape is None else shape, value)
+        for name, (shape, value) in zip(
+            right, (genomes, descriptors, fitness), strict=True
+        )
+    }
+    n = arrays["genomes"].shape[0] if arrays["genomes"].ndim else 0
+    shapes = {"genomes": (n, 3), "descriptors": (n, 2), "fitness": (n,)}
+    # what add refuses, in the order it checks: shapes, finite values, range
+    wrong = [
+        f"{k} has shape" for k, shape in shapes.items() if arrays[k].shape != shape
+    ]
+    if n and not math.isfinite(fitness[1]):
+        wrong.append("non-finite fitness")
+    if n and not math.isfinite(descriptors[1]):
+        wrong.append("non-finite descriptors")
+    if n and descriptors[1] in (-0.1, 1.5):
+        wrong.append("outside the archive's range [0, 1]")
+    try:
+        status = archive.add(**arrays)
+    except ValueError as err:
+        assert wrong and wrong[0] in str(err) and "\n" not in str(err), err
+        assert archive.filled_cells == 0
+        return
+    assert not wrong, wrong
+    assert status.shape == (n,) and archive.filled_cells == min(n, 1)
