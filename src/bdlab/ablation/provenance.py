@@ -207,29 +207,7 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         Markdown lines, ending in an empty line.
     """
     runs = run_compute(ablation, runs_dir, task)
-    letters = host_letters(r["host"] for r in runs.values())
-    lines = ["#### Hosts and equal compute", ""]
-    if len(letters) == 1:
-        lines += [
-            f"All {len(runs)} runs name one machine ({next(iter(letters))}), "
-            "but hosts of one machine type can still differ in speed by up to "
-            "about 2x, which only a host calibration tells apart.",
-            "",
-        ]
-    else:
-        lines += [
-            f"The {len(runs)} runs came from {len(letters)} hosts: their wall and "
-            "CPU times measure the hosts as much as the arms, so the wall-time "
-            "figure draws each host apart (one line style each).",
-            "",
-        ]
-        for host, letter in letters.items():
-            per_arm = [
-                f"{arm.name} {sum(k[0] == arm.name and r['host'] == host for k, r in runs.items())}"  # noqa: E501
-                for arm in ablation.arms
-            ]
-            lines.append(f"- {letter}: {host} (runs per arm: {', '.join(per_arm)})")
-        lines.append("")
+    lines = ["#### Hosts and equal compute", "", *_host_lines(ablation, runs)]
     if all(r["speed"] is None for r in runs.values()):
         return lines + [
             f"None of these {len(runs)} runs recorded a host calibration (they "
@@ -237,7 +215,42 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
             "hosts, so no calibrated (equal-compute) view is drawn.",
             "",
         ]
-    lines += [
+    return lines + _calibrated_lines(ablation, runs) + [""]
+
+
+def _host_lines(ablation, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """The hosts of ``runs`` (:func:`run_compute`): one sentence when they
+    name one machine, else a sentence and one line per host with its runs
+    per arm; ending in an empty line."""
+    letters = host_letters(r["host"] for r in runs.values())
+    if len(letters) == 1:
+        return [
+            f"All {len(runs)} runs name one machine ({next(iter(letters))}), "
+            "but hosts of one machine type can still differ in speed by up to "
+            "about 2x, which only a host calibration tells apart.",
+            "",
+        ]
+    lines = [
+        f"The {len(runs)} runs came from {len(letters)} hosts: their wall and "
+        "CPU times measure the hosts as much as the arms, so the wall-time "
+        "figure draws each host apart (one line style each).",
+        "",
+    ]
+    for host, letter in letters.items():
+        per_arm = [
+            f"{arm.name} "
+            f"{sum(k[0] == arm.name and r['host'] == host for k, r in runs.items())}"
+            for arm in ablation.arms
+        ]
+        lines.append(f"- {letter}: {host} (runs per arm: {', '.join(per_arm)})")
+    return lines + [""]
+
+
+def _calibrated_lines(ablation, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """The equal-compute view of ``runs`` (:func:`run_compute`): what the
+    calibrated scale is, a table of each arm's medians over its runs on the
+    scale, and why each other run is not on it."""
+    lines = [
         "Calibrated CPU time: a run's CPU seconds times its host's speed "
         "(bdlab.calibration; 1.0 is the reference host), in reference-host "
         f"seconds; only for runs whose host speeds agree within {TOLERANCE:.0%} "
@@ -245,24 +258,6 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         "Median over those runs:",
         "",
     ]
-    cells = []
-    for arm in ablation.arms:
-        mine = [r for k, r in runs.items() if k[0] == arm.name]
-        kept = [r for r in mine if r["why_not"] is None]
-
-        def median(key, kept=kept):
-            return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
-
-        kept_of = f"{len(kept)} of {len(mine)}"
-        cells.append(
-            [
-                arm.name,
-                kept_of,
-                median("speed"),
-                median("cpu_s"),
-                median("calibrated_cpu_s"),
-            ]
-        )
     header = [
         "arm",
         "runs on the scale",
@@ -270,9 +265,29 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         "CPU time (s)",
         "calibrated CPU time (s)",
     ]
+    cells = [_calibrated_row(arm.name, runs) for arm in ablation.arms]
     lines += markdown_table(header, cells)
     left_out = [(k, r["why_not"]) for k, r in runs.items() if r["why_not"] is not None]
     if left_out:
         lines += ["", "Not on the calibrated scale:", ""]
         lines += [f"- `{arm}` seed {seed}: {why}" for (arm, seed), why in left_out]
-    return lines + [""]
+    return lines
+
+
+def _calibrated_row(arm: str, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """``arm``'s row of the calibrated table: its runs on the scale (of its
+    runs), and their median host speed, CPU and calibrated CPU seconds ("-"
+    when none is on the scale)."""
+    mine = [r for k, r in runs.items() if k[0] == arm]
+    kept = [r for r in mine if r["why_not"] is None]
+
+    def median(key):
+        return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
+
+    return [
+        arm,
+        f"{len(kept)} of {len(mine)}",
+        median("speed"),
+        median("cpu_s"),
+        median("calibrated_cpu_s"),
+    ]
