@@ -230,3 +230,108 @@ def test_the_run_notebook_runs_the_config_it_is_sent_whole(ablation_file, tmp_pa
     sent = dataclasses.replace(job.config, workers=1).to_dict()
     assert written == json.loads(json.dumps(sent))
     assert written["greedy_actors"] == 2 and written["algo"] == "bd-pga"
+
+
+def _fake_finished(job, runs_dir, cpu_s):
+    """A finished run of ``job`` in ``runs_dir`` as far as an ablation reads it:
+    its config and a finished manifest recording ``cpu_s`` (None: none)."""
+    folder = job.folder(runs_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps(job.config.to_dict()))
+    manifest = {"status": "finished"}
+    if cpu_s is not None:
+        manifest["cpu_s"] = cpu_s
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_progress_counts_the_runs_and_estimates_from_finished_runs_of_each_arm(
+    tmp_path, ablation_file
+):
+    from bdlab.ablation.jobs import job_state
+    from bdlab.ablation.run import Progress
+
+    ablation = load_ablation(ablation_file())
+    me0, me1, bd0, bd1 = ablation.jobs()
+    runs = tmp_path / "runs"
+    _fake_finished(me0, runs, 100.0)  # finished before this ablate
+    states = {job: job_state(job, runs) for job in ablation.jobs()}
+    progress = Progress(states, runs)
+    # me s1 has me s0's 100 s; the bd runs have no finished run of theirs yet
+    assert progress.line(running=1) == (
+        "0 done, 1 running, 2 left; about 100 CPU-s in 1 of the 3 unfinished "
+        "runs (no estimate yet for the others)"
+    )
+    _fake_finished(me1, runs, 300.0)
+    progress.ended(me1, finished=True)
+    assert progress.line(running=2) == "1 done, 2 running, 0 left; no estimate yet"
+    _fake_finished(bd0, runs, 5400.0)
+    progress.ended(bd0, finished=True)
+    assert progress.line(running=1) == (
+        "2 done, 1 running, 0 left; about 90 CPU-min in the unfinished run"
+    )
+    progress.ended(bd1, finished=False)  # failed or stopped: not done, not left
+    assert progress.line(running=0) == "2 done, 0 running, 0 left"
+
+
+def test_progress_takes_the_median_of_an_arm_and_leaves_out_runs_without_cpu_s(
+    tmp_path, ablation_file
+):
+    from bdlab.ablation.run import Progress
+
+    text = ablation_file.text.replace("[0, 1]", "[0, 1, 2, 3]")
+    ablation = load_ablation(ablation_file(text))
+    runs = tmp_path / "runs"
+    me = [j for j in ablation.jobs() if j.arm.name == "me"]
+    bd = [j for j in ablation.jobs() if j.arm.name == "bd"]
+    for job, cpu in zip(me, (3600.0, 7200.0, None), strict=False):
+        _fake_finished(job, runs, cpu)  # me s2 predates cpu_s: no estimate from it
+    states = {job: "finished" for job in me[:3]} | {me[3]: "new"}
+    states |= {job: "new" for job in bd}
+    progress = Progress(states, runs)
+    cpu, known = progress.estimate()
+    assert (cpu, known) == (5400.0, 1)  # median of 3600 and 7200, me s3 only
+    for job in bd[:3]:
+        _fake_finished(job, runs, 36000.0)
+        progress.ended(job, finished=True)
+    assert progress.estimate() == (5400.0 + 36000.0, 2)
+    assert progress.line(running=0).endswith(
+        "about 11.5 CPU-h in the 2 unfinished runs"
+    )
+
+
+def test_ablate_prints_each_finished_run_with_the_progress(
+    tmp_path, monkeypatch, ablation_file
+):
+    import re
+
+    import bdlab.ablation.run as run_module
+
+    cpu = {"me": 100.0, "bd": 50.0}
+
+    def fake(job, runs_dir, workers, state, stop=None):
+        _fake_finished(job, runs_dir, cpu[job.arm.name] + job.seed)
+
+    monkeypatch.setattr(run_module, "_run_job", fake)
+    ablation = load_ablation(ablation_file())
+    logs = []
+    run_ablation(ablation, tmp_path / "runs", tmp_path / "r", jobs=1,
+                 report=False, log=logs.append)  # fmt: skip
+    lines = [line for line in logs if line.startswith("  [")]
+    pattern = (
+        r"  \[(\d)/4\] (me|bd) point-omni seed (\d): done \(\d+ s so far\); "
+        r"(\d) done, (\d) running, (\d) left(; .*)?"
+    )
+    found = [re.fullmatch(pattern, line) for line in lines]
+    assert all(found) and len(found) == 4, lines
+    for k, match in enumerate(found, 1):
+        counter, done, running, left = (int(match[i]) for i in (1, 4, 5, 6))
+        assert counter == done == k and running + left == 4 - k
+    tails = [match[7] for match in found]
+    # the ThreadPool runs the jobs in order: me 0, me 1, bd 0, bd 1
+    assert tails[0] == (
+        "; about 100 CPU-s in 1 of the 3 unfinished runs (no estimate yet for "
+        "the others)"
+    )
+    assert tails[1] == "; no estimate yet"
+    assert tails[2] == "; about 50 CPU-s in the unfinished run"
+    assert tails[3] is None

@@ -16,6 +16,7 @@ import dataclasses
 import json
 import os
 import signal
+import statistics
 import sys
 import threading
 import time
@@ -217,10 +218,12 @@ def _run_jobs(
     log: Callable[[str], object],
 ) -> list[tuple[str, Exception]]:
     """Run ``todo`` on ``executor`` or a local pool of ``jobs`` threads,
-    logging each outcome; returns the failures as ``(label, error)``. After a
-    stop request no queued job starts."""
+    logging each outcome with the ablation's progress (:class:`Progress`);
+    returns the failures as ``(label, error)``. After a stop request no
+    queued job starts."""
     start = time.time()
     failures = []
+    progress = Progress(states, runs_dir)
     pool = executor or ThreadPoolExecutor(max_workers=jobs)
     try:
         futures = {
@@ -230,8 +233,12 @@ def _run_jobs(
         for done, future in enumerate(as_completed(futures), 1):
             if future.cancelled():
                 continue
+            job = futures[future]
             counter = f"  [{done}/{len(todo)}] "
-            _log_outcome(future, futures[future], counter, stop, failures, log, start)
+            outcome = _outcome(future, job, stop, failures, start)
+            progress.ended(job, finished=outcome.startswith("done"))
+            running = sum(f.running() for f in futures if not f.done())
+            log(f"{counter}{_label(job)}: {outcome}; {progress.line(running)}")
             if stop is not None and stop.signal:
                 for other in futures:
                     other.cancel()  # queued runs never start
@@ -241,27 +248,116 @@ def _run_jobs(
     return failures
 
 
-def _log_outcome(
+def _label(job: Job) -> str:
+    return f"{job.arm.name} {job.task} seed {job.seed}"
+
+
+def _outcome(
     future: Future,
     job: Job,
-    counter: str,
     stop: _KernelStopRequests | None,
     failures: list[tuple[str, Exception]],
-    log: Callable[[str], object],
     start: float,
-) -> None:
-    """Log how ``job``'s ``future`` ended; a failure (not a stop) joins
+) -> str:
+    """How ``job``'s ``future`` ended, in words; a failure (not a stop) joins
     ``failures``."""
-    label = f"{job.arm.name} {job.task} seed {job.seed}"
     try:
         future.result()
-        log(f"{counter}{label}: done ({time.time() - start:.0f} s so far)")
+        return f"done ({time.time() - start:.0f} s so far)"
     except Exception as err:  # noqa: BLE001 - report every failed run, then stop
         if stop is not None and stop.signal:
-            log(f"{counter}{label}: stopped ({stop.signal})")
-            return
-        failures.append((label, err))
-        log(f"{counter}{label}: FAILED: {str(err).splitlines()[-1]}")
+            return f"stopped ({stop.signal})"
+        failures.append((_label(job), err))
+        return f"FAILED: {str(err).splitlines()[-1]}"
+
+
+class Progress:
+    """An ablation's progress as its runs end: how many are done, running
+    and left to start, and the CPU time the unfinished ones need, estimated
+    from the finished runs of the same arm and task (the ablation has one
+    budget).
+
+    The estimate of an unfinished run is the median CPU seconds (its
+    manifest's ``cpu_s``) of the finished runs of its arm and task, those
+    finished before this ablate and those finished since; a running run
+    counts whole. A run whose arm and task have no finished run yet has no
+    estimate, and the line says so.
+
+    Args:
+        states: every job's state when the ablation started
+            (:func:`bdlab.ablation.jobs.job_state`).
+        runs_dir: the runs' folder.
+    """
+
+    def __init__(self, states: dict[Job, str], runs_dir: Path) -> None:
+        self.runs_dir = runs_dir
+        self.unfinished = [job for job, state in states.items() if state != "finished"]
+        self.done = 0
+        self.cpu_s: dict[tuple[str, str], list[float]] = {}
+        for job, state in states.items():
+            if state == "finished":
+                self._record(job)
+
+    def _record(self, job: Job) -> None:
+        """Add ``job``'s CPU seconds (from its manifest) to its arm's and
+        task's, when its manifest records them."""
+        from bdlab.io import RunFolderError, read_json_object
+        from bdlab.manifest import recorded_cpu_s
+
+        try:
+            manifest = read_json_object(
+                job.folder(self.runs_dir) / "manifest.json", "the run's manifest"
+            )
+        except (RunFolderError, OSError):
+            return  # no estimate from it
+        cpu = recorded_cpu_s(manifest)
+        if cpu is not None:
+            self.cpu_s.setdefault((job.arm.name, job.task), []).append(cpu)
+
+    def ended(self, job: Job, finished: bool) -> None:
+        """``job`` ended: finished (its CPU seconds join the estimate), or
+        failed or stopped (it is no longer counted as unfinished work)."""
+        self.unfinished.remove(job)
+        if finished:
+            self.done += 1
+            self._record(job)
+
+    def estimate(self) -> tuple[float, int]:
+        """``(CPU seconds, runs)``: the estimated CPU seconds of the
+        unfinished runs that have an estimate, and how many have one."""
+        known = [
+            statistics.median(self.cpu_s[key])
+            for job in self.unfinished
+            if (key := (job.arm.name, job.task)) in self.cpu_s
+        ]
+        return sum(known), len(known)
+
+    def line(self, running: int) -> str:
+        """The progress after a run ended, ``running`` runs still running:
+        e.g. "3 done, 2 running, 3 left; about 1.2 CPU-h in the 5 unfinished
+        runs" or "1 done, 2 running, 5 left; no estimate yet"."""
+        left = len(self.unfinished) - running
+        counts = f"{self.done} done, {running} running, {left} left"
+        if not self.unfinished:
+            return counts
+        cpu, known = self.estimate()
+        if not known:
+            return f"{counts}; no estimate yet"
+        total = len(self.unfinished)
+        runs = f"the {total} unfinished runs" if total > 1 else "the unfinished run"
+        if known < total:
+            runs = f"{known} of the {total} unfinished runs (no estimate yet for the others)"
+        return f"{counts}; about {_cpu_time(cpu)} in {runs}"
+
+
+def _cpu_time(seconds: float) -> str:
+    """CPU seconds in words: CPU-s below 2 minutes, CPU-min below 2 hours,
+    else CPU-h."""
+    if seconds < 120:
+        return f"{seconds:.0f} CPU-s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} CPU-min"
+    return f"{seconds / 3600:.1f} CPU-h"
 
 
 def _raise_unless_finished(
