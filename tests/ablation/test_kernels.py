@@ -54,3 +54,69 @@ def test_a_run_notebook_killed_mid_write_is_never_left_truncated(tmp_path):
     done = subprocess.run([sys.executable, "-c", code, str(output)])
     assert done.returncode == -signal.SIGKILL
     assert output.read_text() == '{"old": "complete"}'
+
+
+def test_the_working_folders_notebook_runs_when_it_has_one_else_bdlabs(tmp_path):
+    """bdlab ablate runs lab/notebooks/<name>.py for lab/ablations/x.toml (the
+    layout bdlab init makes), notebook by notebook, else bdlab's own."""
+    from bdlab.ablation.file import NOTEBOOKS
+    from bdlab.ablation.kernels import notebook_path
+
+    lab = tmp_path / "lab"
+    (lab / "ablations").mkdir(parents=True)
+    (lab / "notebooks").mkdir()
+    path = lab / "ablations" / "x.toml"
+    own = lab / "notebooks" / "run_experiment.py"
+    own.write_text("# mine\n")
+    assert notebook_path("run_experiment", path) == own.resolve()
+    assert (
+        notebook_path("ablation_report", path)
+        == (NOTEBOOKS / "ablation_report.py").resolve()
+    )
+    elsewhere = tmp_path / "x.toml"  # no notebooks/ beside its folder
+    assert (
+        notebook_path("run_experiment", elsewhere)
+        == (NOTEBOOKS / "run_experiment.py").resolve()
+    )
+    shipped = NOTEBOOKS.parent / "ablations" / "contrastive_only.toml"
+    assert notebook_path("run_experiment", shipped).parent == NOTEBOOKS.resolve()
+
+
+def test_the_bdlab_kernel_is_registered_for_this_interpreter_once(tmp_path):
+    import json
+
+    from bdlab.ablation.kernels import install_kernel
+
+    line = install_kernel(tmp_path)
+    spec = tmp_path / "share" / "jupyter" / "kernels" / "bdlab" / "kernel.json"
+    assert line.startswith(f"kernel 'bdlab' registered for {sys.executable} (")
+    kernel = json.loads(spec.read_text())
+    assert (
+        kernel["argv"][0] == sys.executable and "ipykernel_launcher" in kernel["argv"]
+    )
+    assert kernel["display_name"] == "bdlab"
+    assert install_kernel(tmp_path).startswith(
+        f"kernel 'bdlab' already runs {sys.executable} ("
+    )
+    kernel["argv"][0] = "/elsewhere/bin/python"  # another interpreter's spec
+    spec.write_text(json.dumps(kernel))
+    assert "registered for" in install_kernel(tmp_path)
+    assert json.loads(spec.read_text())["argv"][0] == sys.executable
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    line = install_kernel(blocked)  # a prefix that cannot hold a folder
+    assert line.startswith("kernel 'bdlab' not registered (")
+    assert line.endswith("-m ipykernel install --user --name bdlab registers it")
+
+
+def test_bdlab_init_registers_the_kernel(tmp_path, monkeypatch, capsys):
+    """bdlab init ends with the kernel line (here into a temporary prefix:
+    the registration itself is the test above)."""
+    import bdlab.ablation.kernels as kernels
+    from bdlab.cli import main
+
+    real = kernels.install_kernel
+    monkeypatch.setattr(kernels, "install_kernel", lambda: real(tmp_path / "env"))
+    assert main(["init", str(tmp_path / "lab")]) == 0
+    assert "kernel 'bdlab' registered for" in capsys.readouterr().out
+    assert (tmp_path / "env" / "share" / "jupyter" / "kernels" / "bdlab").is_dir()

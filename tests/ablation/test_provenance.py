@@ -4,7 +4,6 @@ import time
 
 import pytest
 
-import bdlab.ablation.provenance as provenance
 from bdlab.ablation import load_ablation
 from bdlab.ablation.provenance import (
     provenance_markdown,
@@ -21,6 +20,7 @@ def test_the_reproduce_command_names_the_shipped_file_and_every_override(
     from pathlib import Path
 
     shipped = Path(__file__).parents[2] / "ablations" / "successors.toml"
+    monkeypatch.chdir(shipped.parents[1])  # the checkout
     ablation = load_ablation(shipped).with_overrides(
         budget="demo", tasks=["ant-omni"], seeds=[0, 1, 2, 3, 4]
     )
@@ -29,15 +29,16 @@ def test_the_reproduce_command_names_the_shipped_file_and_every_override(
     )
     # seeds that are not 0..N-1 are the file's own: no --seeds
     odd = load_ablation(ablation_file(ablation_file.text.replace("[0, 1]", "[3, 7]")))
-    assert reproduce_command(odd) == (
+    assert reproduce_command(odd, cwd=Path(odd.path).parent) == (
         "bdlab ablate ablation.toml --task point-omni --budget smoke"
     )
     from bdlab.cli import _parser
 
     args = _parser().parse_args(reproduce_command(ablation).split()[1:])
     assert (args.task, args.budget, args.seeds) == (["ant-omni"], "demo", 5)
-    # from an installed package (no checkout) a shipped file goes by its name
-    monkeypatch.setattr(provenance, "project_root", lambda: None)
+    # from outside the checkout (or an installed package) a shipped file goes
+    # by its name
+    monkeypatch.chdir(Path(odd.path).parent)
     assert reproduce_command(ablation).startswith("bdlab ablate successors --task")
 
 
@@ -170,3 +171,79 @@ def test_the_compute_lines_split_hosts_and_scale_only_the_agreeing_runs(
         line.startswith("- `bd` seed 1: host speed 2.05, outside") for line in lines
     )
     assert lines[-1] == ""
+
+
+def test_the_reproduce_command_works_from_the_folder_it_ran_in(tmp_path, ablation_file):
+    """stats.md's command names the file as seen from where bdlab ablate ran:
+    ``ablations/x.toml`` in a checkout or a bdlab init folder, a shipped file
+    by its name from anywhere else, any other by its relative path."""
+    from pathlib import Path
+
+    root = Path(__file__).parents[2]
+    lab = tmp_path / "lab"
+    (lab / "ablations").mkdir(parents=True)
+    own = lab / "ablations" / "contrastive_only.toml"
+    own.write_text((root / "ablations" / "contrastive_only.toml").read_text())
+    checkout = load_ablation(root / "ablations" / "contrastive_only.toml")
+    mine = load_ablation(own)
+    tail = "--task ant-omni --budget small --seeds 5"
+    assert reproduce_command(mine, cwd=lab) == (
+        f"bdlab ablate ablations/contrastive_only.toml {tail}"
+    )
+    assert reproduce_command(mine, cwd=tmp_path).startswith(
+        "bdlab ablate lab/ablations/contrastive_only.toml --task"
+    )
+    assert reproduce_command(checkout, cwd=root).startswith(
+        "bdlab ablate ablations/contrastive_only.toml --task"
+    )
+    assert reproduce_command(checkout, cwd=lab).startswith(
+        "bdlab ablate contrastive_only --task"
+    )
+    odd = load_ablation(ablation_file(ablation_file.text, name="my file.toml"))
+    command = reproduce_command(odd, cwd=lab)
+    relative = Path(odd.path).resolve().relative_to(tmp_path.parent)
+    assert command.startswith(f"bdlab ablate '../../{relative.as_posix()}' --task")
+
+
+def test_the_fingerprint_changes_with_a_run_a_seed_a_notebook_or_the_file(
+    tmp_path, ablation_file
+):
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from bdlab.ablation.file import NOTEBOOKS
+    from bdlab.ablation.provenance import notebook_record, runs_fingerprint
+
+    ablation = load_ablation(ablation_file())
+    runs = tmp_path / "runs"
+    for job in ablation.jobs():
+        job.folder(runs).mkdir(parents=True)
+        (job.folder(runs) / "manifest.json").write_text('{"status": "finished"}')
+        (job.folder(runs) / "config.json").write_text(json.dumps(job.config.to_dict()))
+    paths = {n: NOTEBOOKS / f"{n}.py" for n in ("run_experiment", "ablation_report")}
+    record = notebook_record(paths, cwd=tmp_path)
+    assert record["run_experiment"]["path"] == "<bdlab>/notebooks/run_experiment.py"
+    assert record["run_experiment"]["shipped"] is True
+    assert len(record["ablation_report"]["sha256"]) == 64
+    first = runs_fingerprint(ablation, runs, record)
+    assert runs_fingerprint(ablation, runs, record) == first  # the same inputs
+    changed = ablation.jobs()[0].folder(runs) / "manifest.json"
+    changed.write_text('{"status": "finished", "cpu_s": 1}')  # a run made again
+    second = runs_fingerprint(ablation, runs, record)
+    assert second != first
+    assert runs_fingerprint(ablation.with_overrides(seeds=[0]), runs, record) != second
+    edited = Path(tmp_path / "notebooks" / "run_experiment.py")
+    edited.parent.mkdir()
+    edited.write_text("# mine\n")
+    local = notebook_record({**paths, "run_experiment": edited}, cwd=tmp_path)
+    assert local["run_experiment"] == {
+        "path": "notebooks/run_experiment.py",
+        "shipped": False,
+        "sha256": hashlib.sha256(b"# mine\n").hexdigest(),
+    }
+    assert runs_fingerprint(ablation, runs, local) != second
+    described = load_ablation(
+        ablation_file(ablation_file.text.replace("two arms", "two arms, again"))
+    )
+    assert runs_fingerprint(described, runs, record) != second

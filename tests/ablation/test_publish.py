@@ -54,3 +54,50 @@ def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(
     fresh.rename(final)  # a finished report keeps its name: the next one is -2
     third, _ = new_report_folder(reports, ablation)
     assert third.name == f"{final.name}-2"
+
+
+def test_a_report_of_the_same_fingerprint_is_up_to_date_and_only_that(
+    tmp_path, ablation_file
+):
+    from bdlab.ablation.publish import up_to_date_report
+
+    ablation = load_ablation(ablation_file())
+    reports = tmp_path / "reports"
+
+    def fake(name, finished, **manifest):
+        folder = reports / "tiny" / name
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(
+            json.dumps({"finished": finished, **manifest})
+        )
+        return folder
+
+    identity = {"runs_fingerprint": "f" * 64, "notebooks": {}}
+    assert up_to_date_report(reports, ablation, identity) is None  # no reports
+    fake("old", "2026-12-01T00:00:00+00:00")  # before fingerprints
+    fake("other", "2026-12-03T00:00:00+00:00", runs_fingerprint="e" * 64)
+    fake(".building.partial", "2026-12-04T00:00:00+00:00", runs_fingerprint="f" * 64)
+    (fake("broken", "") / "manifest.json").write_text("{damaged")
+    assert up_to_date_report(reports, ablation, identity) is None
+    first = fake("first", "2026-12-01T00:00:00+00:00", runs_fingerprint="f" * 64)
+    assert up_to_date_report(reports, ablation, identity) == first
+    newer = fake("newer", "2026-12-02T00:00:00+00:00", runs_fingerprint="f" * 64)
+    assert up_to_date_report(reports, ablation, identity) == newer
+
+
+def test_finalise_records_the_notebooks_and_the_fingerprint_in_the_manifest(
+    tmp_path, ablation_file
+):
+    import nbformat
+
+    from bdlab.ablation.publish import finalise_report
+
+    ablation = load_ablation(ablation_file())
+    final, partial = new_report_folder(tmp_path / "reports", ablation)
+    nbformat.write(nbformat.v4.new_notebook(), partial / "ablation_report.ipynb")
+    (partial / "manifest.json").write_text(json.dumps({"ablation": "tiny"}))
+    identity = {"notebooks": {"run_experiment": {"path": "x"}}, "runs_fingerprint": "f"}
+    folder = finalise_report(partial, [tmp_path], final=final, identity=identity)
+    assert folder == final
+    manifest = json.loads((final / "manifest.json").read_text())
+    assert manifest == {"ablation": "tiny", **identity}

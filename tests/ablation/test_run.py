@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -335,3 +336,96 @@ def test_ablate_prints_each_finished_run_with_the_progress(
     assert tails[1] == "; no estimate yet"
     assert tails[2] == "; about 50 CPU-s in the unfinished run"
     assert tails[3] is None
+
+
+@pytest.fixture
+def fake_notebooks(monkeypatch):
+    """bdlab.ablation.run's notebooks, faked: run_experiment writes a finished
+    run (config and manifest), ablation_report an empty report notebook and a
+    manifest; returns the calls as ``(name, folder the notebook came from)``."""
+    import nbformat
+
+    import bdlab.ablation.run as run_module
+
+    calls = []
+
+    def execute(name, output, parameters, stop=None, folder=None):
+        calls.append((name, folder))
+        if name == "run_experiment":
+            config = json.loads(parameters["config"])
+            out = Path(parameters["out"])
+            out.mkdir(parents=True)
+            (out / "config.json").write_text(json.dumps(config))
+            (out / "manifest.json").write_text('{"status": "finished", "cpu_s": 1}')
+            return
+        report = Path(parameters["report_dir"])
+        nbformat.write(nbformat.v4.new_notebook(), output)
+        manifest = {"ablation": "tiny", "budget": parameters["budget"],
+                    "tasks": parameters["tasks"].split(","),
+                    "seeds": parameters["seeds"].split(","), "finished": time.time()}  # fmt: skip
+        (report / "manifest.json").write_text(json.dumps(manifest))
+
+    monkeypatch.setattr(run_module, "execute_notebook", execute)
+    return calls
+
+
+def test_a_repeated_ablate_with_nothing_new_is_up_to_date_and_writes_nothing(
+    tmp_path, ablation_file, fake_notebooks
+):
+    path = ablation_file()
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    first = run_ablation(load_ablation(path), runs, reports, log=lambda *a: None)
+    manifest = json.loads((first / "manifest.json").read_text())
+    assert len(manifest["runs_fingerprint"]) == 64
+    assert set(manifest["notebooks"]) == {"run_experiment", "ablation_report"}
+    assert all(n["shipped"] for n in manifest["notebooks"].values())
+    before = sorted(p for p in reports.rglob("*"))
+    index = (reports / "index.md").read_text()
+    logs = []
+    assert run_ablation(load_ablation(path), runs, reports, log=logs.append) == first
+    assert logs == [f"up to date: {first}"]
+    assert sorted(p for p in reports.rglob("*")) == before
+    assert (reports / "index.md").read_text() == index
+    # a run made again is something new: a second report
+    changed = load_ablation(path).jobs()[0].folder(runs) / "manifest.json"
+    changed.write_text('{"status": "finished", "cpu_s": 2}')
+    second = run_ablation(load_ablation(path), runs, reports, log=logs.append)
+    assert second != first and second.name.startswith(first.name)
+    assert logs[-1] == f"report: {second}"
+    # and so is a new seed (its run runs first)
+    more = load_ablation(path).with_overrides(seeds=[0, 1, 2])
+    third = run_ablation(more, runs, reports, log=logs.append)
+    assert third not in (first, second)
+    assert run_ablation(more, runs, reports, log=logs.append) == third
+    assert logs[-1] == f"up to date: {third}"
+
+
+def test_ablate_runs_the_working_folders_notebooks(
+    tmp_path, ablation_file, fake_notebooks
+):
+    """bdlab init lays out lab/notebooks beside lab/ablations: an ablation
+    file in lab/ablations runs lab's notebooks (each that lab has), and the
+    report's manifest names them."""
+    import hashlib
+
+    from bdlab.ablation.file import NOTEBOOKS
+
+    lab = tmp_path / "lab"
+    (lab / "ablations").mkdir(parents=True)
+    (lab / "notebooks").mkdir()
+    path = lab / "ablations" / "tiny.toml"
+    path.write_text(ablation_file.text)
+    (lab / "notebooks" / "run_experiment.py").write_text("# mine\n")
+    folder = run_ablation(load_ablation(path), lab / "runs", lab / "reports",
+                          log=lambda *a: None)  # fmt: skip
+    folders = {name: source for name, source in fake_notebooks}
+    assert folders == {
+        "run_experiment": (lab / "notebooks").resolve(),
+        "ablation_report": NOTEBOOKS.resolve(),
+    }
+    notebooks = json.loads((folder / "manifest.json").read_text())["notebooks"]
+    assert notebooks["run_experiment"]["shipped"] is False
+    assert (
+        notebooks["run_experiment"]["sha256"] == hashlib.sha256(b"# mine\n").hexdigest()
+    )
+    assert notebooks["ablation_report"]["shipped"] is True

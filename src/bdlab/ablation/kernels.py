@@ -15,17 +15,42 @@ from pathlib import Path
 from bdlab.ablation.file import NOTEBOOKS
 
 
-def notebook(name: str):
-    """A jupytext notebook of ``notebooks/`` as an nbformat object."""
+def notebook(name: str, folder: Path = NOTEBOOKS):
+    """A jupytext notebook of ``folder`` (default: bdlab's ``notebooks/``)
+    as an nbformat object."""
     import jupytext
 
-    return jupytext.read(NOTEBOOKS / f"{name}.py")
+    return jupytext.read(Path(folder) / f"{name}.py")
+
+
+def notebook_path(name: str, ablation_file: str | os.PathLike) -> Path:
+    """The notebook ``<name>.py`` that ``bdlab ablate`` runs for
+    ``ablation_file``: the working folder's own, when the folder beside the
+    ablation file's folder holds ``notebooks/<name>.py`` (``lab/notebooks/``
+    for ``lab/ablations/x.toml``, the layout ``bdlab init`` makes), else
+    bdlab's (:data:`bdlab.ablation.file.NOTEBOOKS`). In a checkout the two
+    are one folder.
+
+    Args:
+        name: ``"run_experiment"`` or ``"ablation_report"``.
+        ablation_file: the ablation file's path.
+
+    Returns:
+        The notebook's path (absolute).
+    """
+    own = Path(ablation_file).resolve().parents[1] / "notebooks" / f"{name}.py"
+    return own if own.is_file() else (NOTEBOOKS / f"{name}.py").resolve()
 
 
 def execute_notebook(
-    name: str, output: Path, parameters: dict, attempts: int = 3, stop=None
+    name: str,
+    output: Path,
+    parameters: dict,
+    attempts: int = 3,
+    stop=None,
+    folder: Path = NOTEBOOKS,
 ) -> None:
-    """Execute ``notebooks/<name>.py`` with papermill into ``output`` (its own
+    """Execute ``<folder>/<name>.py`` with papermill into ``output`` (its own
     kernel process), retrying when the kernel fails to start.
 
     papermill rewrites its output file after every cell, so it writes to a
@@ -34,11 +59,13 @@ def execute_notebook(
     process killed mid-write leaves ``output`` as it was, never truncated.
 
     Args:
-        name: the notebook's name in ``notebooks/``.
+        name: the notebook's name in ``folder``.
         output: the executed notebook's path.
         parameters: papermill's parameters.
         attempts: kernel starts to try.
         stop: a stop-request handler told each kernel's PID (None: none).
+        folder: the notebooks' folder (default: bdlab's; see
+            :func:`notebook_path`).
 
     Raises:
         papermill.PapermillExecutionError: the notebook raised.
@@ -49,7 +76,7 @@ def execute_notebook(
     output.parent.mkdir(parents=True, exist_ok=True)
     source = output.with_name(f".{output.stem}.input.ipynb")
     partial = output.with_name(f".{output.stem}.partial.ipynb")
-    nbformat.write(notebook(name), source)
+    nbformat.write(notebook(name, folder), source)
     try:
         for attempt in range(1, attempts + 1):
             try:
@@ -133,3 +160,90 @@ def _tracked(stop):
                 stop.started(pid)
 
     return Tracked
+
+
+KERNEL_NAME = "bdlab"
+"""The Jupyter kernel that bdlab's notebooks name in their metadata (what
+JupyterLab opens them with and plain papermill runs them with)."""
+
+
+def install_kernel(prefix: str | os.PathLike | None = None) -> str:
+    """Register the Jupyter kernel ``bdlab`` for the running interpreter
+    (``bdlab init`` does), so that JupyterLab and a plain ``papermill`` run
+    of a notebook find it; what ``make venv`` does with ``ipykernel install
+    --sys-prefix``. A spec there that already runs this interpreter is kept.
+
+    Args:
+        prefix: where the spec goes (``<prefix>/share/jupyter/kernels/bdlab``);
+            None: the interpreter's own prefix in a virtual or conda
+            environment, else the user's Jupyter folder.
+
+    Returns:
+        One line saying what was done, also when the spec could not be
+        written (then with the command that writes it) or when Jupyter
+        finds another ``bdlab`` kernel first.
+    """
+    from ipykernel.kernelspec import install
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    if prefix is None and _own_prefix():
+        prefix = sys.prefix
+    manager = KernelSpecManager()
+    folder = (
+        Path(prefix) / "share" / "jupyter" / "kernels"
+        if prefix is not None
+        else Path(manager.user_kernel_dir)
+    ) / KERNEL_NAME
+    if _runs_this_interpreter(folder):
+        line = f"kernel '{KERNEL_NAME}' already runs {sys.executable} ({folder})"
+    else:
+        try:
+            install(
+                kernel_name=KERNEL_NAME,
+                display_name=KERNEL_NAME,
+                prefix=None if prefix is None else str(prefix),
+                user=prefix is None,
+            )
+        except OSError as err:
+            return (
+                f"kernel '{KERNEL_NAME}' not registered ({err.strerror or err}); "
+                f"{sys.executable} -m ipykernel install --user --name {KERNEL_NAME}"
+                " registers it"
+            )
+        line = f"kernel '{KERNEL_NAME}' registered for {sys.executable} ({folder})"
+    return line + _shadowed_note(folder)
+
+
+def _own_prefix() -> bool:
+    """Whether this interpreter runs in a virtual or conda environment."""
+    return sys.prefix != sys.base_prefix or os.environ.get("CONDA_PREFIX") == sys.prefix
+
+
+def _runs_this_interpreter(folder: Path) -> bool:
+    """Whether ``folder`` holds a kernel spec that starts this interpreter."""
+    import json
+
+    try:
+        argv = json.loads((folder / "kernel.json").read_text()).get("argv", [])
+    except (OSError, ValueError, AttributeError):
+        return False
+    return bool(argv) and argv[0] == sys.executable
+
+
+def _shadowed_note(folder: Path) -> str:
+    """``""``, or a note when Jupyter finds a ``bdlab`` kernel elsewhere
+    first (an earlier folder of its path, e.g. ``JUPYTER_PATH``)."""
+    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+
+    try:
+        found = KernelSpecManager().get_kernel_spec(KERNEL_NAME)
+    except NoSuchKernel:
+        return ""
+    if Path(found.resource_dir).resolve() == folder.resolve() or (
+        found.argv and found.argv[0] == sys.executable
+    ):
+        return ""
+    return (
+        f"; note: Jupyter finds the '{KERNEL_NAME}' kernel of {found.resource_dir} "
+        f"first (it runs {found.argv[0] if found.argv else 'nothing'})"
+    )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
 import statistics
 from datetime import UTC, datetime
 from pathlib import Path
@@ -100,20 +101,30 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
     }
 
 
-def reproduce_command(ablation) -> str:
+def reproduce_command(ablation, cwd: str | os.PathLike | None = None) -> str:
     """The ``bdlab ablate`` command that makes this ablation's runs and report
-    again: a shipped file by its path in the checkout (or, from an installed
-    package, by its name), any other by its file name."""
-    path = Path(ablation.path)
-    root = project_root()
-    folder = path.resolve().parent
-    if root is not None and folder == (root / "ablations").resolve():
-        name = f"ablations/{path.name}"
-    elif folder == shipped("ablations").resolve():
+    again, from ``cwd``, the folder ``bdlab ablate`` ran in (default: the
+    current one), so that it works where it is printed: a file under ``cwd``
+    by its path from there (``ablations/x.toml`` in a checkout or a ``bdlab
+    init`` folder), a shipped one elsewhere by its name, any other by its
+    path relative to ``cwd``.
+
+    Args:
+        ablation: the ablation (its ``path``, tasks, budget and seeds).
+        cwd: the folder the command runs from.
+
+    Returns:
+        The command, one line.
+    """
+    path = Path(ablation.path).resolve()
+    here = (Path.cwd() if cwd is None else Path(cwd)).resolve()
+    if path.is_relative_to(here):
+        name = path.relative_to(here).as_posix()
+    elif path.parent == shipped("ablations").resolve():
         name = path.stem
     else:
-        name = path.name
-    words = ["bdlab", "ablate", name]
+        name = Path(os.path.relpath(path, here)).as_posix()
+    words = ["bdlab", "ablate", shlex.quote(name)]
     for task in ablation.tasks:
         words += ["--task", task]
     words += ["--budget", ablation.budget]
@@ -121,6 +132,88 @@ def reproduce_command(ablation) -> str:
     if seeds == list(range(len(seeds))):
         words += ["--seeds", str(len(seeds))]
     return " ".join(words)
+
+
+RUN_FILES = (
+    "config.json",
+    "manifest.json",
+    "metrics.csv",
+    "reevaluation.json",
+    "reevaluation.npz",
+)
+"""The files of a finished run that :func:`runs_fingerprint` hashes: a run
+computed again has a new manifest, a re-evaluation new re-evaluation files."""
+
+
+def notebook_record(
+    paths: dict[str, Path], cwd: str | os.PathLike | None = None
+) -> dict[str, dict]:
+    """Which notebooks made the runs and the report, for the report's
+    manifest.
+
+    Args:
+        paths: each notebook's name and path
+            (:func:`bdlab.ablation.kernels.notebook_path`).
+        cwd: the folder ``bdlab ablate`` ran in (default: the current one).
+
+    Returns:
+        name -> ``{"path", "shipped", "sha256"}``: its path from ``cwd``
+        (bdlab's own outside ``cwd`` as ``<bdlab>/notebooks/<name>.py``),
+        whether it is bdlab's own, and the sha256 of its text.
+    """
+    here = (Path.cwd() if cwd is None else Path(cwd)).resolve()
+    bdlabs = shipped("notebooks").resolve()
+    record = {}
+    for name, path in paths.items():
+        path = Path(path).resolve()
+        own = path.parent == bdlabs
+        if path.is_relative_to(here):
+            shown = path.relative_to(here).as_posix()
+        elif own:
+            shown = f"<bdlab>/notebooks/{path.name}"
+        else:
+            shown = Path(os.path.relpath(path, here)).as_posix()
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        record[name] = {"path": shown, "shipped": own, "sha256": digest}
+    return record
+
+
+def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> str:
+    """The sha256 of what a report of ``ablation`` is made from: the
+    ablation (name, description, baseline, arms, tasks, seeds, budget,
+    re-evaluation), bdlab's version and commit, the notebooks
+    (:func:`notebook_record`'s hashes) and each run's :data:`RUN_FILES` (a
+    missing one as missing). Two reports with one fingerprint show the same
+    runs the same way; ``bdlab ablate`` writes no second one.
+
+    Args:
+        ablation: the ablation.
+        runs_dir: the runs' folder.
+        notebooks: :func:`notebook_record` of the notebooks that run.
+
+    Returns:
+        64 hex digits.
+    """
+    from bdlab import __version__
+
+    def digest(path: Path) -> str | None:
+        return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+    runs = [
+        [job.arm.name, job.task, job.seed]
+        + [digest(job.folder(runs_dir) / name) for name in RUN_FILES]
+        for job in ablation.jobs()
+    ]
+    what = {
+        "ablation": [ablation.name, ablation.description, ablation.baseline],
+        "arms": [[a.name, a.label, repr(a.settings)] for a in ablation.arms],
+        "jobs": [list(ablation.tasks), list(ablation.seeds), ablation.budget],
+        "reevaluate": ablation.reevaluate,
+        "code": [__version__, git_state(project_root())["git_sha"]],
+        "notebooks": {name: n["sha256"] for name, n in sorted(notebooks.items())},
+        "runs": runs,
+    }
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
 def provenance_markdown(runs) -> str:

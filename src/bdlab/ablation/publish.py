@@ -22,10 +22,12 @@ from pathlib import Path
 from bdlab import migrate
 from bdlab.ablation.markdown import stats_markdown
 from bdlab.ablation.provenance import (
+    notebook_record,
     provenance_markdown,
     report_manifest,
     reproduce_command,
     run_provenance,
+    runs_fingerprint,
 )
 from bdlab.ablation.stats import headline
 from bdlab.ablation.tidy import write_table
@@ -112,25 +114,32 @@ def write_report_files(
     )
 
 
-def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
+def finalise_report(
+    folder: Path, paths, run_notebooks=(), final=None, identity=None
+) -> Path:
     """Finish a report built aside.
 
-    Copy the runs' executed notebooks in (without their images), remove machine
-    paths from every notebook, export the report to HTML without code (its
-    figures are the report's PNG files, linked, so each is stored once), rename
-    the folder to ``final`` (see :func:`new_report_folder`), and list the report
-    in ``<reports>/index.md``.
+    Add ``identity`` to its manifest, copy the runs' executed notebooks in
+    (without their images), remove machine paths from every notebook, export
+    the report to HTML without code (its figures are the report's PNG files,
+    linked, so each is stored once), rename the folder to ``final`` (see
+    :func:`new_report_folder`), and list the report in ``<reports>/index.md``.
 
     Args:
         folder: the (partial) report folder.
         paths: machine paths to remove from the notebooks.
         run_notebooks: the runs' executed notebooks.
         final: the report's name (None: keep ``folder``).
+        identity: :func:`report_identity`, for the manifest (None: none).
 
     Returns:
         The report's folder.
     """
     import nbformat
+
+    if identity is not None:
+        manifest = read_json_object(folder / "manifest.json", "the report's manifest")
+        write_json(folder / "manifest.json", {**manifest, **identity})
 
     for source in run_notebooks:
         # runs/<ablation>/<task>/<budget>/<arm>/s<k>.run_experiment.ipynb
@@ -150,6 +159,53 @@ def finalise_report(folder: Path, paths, run_notebooks=(), final=None) -> Path:
         folder = Path(final)
     update_index(folder.parents[1])
     return folder
+
+
+def report_identity(ablation, runs_dir: Path, notebooks: dict[str, Path]) -> dict:
+    """What a report of ``ablation`` is made from, for its manifest: the
+    notebooks that ran (``notebooks``: path from the current folder, whether
+    bdlab's own, sha256) and the fingerprint of everything it shows
+    (``runs_fingerprint``, :func:`bdlab.ablation.provenance.runs_fingerprint`).
+
+    Args:
+        ablation: the ablation.
+        runs_dir: the runs' folder.
+        notebooks: each notebook's name and path
+            (:func:`bdlab.ablation.kernels.notebook_path`).
+
+    Returns:
+        ``{"notebooks": ..., "runs_fingerprint": ...}``.
+    """
+    record = notebook_record(notebooks)
+    fingerprint = runs_fingerprint(ablation, runs_dir, record)
+    return {"notebooks": record, "runs_fingerprint": fingerprint}
+
+
+def up_to_date_report(reports_dir: Path, ablation, identity: dict) -> Path | None:
+    """The newest report of ``ablation`` in ``reports_dir`` made from exactly
+    what a new one would show (the same ``runs_fingerprint``), or None.
+    Reports being built, reports without a fingerprint (made before bdlab
+    recorded one) and damaged manifests never match.
+
+    Args:
+        reports_dir: where reports go.
+        ablation: the ablation.
+        identity: :func:`report_identity` of the report to make.
+
+    Returns:
+        The report's folder (under ``reports_dir``), or None.
+    """
+    found = []
+    for manifest in Path(reports_dir).glob(f"{ablation.name}/*/manifest.json"):
+        if manifest.parent.name.startswith("."):  # being built, or stopped
+            continue
+        try:
+            m = read_json_object(manifest, "a report's manifest")
+        except RunFolderError:
+            continue  # update_index warns of it
+        if m.get("runs_fingerprint") == identity["runs_fingerprint"]:
+            found.append((str(m.get("finished", "")), manifest.parent))
+    return max(found)[1] if found else None
 
 
 def export_html(notebook) -> str:

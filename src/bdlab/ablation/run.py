@@ -32,8 +32,13 @@ from bdlab.ablation.jobs import (
     reevaluate_runs,
     refuse_copies_that_cannot_be_reevaluated,
 )
-from bdlab.ablation.kernels import execute_notebook
-from bdlab.ablation.publish import finalise_report, new_report_folder
+from bdlab.ablation.kernels import execute_notebook, notebook_path
+from bdlab.ablation.publish import (
+    finalise_report,
+    new_report_folder,
+    report_identity,
+    up_to_date_report,
+)
 from bdlab.stopping import StopRequests
 
 
@@ -95,8 +100,10 @@ def _run_job(
     stop: _KernelStopRequests | None = None,
 ) -> None:
     """Run one job (its state from :func:`job_state`) with
-    ``notebooks/run_experiment``, its executed notebook beside its folder.
-    The notebook gets the job's config whole, as one JSON parameter."""
+    ``notebooks/run_experiment`` (the working folder's or bdlab's:
+    :func:`bdlab.ablation.kernels.notebook_path`), its executed notebook
+    beside its folder. The notebook gets the job's config whole, as one JSON
+    parameter."""
     if stop is not None and stop.signal:
         raise AblationInterrupted("not started")
     folder = job.folder(runs_dir)
@@ -119,7 +126,10 @@ def _run_job(
         "progress": False,
     }
     executed = folder.with_suffix(".run_experiment.ipynb")  # beside the run folder
-    execute_notebook("run_experiment", executed, parameters, stop=stop)
+    source = notebook_path("run_experiment", job.ablation.path)
+    execute_notebook(
+        "run_experiment", executed, parameters, stop=stop, folder=source.parent
+    )
 
 
 def run_ablation(
@@ -133,6 +143,13 @@ def run_ablation(
     executor: Executor | None = None,
 ) -> Path | None:
     """Run every job of ``ablation`` (skipping finished ones), then its report.
+
+    The notebooks are the working folder's when it has them (``lab/notebooks/``
+    for ``lab/ablations/x.toml``), else bdlab's
+    (:func:`bdlab.ablation.kernels.notebook_path`). When every run was
+    finished already and a report of exactly these runs exists (the same
+    fingerprint, :func:`bdlab.ablation.publish.up_to_date_report`), it logs
+    one line, "up to date: <report>", and writes nothing.
 
     Jobs run in a local pool of ``jobs`` threads, each starting its own kernel
     process, or, given a ``concurrent.futures`` ``executor`` (a Dask cluster's),
@@ -150,7 +167,8 @@ def run_ablation(
         executor: a ``concurrent.futures`` executor to run the jobs on.
 
     Returns:
-        The report folder; None with ``report=False``.
+        The report folder (the existing one when up to date); None with
+        ``report=False``.
 
     Raises:
         AblationError: a folder holds a run of another config, or a run that
@@ -162,6 +180,13 @@ def run_ablation(
     ablation = dataclasses.replace(ablation, path=str(Path(ablation.path).resolve()))
     states, copied = _states(ablation, runs_dir)
     todo = [job for job in ablation.jobs() if states[job] != "finished"]
+    if report and not todo and not copied:
+        current = up_to_date_report(
+            Path(reports_dir), ablation, _identity(ablation, runs_dir)
+        )
+        if current is not None:
+            log(f"up to date: {current}")
+            return current
     workers = workers or max(1, (os.cpu_count() or 1) // max(1, jobs))
     log(_plan(ablation, len(states), len(todo), copied, jobs, workers))
     start = time.time()
@@ -383,12 +408,26 @@ def _raise_unless_finished(
         )
 
 
+def _identity(ablation: Ablation, runs_dir: Path) -> dict:
+    """:func:`bdlab.ablation.publish.report_identity` of the report that
+    ``ablation``'s runs in ``runs_dir`` make."""
+    notebooks = {
+        name: notebook_path(name, ablation.path)
+        for name in ("run_experiment", "ablation_report")
+    }
+    return report_identity(ablation, runs_dir, notebooks)
+
+
 def _write_report(
     ablation: Ablation, runs_dir: Path, reports_dir: Path, start: float
 ) -> Path:
-    """Execute ``notebooks/ablation_report`` into a new report folder and
-    finalise it; returns the folder."""
+    """Execute ``notebooks/ablation_report`` (the working folder's or
+    bdlab's) into a new report folder and finalise it, its manifest naming
+    the notebooks and the runs' fingerprint (:func:`_identity`); returns the
+    folder."""
+    identity = _identity(ablation, runs_dir)
     final, folder = new_report_folder(reports_dir, ablation)
+    source = notebook_path("ablation_report", ablation.path)
     execute_notebook(
         "ablation_report",
         folder / "ablation_report.ipynb",
@@ -401,6 +440,7 @@ def _write_report(
             "report_dir": str(folder.resolve()),
             "started": start,
         },
+        folder=source.parent,
     )
     run_notebooks = [
         job.folder(runs_dir).with_suffix(".run_experiment.ipynb")
@@ -408,4 +448,4 @@ def _write_report(
     ]
     run_notebooks = [nb for nb in run_notebooks if nb.exists()]
     paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
-    return finalise_report(folder, paths, run_notebooks, final=final)
+    return finalise_report(folder, paths, run_notebooks, final=final, identity=identity)
