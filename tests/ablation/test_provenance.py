@@ -247,3 +247,43 @@ def test_the_fingerprint_changes_with_a_run_a_seed_a_notebook_or_the_file(
         ablation_file(ablation_file.text.replace("two arms", "two arms, again"))
     )
     assert runs_fingerprint(described, runs, record) != second
+
+
+def test_the_printed_command_loads_the_same_ablation_where_it_was_printed(
+    tmp_path, monkeypatch, capsys
+):
+    """bdlab init lab && cd lab && bdlab ablate ablations/contrastive_only.toml
+    ...: the command stats.md prints, parsed as bdlab parses it in the folder
+    ablate ran in, names the same file and the same runs (from an init
+    folder, from a checkout, from above the init folder, and by name)."""
+    import shlex
+    from pathlib import Path
+
+    from bdlab.ablation import ablation_path
+    from bdlab.cli import _parser, main
+
+    root = Path(__file__).parents[2]
+    lab = tmp_path / "lab"
+    assert main(["init", str(lab)]) == 0
+    capsys.readouterr()
+    cases = [
+        (lab, "ablations/contrastive_only.toml"),
+        (root, "ablations/contrastive_only.toml"),
+        (tmp_path, "lab/ablations/contrastive_only.toml"),
+        (lab, "contrastive_only"),
+    ]
+    for where, given in cases:
+        monkeypatch.chdir(where)
+        ablation = load_ablation(ablation_path(given)).with_overrides(
+            budget="smoke", tasks=["point-omni"], seeds=range(2)
+        )
+        command = reproduce_command(ablation)
+        assert command == (
+            f"bdlab ablate {given} --task point-omni --budget smoke --seeds 2"
+        )
+        args = _parser().parse_args(shlex.split(command)[1:])
+        again = load_ablation(ablation_path(args.file)).with_overrides(
+            budget=args.budget, tasks=args.task, seeds=range(args.seeds)
+        )
+        assert Path(again.path).resolve() == Path(ablation.path).resolve()
+        assert [j.config for j in again.jobs()] == [j.config for j in ablation.jobs()]

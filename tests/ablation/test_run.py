@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -61,7 +62,8 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
         assert run["status"] == "finished" and run["duration_s"] > 0
         assert len(run["config_sha256"]) == 64 and "git_sha" in run
     assert manifest["runs_from_several_commits"] is False
-    command = "bdlab ablate ablation.toml --task point-omni --budget smoke --seeds 2"
+    relative = Path(os.path.relpath(path)).as_posix()  # from where ablate ran
+    command = f"bdlab ablate {relative} --task point-omni --budget smoke --seeds 2"
     assert (
         manifest["command"] == command and command in (folder / "stats.md").read_text()
     )
@@ -79,12 +81,12 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
     assert "- **bd**: `algo` 'me' -> 'bd-pga'; `greedy_actors` 1 -> 2" in stats
     index = (reports / "index.md").read_text()
     assert folder.name in index and "bd " in index
-    # a second invocation reruns nothing and writes a new report beside the first
+    # a second invocation reruns nothing and writes nothing: up to date
     logs = []
     second = run_ablation(load_ablation(path), runs, reports, jobs=2, log=logs.append)
-    assert "4 runs (4 finished already)" in logs[0]
-    assert second != folder and second.name.startswith(folder.name)
+    assert second == folder and logs == [f"up to date: {folder}"]
     assert (folder / "stats.md").read_text() == stats  # the first is untouched
+    assert len(list((reports / "tiny").iterdir())) == 1
     # each row of archives is its arm's median-QD seed at 1/10, 1/2 and the end
     rows = collect(load_ablation(path), runs)
     fig = plot_archives(load_ablation(path), runs, "point-omni")
@@ -106,9 +108,9 @@ def test_bdlab_ablate_from_the_command_line(tmp_path, capsys, ablation_file):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "2 runs (0 finished already)" in out and "report:" in out
-    assert main([*args, "--seeds", "1"]) == 0
-    assert "2 runs (2 finished already)" in capsys.readouterr().out
-    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 2
+    assert main([*args, "--seeds", "1"]) == 0  # the same runs: nothing new
+    assert capsys.readouterr().out.startswith("up to date: ")
+    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 1
 
 
 def _metrics_without_time(folder):
