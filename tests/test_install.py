@@ -72,12 +72,21 @@ def _run(args, **kwargs):
 def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(
     tmp_path, ablation_file
 ):
-    """Build the wheel from a copy of the working tree (setuptools from this
-    venv, offline), install it without dependencies into a fresh venv that
-    borrows this venv's site-packages for them (through a .pth file, so the
-    checkout's editable bdlab is not on the path) and its share/jupyter for
-    the kernel spec and nbconvert's templates, then, in a folder outside the
-    checkout: --version, init, and an ablation with its report."""
+    """A fresh wheel install, as a new user has it: ``bdlab init`` registers
+    the ``bdlab`` kernel, plain papermill runs notebook 01 with it, ``bdlab
+    ablate`` runs the init folder's own notebooks, and the rerun command the
+    report prints works from that folder (it says "up to date").
+
+    The wheel is built from a copy of the working tree (setuptools from this
+    venv, offline) and installed without dependencies into a fresh venv
+    that borrows this venv's site-packages for them through a .pth file: a
+    real install would download torch and the rest again (minutes, and no
+    network in CI's sandbox), and the dependencies are not what is tested;
+    the .pth file puts only site-packages on the path, so the checkout's
+    editable bdlab is not on it. JUPYTER_PATH names a folder that holds
+    only this venv's nbconvert templates: not its share/jupyter, whose
+    ``bdlab`` kernel runs this venv's Python and would hide whether ``bdlab
+    init`` registered the new venv's."""
     tree = tmp_path / "tree"
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         (tree / name).parent.mkdir(parents=True, exist_ok=True)
@@ -101,7 +110,12 @@ def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(
     (Path(site) / "borrowed-deps.pth").write_text("\n".join(sorted(borrowed)) + "\n")
     _run([*pip, "--python", str(python), "install", "--no-deps", "--no-index",
           str(wheel)], env=env)  # fmt: skip
-    env["JUPYTER_PATH"] = str(Path(sys.prefix) / "share" / "jupyter")
+    templates = tmp_path / "jupyter"
+    templates.mkdir()
+    (templates / "nbconvert").symlink_to(Path(sys.prefix) / "share/jupyter/nbconvert")
+    env["JUPYTER_PATH"] = str(templates)
+    env["JUPYTER_DATA_DIR"] = str(tmp_path / "user-jupyter")  # no user kernels
+    env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
 
     work = tmp_path / "work"
     work.mkdir()
@@ -117,23 +131,57 @@ def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(
         env=env, cwd=work,
     ).stdout.split()  # fmt: skip
     assert all(Path(p).is_relative_to(venv) for p in where), where
-    _run([bdlab, "init", "lab"], env=env, cwd=work)
+    init = _run([bdlab, "init", "lab"], env=env, cwd=work).stdout
+    assert f"kernel 'bdlab' registered for {python}" in init, init
     lab = work / "lab"
     assert (lab / "notebooks" / "run_experiment.py").is_file()
     assert sorted(p.name for p in (lab / "ablations").iterdir()) == sorted(
         p.name for p in (ROOT / "ablations").glob("*.toml")
     )
+    _papermill_runs_notebook_01_with_the_bdlab_kernel(python, lab, env)
+
     tiny = ablation_file.text.replace("seeds = [0, 1]", "seeds = [0]")  # two runs
     (lab / "ablations" / "tiny.toml").write_text(tiny)
-    done = _run(
-        [bdlab, "ablate", "ablations/tiny.toml", "--runs-dir", "runs",
-         "--reports-dir", "reports"],
-        env=env, cwd=lab,
-    )  # fmt: skip
+    mine = lab / "notebooks" / "run_experiment.py"
+    mine.write_text(mine.read_text() + '\n# %%\nprint("lab\'s own notebook ran")\n')
+    done = _run([bdlab, "ablate", "ablations/tiny.toml"], env=env, cwd=lab)
     assert "report:" in done.stdout
-    (report,) = (lab / "reports" / "tiny").iterdir()
+    (report,) = (lab / "runs" / "reports" / "tiny").iterdir()
     assert (report / "index.html").is_file() and (report / "stats.md").is_file()
-    run = lab / "runs" / "tiny" / "point-omni" / "smoke" / "me" / "s0"
+    run = lab / "runs" / "ablations" / "tiny" / "point-omni" / "smoke" / "me" / "s0"
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["status"] == "finished"
     assert manifest["git_sha"] is None  # it ran from the package, not a checkout
+    executed = run.with_suffix(".run_experiment.ipynb").read_text()
+    assert "lab's own notebook ran" in executed
+    notebooks = json.loads((report / "manifest.json").read_text())["notebooks"]
+    assert notebooks["run_experiment"]["path"] == "notebooks/run_experiment.py"
+    assert notebooks["run_experiment"]["shipped"] is False
+    assert notebooks["ablation_report"]["shipped"] is True
+    # the command stats.md prints, run as printed where ablate ran
+    stats = (report / "stats.md").read_text()
+    command = stats.split("Made again (runs that exist are skipped) with `")[1]
+    command = command.split("`", 1)[0]
+    expected = "bdlab ablate ablations/tiny.toml --task point-omni --budget smoke"
+    assert command == f"{expected} --seeds 1"
+    again = _run([bdlab, *command.split()[1:]], env=env, cwd=lab)
+    assert again.stdout == f"up to date: runs/reports/tiny/{report.name}\n"
+
+
+def _papermill_runs_notebook_01_with_the_bdlab_kernel(python, lab, env):
+    """Plain papermill (no kernel named) on notebook 01, at smoke: it starts
+    the kernel the notebook's metadata names, ``bdlab``, which runs
+    ``python`` (the new venv's)."""
+    spec = _run(
+        [python, "-c", "from jupyter_client.kernelspec import KernelSpecManager; "
+         "print(KernelSpecManager().get_kernel_spec('bdlab').argv[0])"],
+        env=env, cwd=lab,
+    ).stdout.strip()  # fmt: skip
+    assert spec == str(python)
+    source = lab / "01.ipynb"
+    _run([python, "-m", "jupytext", "--to", "ipynb", "-o", str(source),
+          str(lab / "notebooks" / "01_map_elites.py")], env=env, cwd=lab)  # fmt: skip
+    _run([python, "-m", "papermill", str(source), str(lab / "01_out.ipynb"),
+          "-p", "budget", "smoke", "--no-progress-bar"], env=env, cwd=lab)  # fmt: skip
+    executed = json.loads((lab / "01_out.ipynb").read_text())
+    assert executed["metadata"]["kernelspec"]["name"] == "bdlab"
