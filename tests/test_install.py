@@ -155,9 +155,9 @@ def test_a_wheel_runs_init_and_an_ablation_outside_the_checkout(
     executed = run.with_suffix(".run_experiment.ipynb").read_text()
     assert "lab's own notebook ran" in executed
     notebooks = json.loads((report / "manifest.json").read_text())["notebooks"]
-    assert notebooks["run_experiment"]["path"] == "notebooks/run_experiment.py"
-    assert notebooks["run_experiment"]["shipped"] is False
-    assert notebooks["ablation_report"]["shipped"] is True
+    for name in ("run_experiment", "ablation_report"):  # bdlab init copied both
+        assert notebooks[name]["path"] == f"notebooks/{name}.py"
+        assert notebooks[name]["shipped"] is False
     # the command stats.md prints, run as printed where ablate ran
     stats = (report / "stats.md").read_text()
     command = stats.split("Made again (runs that exist are skipped) with `")[1]
