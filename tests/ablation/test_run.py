@@ -418,8 +418,11 @@ def test_ablate_runs_the_working_folders_notebooks(
     path = lab / "ablations" / "tiny.toml"
     path.write_text(ablation_file.text)
     (lab / "notebooks" / "run_experiment.py").write_text("# mine\n")
+    logs = []
     folder = run_ablation(load_ablation(path), lab / "runs", lab / "reports",
-                          log=lambda *a: None)  # fmt: skip
+                          log=logs.append)  # fmt: skip
+    own = (lab / "notebooks").resolve()
+    assert logs[0].endswith(f"; the working folder's run_experiment.py ({own})")
     folders = {name: source for name, source in fake_notebooks}
     assert folders == {
         "run_experiment": (lab / "notebooks").resolve(),

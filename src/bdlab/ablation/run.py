@@ -24,7 +24,7 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from bdlab.ablation.file import Ablation, Job
+from bdlab.ablation.file import NOTEBOOKS, Ablation, Job
 from bdlab.ablation.jobs import (
     copy_run,
     find_donor,
@@ -206,12 +206,24 @@ def _plan(
     ablation: Ablation, runs: int, todo: int, copied: int, jobs: int, workers: int
 ) -> str:
     """The line that opens an ablation's log: its runs, how many are
-    finished (``copied`` of them from other ablations), and how they run."""
+    finished (``copied`` of them from other ablations), how they run, and
+    which notebooks are the working folder's own (when any is)."""
     reused = f", {copied} of them copied from other ablations' identical runs"
+    own = [
+        path
+        for name in ("run_experiment", "ablation_report")
+        if (path := notebook_path(name, ablation.path)).parent != NOTEBOOKS.resolve()
+    ]
+    mine = ""
+    if own:
+        folder = own[0].parent
+        here = Path.cwd().resolve()
+        shown = folder.relative_to(here) if folder.is_relative_to(here) else folder
+        mine = f"; the working folder's {' and '.join(p.name for p in own)} ({shown})"
     return (
         f"ablation {ablation.name}: {runs} runs "
         f"({runs - todo} finished already{reused if copied else ''}), "
-        f"{jobs} at a time, {workers} evaluation worker(s) each"
+        f"{jobs} at a time, {workers} evaluation worker(s) each{mine}"
     )
 
 
