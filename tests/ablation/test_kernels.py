@@ -84,6 +84,7 @@ def test_the_working_folders_notebook_runs_when_it_has_one_else_bdlabs(tmp_path)
 
 def test_the_bdlab_kernel_is_registered_for_this_interpreter_once(tmp_path):
     import json
+    from pathlib import Path
 
     from bdlab.ablation.kernels import install_kernel
 
@@ -98,6 +99,18 @@ def test_the_bdlab_kernel_is_registered_for_this_interpreter_once(tmp_path):
     assert install_kernel(tmp_path).startswith(
         f"kernel 'bdlab' already runs {sys.executable} ("
     )
+    here = Path(sys.executable)
+    twins = [p for p in here.parent.glob("python*") if p != here and p.samefile(here)]
+    for twin in twins[:1]:  # .venv/bin/python3.11 for .venv/bin/python: the same
+        kernel["argv"][0] = str(twin)
+        spec.write_text(json.dumps(kernel))
+        assert "already runs" in install_kernel(tmp_path)
+    other = tmp_path / "other-venv" / "bin" / "python"  # a link to the same file
+    other.parent.mkdir(parents=True)
+    other.symlink_to(here)
+    kernel["argv"][0] = str(other)  # in another venv: another interpreter
+    spec.write_text(json.dumps(kernel))
+    assert "registered for" in install_kernel(tmp_path)
     kernel["argv"][0] = "/elsewhere/bin/python"  # another interpreter's spec
     spec.write_text(json.dumps(kernel))
     assert "registered for" in install_kernel(tmp_path)

@@ -227,7 +227,19 @@ def _runs_this_interpreter(folder: Path) -> bool:
         argv = json.loads((folder / "kernel.json").read_text()).get("argv", [])
     except (OSError, ValueError, AttributeError):
         return False
-    return bool(argv) and argv[0] == sys.executable
+    return bool(argv) and _is_this_interpreter(argv[0])
+
+
+def _is_this_interpreter(executable: str) -> bool:
+    """Whether ``executable`` is this interpreter: the same file in the same
+    folder (``.venv/bin/python`` and ``.venv/bin/python3.11`` are; another
+    venv's ``python``, a link to the same base interpreter, is not)."""
+    here = Path(sys.executable)
+    there = Path(executable)
+    try:
+        return there.parent.resolve() == here.parent.resolve() and there.samefile(here)
+    except OSError:
+        return False
 
 
 def _shadowed_note(folder: Path) -> str:
@@ -240,7 +252,7 @@ def _shadowed_note(folder: Path) -> str:
     except NoSuchKernel:
         return ""
     if Path(found.resource_dir).resolve() == folder.resolve() or (
-        found.argv and found.argv[0] == sys.executable
+        found.argv and _is_this_interpreter(found.argv[0])
     ):
         return ""
     return (
