@@ -434,3 +434,17 @@ def test_ablate_runs_the_working_folders_notebooks(
         notebooks["run_experiment"]["sha256"] == hashlib.sha256(b"# mine\n").hexdigest()
     )
     assert notebooks["ablation_report"]["shipped"] is True
+
+
+def test_cpu_times_are_written_in_the_unit_that_fits():
+    from bdlab.ablation.run import _cpu_time
+
+    assert [_cpu_time(s) for s in (0.42, 9.96, 10.0, 119.0, 120.0, 7199.0, 7200.0)] == [
+        "0.4 CPU-s",
+        "10.0 CPU-s",
+        "10 CPU-s",
+        "119 CPU-s",
+        "2 CPU-min",
+        "120 CPU-min",
+        "2.0 CPU-h",
+    ]

@@ -388,8 +388,10 @@ class Progress:
 
 
 def _cpu_time(seconds: float) -> str:
-    """CPU seconds in words: CPU-s below 2 minutes, CPU-min below 2 hours,
-    else CPU-h."""
+    """CPU seconds in words: CPU-s below 2 minutes (one decimal below 10),
+    CPU-min below 2 hours, else CPU-h."""
+    if seconds < 10:
+        return f"{seconds:.1f} CPU-s"
     if seconds < 120:
         return f"{seconds:.0f} CPU-s"
     if seconds < 7200:
