@@ -38,7 +38,7 @@ def notebook_path(name: str, ablation_file: str | os.PathLike) -> Path:
     Returns:
         The notebook's path (absolute).
     """
-    own = Path(ablation_file).resolve().parents[1] / "notebooks" / f"{name}.py"
+    own = Path(ablation_file).resolve().parent.parent / "notebooks" / f"{name}.py"
     return own if own.is_file() else (NOTEBOOKS / f"{name}.py").resolve()
 
 
