@@ -131,5 +131,8 @@ def test_bdlab_init_registers_the_kernel(tmp_path, monkeypatch, capsys):
     real = kernels.install_kernel
     monkeypatch.setattr(kernels, "install_kernel", lambda: real(tmp_path / "env"))
     assert main(["init", str(tmp_path / "lab")]) == 0
-    assert "kernel 'bdlab' registered for" in capsys.readouterr().out
+    assert "kernel 'bdlab' registered for" in capsys.readouterr().out, (
+        "cli._init must end with `from bdlab.ablation.kernels import "
+        "install_kernel` and `print(install_kernel())` (before its 'next:' line)"
+    )
     assert (tmp_path / "env" / "share" / "jupyter" / "kernels" / "bdlab").is_dir()
