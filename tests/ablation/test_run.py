@@ -2,10 +2,12 @@
 
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,7 +62,8 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
         assert run["status"] == "finished" and run["duration_s"] > 0
         assert len(run["config_sha256"]) == 64 and "git_sha" in run
     assert manifest["runs_from_several_commits"] is False
-    command = "bdlab ablate ablation.toml --task point-omni --budget smoke --seeds 2"
+    relative = Path(os.path.relpath(path)).as_posix()  # from where ablate ran
+    command = f"bdlab ablate {relative} --task point-omni --budget smoke --seeds 2"
     assert (
         manifest["command"] == command and command in (folder / "stats.md").read_text()
     )
@@ -78,12 +81,12 @@ def test_ablate_end_to_end_writes_a_complete_report_and_skips_finished_runs(
     assert "- **bd**: `algo` 'me' -> 'bd-pga'; `greedy_actors` 1 -> 2" in stats
     index = (reports / "index.md").read_text()
     assert folder.name in index and "bd " in index
-    # a second invocation reruns nothing and writes a new report beside the first
+    # a second invocation reruns nothing and writes nothing: up to date
     logs = []
     second = run_ablation(load_ablation(path), runs, reports, jobs=2, log=logs.append)
-    assert "4 runs (4 finished already)" in logs[0]
-    assert second != folder and second.name.startswith(folder.name)
+    assert second == folder and logs == [f"up to date: {folder}"]
     assert (folder / "stats.md").read_text() == stats  # the first is untouched
+    assert len(list((reports / "tiny").iterdir())) == 1
     # each row of archives is its arm's median-QD seed at 1/10, 1/2 and the end
     rows = collect(load_ablation(path), runs)
     fig = plot_archives(load_ablation(path), runs, "point-omni")
@@ -105,9 +108,9 @@ def test_bdlab_ablate_from_the_command_line(tmp_path, capsys, ablation_file):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "2 runs (0 finished already)" in out and "report:" in out
-    assert main([*args, "--seeds", "1"]) == 0
-    assert "2 runs (2 finished already)" in capsys.readouterr().out
-    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 2
+    assert main([*args, "--seeds", "1"]) == 0  # the same runs: nothing new
+    assert capsys.readouterr().out.startswith("up to date: ")
+    assert len(list((tmp_path / "reports" / "tiny").iterdir())) == 1
 
 
 def _metrics_without_time(folder):
@@ -230,3 +233,218 @@ def test_the_run_notebook_runs_the_config_it_is_sent_whole(ablation_file, tmp_pa
     sent = dataclasses.replace(job.config, workers=1).to_dict()
     assert written == json.loads(json.dumps(sent))
     assert written["greedy_actors"] == 2 and written["algo"] == "bd-pga"
+
+
+def _fake_finished(job, runs_dir, cpu_s):
+    """A finished run of ``job`` in ``runs_dir`` as far as an ablation reads it:
+    its config and a finished manifest recording ``cpu_s`` (None: none)."""
+    folder = job.folder(runs_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps(job.config.to_dict()))
+    manifest = {"status": "finished"}
+    if cpu_s is not None:
+        manifest["cpu_s"] = cpu_s
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_progress_counts_the_runs_and_estimates_from_finished_runs_of_each_arm(
+    tmp_path, ablation_file
+):
+    from bdlab.ablation.jobs import job_state
+    from bdlab.ablation.run import Progress
+
+    ablation = load_ablation(ablation_file())
+    me0, me1, bd0, bd1 = ablation.jobs()
+    runs = tmp_path / "runs"
+    _fake_finished(me0, runs, 100.0)  # finished before this ablate
+    states = {job: job_state(job, runs) for job in ablation.jobs()}
+    progress = Progress(states, runs)
+    # me s1 has me s0's 100 s; the bd runs have no finished run of theirs yet
+    assert progress.line(running=1) == (
+        "0 done, 1 running, 2 left; about 100 CPU-s in 1 of the 3 unfinished "
+        "runs (no estimate yet for the others)"
+    )
+    _fake_finished(me1, runs, 300.0)
+    progress.ended(me1, finished=True)
+    assert progress.line(running=2) == "1 done, 2 running, 0 left; no estimate yet"
+    _fake_finished(bd0, runs, 5400.0)
+    progress.ended(bd0, finished=True)
+    assert progress.line(running=1) == (
+        "2 done, 1 running, 0 left; about 90 CPU-min in the unfinished run"
+    )
+    progress.ended(bd1, finished=False)  # failed or stopped: not done, not left
+    assert progress.line(running=0) == "2 done, 0 running, 0 left"
+
+
+def test_progress_takes_the_median_of_an_arm_and_leaves_out_runs_without_cpu_s(
+    tmp_path, ablation_file
+):
+    from bdlab.ablation.run import Progress
+
+    text = ablation_file.text.replace("[0, 1]", "[0, 1, 2, 3]")
+    ablation = load_ablation(ablation_file(text))
+    runs = tmp_path / "runs"
+    me = [j for j in ablation.jobs() if j.arm.name == "me"]
+    bd = [j for j in ablation.jobs() if j.arm.name == "bd"]
+    for job, cpu in zip(me, (3600.0, 7200.0, None), strict=False):
+        _fake_finished(job, runs, cpu)  # me s2 predates cpu_s: no estimate from it
+    states = {job: "finished" for job in me[:3]} | {me[3]: "new"}
+    states |= {job: "new" for job in bd}
+    progress = Progress(states, runs)
+    cpu, known = progress.estimate()
+    assert (cpu, known) == (5400.0, 1)  # median of 3600 and 7200, me s3 only
+    for job in bd[:3]:
+        _fake_finished(job, runs, 36000.0)
+        progress.ended(job, finished=True)
+    assert progress.estimate() == (5400.0 + 36000.0, 2)
+    assert progress.line(running=0).endswith(
+        "about 11.5 CPU-h in the 2 unfinished runs"
+    )
+
+
+def test_ablate_prints_each_finished_run_with_the_progress(
+    tmp_path, monkeypatch, ablation_file
+):
+    import re
+
+    import bdlab.ablation.run as run_module
+
+    cpu = {"me": 100.0, "bd": 50.0}
+
+    def fake(job, runs_dir, workers, state, stop=None):
+        _fake_finished(job, runs_dir, cpu[job.arm.name] + job.seed)
+
+    monkeypatch.setattr(run_module, "_run_job", fake)
+    ablation = load_ablation(ablation_file())
+    logs = []
+    run_ablation(ablation, tmp_path / "runs", tmp_path / "r", jobs=1,
+                 report=False, log=logs.append)  # fmt: skip
+    lines = [line for line in logs if line.startswith("  [")]
+    pattern = (
+        r"  \[(\d)/4\] (me|bd) point-omni seed (\d): done \(\d+ s so far\); "
+        r"(\d) done, (\d) running, (\d) left(; .*)?"
+    )
+    found = [re.fullmatch(pattern, line) for line in lines]
+    assert all(found) and len(found) == 4, lines
+    for k, match in enumerate(found, 1):
+        counter, done, running, left = (int(match[i]) for i in (1, 4, 5, 6))
+        assert counter == done == k and running + left == 4 - k
+    tails = [match[7] for match in found]
+    # the ThreadPool runs the jobs in order: me 0, me 1, bd 0, bd 1
+    assert tails[0] == (
+        "; about 100 CPU-s in 1 of the 3 unfinished runs (no estimate yet for "
+        "the others)"
+    )
+    assert tails[1] == "; no estimate yet"
+    assert tails[2] == "; about 50 CPU-s in the unfinished run"
+    assert tails[3] is None
+
+
+@pytest.fixture
+def fake_notebooks(monkeypatch):
+    """bdlab.ablation.run's notebooks, faked: run_experiment writes a finished
+    run (config and manifest), ablation_report an empty report notebook and a
+    manifest; returns the calls as ``(name, folder the notebook came from)``."""
+    import nbformat
+
+    import bdlab.ablation.run as run_module
+
+    calls = []
+
+    def execute(name, output, parameters, stop=None, folder=None):
+        calls.append((name, folder))
+        if name == "run_experiment":
+            config = json.loads(parameters["config"])
+            out = Path(parameters["out"])
+            out.mkdir(parents=True)
+            (out / "config.json").write_text(json.dumps(config))
+            (out / "manifest.json").write_text('{"status": "finished", "cpu_s": 1}')
+            return
+        report = Path(parameters["report_dir"])
+        nbformat.write(nbformat.v4.new_notebook(), output)
+        manifest = {"ablation": "tiny", "budget": parameters["budget"],
+                    "tasks": parameters["tasks"].split(","),
+                    "seeds": parameters["seeds"].split(","), "finished": time.time()}  # fmt: skip
+        (report / "manifest.json").write_text(json.dumps(manifest))
+
+    monkeypatch.setattr(run_module, "execute_notebook", execute)
+    return calls
+
+
+def test_a_repeated_ablate_with_nothing_new_is_up_to_date_and_writes_nothing(
+    tmp_path, ablation_file, fake_notebooks
+):
+    path = ablation_file()
+    runs, reports = tmp_path / "runs", tmp_path / "reports"
+    first = run_ablation(load_ablation(path), runs, reports, log=lambda *a: None)
+    manifest = json.loads((first / "manifest.json").read_text())
+    assert len(manifest["runs_fingerprint"]) == 64
+    assert set(manifest["notebooks"]) == {"run_experiment", "ablation_report"}
+    assert all(n["shipped"] for n in manifest["notebooks"].values())
+    before = sorted(p for p in reports.rglob("*"))
+    index = (reports / "index.md").read_text()
+    logs = []
+    assert run_ablation(load_ablation(path), runs, reports, log=logs.append) == first
+    assert logs == [f"up to date: {first}"]
+    assert sorted(p for p in reports.rglob("*")) == before
+    assert (reports / "index.md").read_text() == index
+    # a run made again is something new: a second report
+    changed = load_ablation(path).jobs()[0].folder(runs) / "manifest.json"
+    changed.write_text('{"status": "finished", "cpu_s": 2}')
+    second = run_ablation(load_ablation(path), runs, reports, log=logs.append)
+    assert second != first and second.name.startswith(first.name)
+    assert logs[-1] == f"report: {second}"
+    # and so is a new seed (its run runs first)
+    more = load_ablation(path).with_overrides(seeds=[0, 1, 2])
+    third = run_ablation(more, runs, reports, log=logs.append)
+    assert third not in (first, second)
+    assert run_ablation(more, runs, reports, log=logs.append) == third
+    assert logs[-1] == f"up to date: {third}"
+
+
+def test_ablate_runs_the_working_folders_notebooks(
+    tmp_path, ablation_file, fake_notebooks
+):
+    """bdlab init lays out lab/notebooks beside lab/ablations: an ablation
+    file in lab/ablations runs lab's notebooks (each that lab has), and the
+    report's manifest names them."""
+    import hashlib
+
+    from bdlab.ablation.file import NOTEBOOKS
+
+    lab = tmp_path / "lab"
+    (lab / "ablations").mkdir(parents=True)
+    (lab / "notebooks").mkdir()
+    path = lab / "ablations" / "tiny.toml"
+    path.write_text(ablation_file.text)
+    (lab / "notebooks" / "run_experiment.py").write_text("# mine\n")
+    logs = []
+    folder = run_ablation(load_ablation(path), lab / "runs", lab / "reports",
+                          log=logs.append)  # fmt: skip
+    own = (lab / "notebooks").resolve()
+    assert logs[0].endswith(f"; the working folder's run_experiment.py ({own})")
+    folders = {name: source for name, source in fake_notebooks}
+    assert folders == {
+        "run_experiment": (lab / "notebooks").resolve(),
+        "ablation_report": NOTEBOOKS.resolve(),
+    }
+    notebooks = json.loads((folder / "manifest.json").read_text())["notebooks"]
+    assert notebooks["run_experiment"]["shipped"] is False
+    assert (
+        notebooks["run_experiment"]["sha256"] == hashlib.sha256(b"# mine\n").hexdigest()
+    )
+    assert notebooks["ablation_report"]["shipped"] is True
+
+
+def test_cpu_times_are_written_in_the_unit_that_fits():
+    from bdlab.ablation.run import _cpu_time
+
+    assert [_cpu_time(s) for s in (0.42, 9.96, 10.0, 119.0, 120.0, 7199.0, 7200.0)] == [
+        "0.4 CPU-s",
+        "10.0 CPU-s",
+        "10 CPU-s",
+        "119 CPU-s",
+        "2 CPU-min",
+        "120 CPU-min",
+        "2.0 CPU-h",
+    ]

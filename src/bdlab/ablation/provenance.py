@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
 import statistics
 from datetime import UTC, datetime
 from pathlib import Path
@@ -100,20 +101,30 @@ def report_manifest(ablation, started: float, parameters: dict, runs=()) -> dict
     }
 
 
-def reproduce_command(ablation) -> str:
+def reproduce_command(ablation, cwd: str | os.PathLike | None = None) -> str:
     """The ``bdlab ablate`` command that makes this ablation's runs and report
-    again: a shipped file by its path in the checkout (or, from an installed
-    package, by its name), any other by its file name."""
-    path = Path(ablation.path)
-    root = project_root()
-    folder = path.resolve().parent
-    if root is not None and folder == (root / "ablations").resolve():
-        name = f"ablations/{path.name}"
-    elif folder == shipped("ablations").resolve():
+    again, from ``cwd``, the folder ``bdlab ablate`` ran in (default: the
+    current one), so that it works where it is printed: a file under ``cwd``
+    by its path from there (``ablations/x.toml`` in a checkout or a ``bdlab
+    init`` folder), a shipped one elsewhere by its name, any other by its
+    path relative to ``cwd``.
+
+    Args:
+        ablation: the ablation (its ``path``, tasks, budget and seeds).
+        cwd: the folder the command runs from.
+
+    Returns:
+        The command, one line.
+    """
+    path = Path(ablation.path).resolve()
+    here = (Path.cwd() if cwd is None else Path(cwd)).resolve()
+    if path.is_relative_to(here):
+        name = path.relative_to(here).as_posix()
+    elif path.parent == shipped("ablations").resolve():
         name = path.stem
     else:
-        name = path.name
-    words = ["bdlab", "ablate", name]
+        name = Path(os.path.relpath(path, here)).as_posix()
+    words = ["bdlab", "ablate", shlex.quote(name)]
     for task in ablation.tasks:
         words += ["--task", task]
     words += ["--budget", ablation.budget]
@@ -121,6 +132,88 @@ def reproduce_command(ablation) -> str:
     if seeds == list(range(len(seeds))):
         words += ["--seeds", str(len(seeds))]
     return " ".join(words)
+
+
+RUN_FILES = (
+    "config.json",
+    "manifest.json",
+    "metrics.csv",
+    "reevaluation.json",
+    "reevaluation.npz",
+)
+"""The files of a finished run that :func:`runs_fingerprint` hashes: a run
+computed again has a new manifest, a re-evaluation new re-evaluation files."""
+
+
+def notebook_record(
+    paths: dict[str, Path], cwd: str | os.PathLike | None = None
+) -> dict[str, dict]:
+    """Which notebooks made the runs and the report, for the report's
+    manifest.
+
+    Args:
+        paths: each notebook's name and path
+            (:func:`bdlab.ablation.kernels.notebook_path`).
+        cwd: the folder ``bdlab ablate`` ran in (default: the current one).
+
+    Returns:
+        name -> ``{"path", "shipped", "sha256"}``: its path from ``cwd``
+        (bdlab's own outside ``cwd`` as ``<bdlab>/notebooks/<name>.py``),
+        whether it is bdlab's own, and the sha256 of its text.
+    """
+    here = (Path.cwd() if cwd is None else Path(cwd)).resolve()
+    bdlabs = shipped("notebooks").resolve()
+    record = {}
+    for name, path in paths.items():
+        path = Path(path).resolve()
+        own = path.parent == bdlabs
+        if path.is_relative_to(here):
+            shown = path.relative_to(here).as_posix()
+        elif own:
+            shown = f"<bdlab>/notebooks/{path.name}"
+        else:
+            shown = Path(os.path.relpath(path, here)).as_posix()
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        record[name] = {"path": shown, "shipped": own, "sha256": digest}
+    return record
+
+
+def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> str:
+    """The sha256 of what a report of ``ablation`` is made from: the
+    ablation (name, description, baseline, arms, tasks, seeds, budget,
+    re-evaluation), bdlab's version and commit, the notebooks
+    (:func:`notebook_record`'s hashes) and each run's :data:`RUN_FILES` (a
+    missing one as missing). Two reports with one fingerprint show the same
+    runs the same way; ``bdlab ablate`` writes no second one.
+
+    Args:
+        ablation: the ablation.
+        runs_dir: the runs' folder.
+        notebooks: :func:`notebook_record` of the notebooks that run.
+
+    Returns:
+        64 hex digits.
+    """
+    from bdlab import __version__
+
+    def digest(path: Path) -> str | None:
+        return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+    runs = [
+        [job.arm.name, job.task, job.seed]
+        + [digest(job.folder(runs_dir) / name) for name in RUN_FILES]
+        for job in ablation.jobs()
+    ]
+    what = {
+        "ablation": [ablation.name, ablation.description, ablation.baseline],
+        "arms": [[a.name, a.label, repr(a.settings)] for a in ablation.arms],
+        "jobs": [list(ablation.tasks), list(ablation.seeds), ablation.budget],
+        "reevaluate": ablation.reevaluate,
+        "code": [__version__, git_state(project_root())["git_sha"]],
+        "notebooks": {name: n["sha256"] for name, n in sorted(notebooks.items())},
+        "runs": runs,
+    }
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
 def provenance_markdown(runs) -> str:
@@ -207,29 +300,7 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         Markdown lines, ending in an empty line.
     """
     runs = run_compute(ablation, runs_dir, task)
-    letters = host_letters(r["host"] for r in runs.values())
-    lines = ["#### Hosts and equal compute", ""]
-    if len(letters) == 1:
-        lines += [
-            f"All {len(runs)} runs name one machine ({next(iter(letters))}), "
-            "but hosts of one machine type can still differ in speed by up to "
-            "about 2x, which only a host calibration tells apart.",
-            "",
-        ]
-    else:
-        lines += [
-            f"The {len(runs)} runs came from {len(letters)} hosts: their wall and "
-            "CPU times measure the hosts as much as the arms, so the wall-time "
-            "figure draws each host apart (one line style each).",
-            "",
-        ]
-        for host, letter in letters.items():
-            per_arm = [
-                f"{arm.name} {sum(k[0] == arm.name and r['host'] == host for k, r in runs.items())}"  # noqa: E501
-                for arm in ablation.arms
-            ]
-            lines.append(f"- {letter}: {host} (runs per arm: {', '.join(per_arm)})")
-        lines.append("")
+    lines = ["#### Hosts and equal compute", "", *_host_lines(ablation, runs)]
     if all(r["speed"] is None for r in runs.values()):
         return lines + [
             f"None of these {len(runs)} runs recorded a host calibration (they "
@@ -237,7 +308,42 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
             "hosts, so no calibrated (equal-compute) view is drawn.",
             "",
         ]
-    lines += [
+    return lines + _calibrated_lines(ablation, runs) + [""]
+
+
+def _host_lines(ablation, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """The hosts of ``runs`` (:func:`run_compute`): one sentence when they
+    name one machine, else a sentence and one line per host with its runs
+    per arm; ending in an empty line."""
+    letters = host_letters(r["host"] for r in runs.values())
+    if len(letters) == 1:
+        return [
+            f"All {len(runs)} runs name one machine ({next(iter(letters))}), "
+            "but hosts of one machine type can still differ in speed by up to "
+            "about 2x, which only a host calibration tells apart.",
+            "",
+        ]
+    lines = [
+        f"The {len(runs)} runs came from {len(letters)} hosts: their wall and "
+        "CPU times measure the hosts as much as the arms, so the wall-time "
+        "figure draws each host apart (one line style each).",
+        "",
+    ]
+    for host, letter in letters.items():
+        per_arm = [
+            f"{arm.name} "
+            f"{sum(k[0] == arm.name and r['host'] == host for k, r in runs.items())}"
+            for arm in ablation.arms
+        ]
+        lines.append(f"- {letter}: {host} (runs per arm: {', '.join(per_arm)})")
+    return lines + [""]
+
+
+def _calibrated_lines(ablation, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """The equal-compute view of ``runs`` (:func:`run_compute`): what the
+    calibrated scale is, a table of each arm's medians over its runs on the
+    scale, and why each other run is not on it."""
+    lines = [
         "Calibrated CPU time: a run's CPU seconds times its host's speed "
         "(bdlab.calibration; 1.0 is the reference host), in reference-host "
         f"seconds; only for runs whose host speeds agree within {TOLERANCE:.0%} "
@@ -245,24 +351,6 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         "Median over those runs:",
         "",
     ]
-    cells = []
-    for arm in ablation.arms:
-        mine = [r for k, r in runs.items() if k[0] == arm.name]
-        kept = [r for r in mine if r["why_not"] is None]
-
-        def median(key, kept=kept):
-            return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
-
-        kept_of = f"{len(kept)} of {len(mine)}"
-        cells.append(
-            [
-                arm.name,
-                kept_of,
-                median("speed"),
-                median("cpu_s"),
-                median("calibrated_cpu_s"),
-            ]
-        )
     header = [
         "arm",
         "runs on the scale",
@@ -270,9 +358,29 @@ def compute_lines(ablation, runs_dir: Path, task: str) -> list[str]:
         "CPU time (s)",
         "calibrated CPU time (s)",
     ]
+    cells = [_calibrated_row(arm.name, runs) for arm in ablation.arms]
     lines += markdown_table(header, cells)
     left_out = [(k, r["why_not"]) for k, r in runs.items() if r["why_not"] is not None]
     if left_out:
         lines += ["", "Not on the calibrated scale:", ""]
         lines += [f"- `{arm}` seed {seed}: {why}" for (arm, seed), why in left_out]
-    return lines + [""]
+    return lines
+
+
+def _calibrated_row(arm: str, runs: dict[tuple[str, int], dict]) -> list[str]:
+    """``arm``'s row of the calibrated table: its runs on the scale (of its
+    runs), and their median host speed, CPU and calibrated CPU seconds ("-"
+    when none is on the scale)."""
+    mine = [r for k, r in runs.items() if k[0] == arm]
+    kept = [r for r in mine if r["why_not"] is None]
+
+    def median(key):
+        return f"{statistics.median(r[key] for r in kept):,.2f}" if kept else "-"
+
+    return [
+        arm,
+        f"{len(kept)} of {len(mine)}",
+        median("speed"),
+        median("cpu_s"),
+        median("calibrated_cpu_s"),
+    ]

@@ -16,6 +16,7 @@ import dataclasses
 import json
 import os
 import signal
+import statistics
 import sys
 import threading
 import time
@@ -23,7 +24,7 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from bdlab.ablation.file import Ablation, Job
+from bdlab.ablation.file import NOTEBOOKS, Ablation, Job
 from bdlab.ablation.jobs import (
     copy_run,
     find_donor,
@@ -31,8 +32,13 @@ from bdlab.ablation.jobs import (
     reevaluate_runs,
     refuse_copies_that_cannot_be_reevaluated,
 )
-from bdlab.ablation.kernels import execute_notebook
-from bdlab.ablation.publish import finalise_report, new_report_folder
+from bdlab.ablation.kernels import execute_notebook, notebook_path
+from bdlab.ablation.publish import (
+    finalise_report,
+    new_report_folder,
+    report_identity,
+    up_to_date_report,
+)
 from bdlab.stopping import StopRequests
 
 
@@ -94,8 +100,10 @@ def _run_job(
     stop: _KernelStopRequests | None = None,
 ) -> None:
     """Run one job (its state from :func:`job_state`) with
-    ``notebooks/run_experiment``, its executed notebook beside its folder.
-    The notebook gets the job's config whole, as one JSON parameter."""
+    ``notebooks/run_experiment`` (the working folder's or bdlab's:
+    :func:`bdlab.ablation.kernels.notebook_path`), its executed notebook
+    beside its folder. The notebook gets the job's config whole, as one JSON
+    parameter."""
     if stop is not None and stop.signal:
         raise AblationInterrupted("not started")
     folder = job.folder(runs_dir)
@@ -118,7 +126,10 @@ def _run_job(
         "progress": False,
     }
     executed = folder.with_suffix(".run_experiment.ipynb")  # beside the run folder
-    execute_notebook("run_experiment", executed, parameters, stop=stop)
+    source = notebook_path("run_experiment", job.ablation.path)
+    execute_notebook(
+        "run_experiment", executed, parameters, stop=stop, folder=source.parent
+    )
 
 
 def run_ablation(
@@ -132,6 +143,13 @@ def run_ablation(
     executor: Executor | None = None,
 ) -> Path | None:
     """Run every job of ``ablation`` (skipping finished ones), then its report.
+
+    The notebooks are the working folder's when it has them (``lab/notebooks/``
+    for ``lab/ablations/x.toml``), else bdlab's
+    (:func:`bdlab.ablation.kernels.notebook_path`). When every run was
+    finished already and a report of exactly these runs exists (the same
+    fingerprint, :func:`bdlab.ablation.publish.up_to_date_report`), it logs
+    one line, "up to date: <report>", and writes nothing.
 
     Jobs run in a local pool of ``jobs`` threads, each starting its own kernel
     process, or, given a ``concurrent.futures`` ``executor`` (a Dask cluster's),
@@ -149,7 +167,8 @@ def run_ablation(
         executor: a ``concurrent.futures`` executor to run the jobs on.
 
     Returns:
-        The report folder; None with ``report=False``.
+        The report folder (the existing one when up to date); None with
+        ``report=False``.
 
     Raises:
         AblationError: a folder holds a run of another config, or a run that
@@ -161,6 +180,13 @@ def run_ablation(
     ablation = dataclasses.replace(ablation, path=str(Path(ablation.path).resolve()))
     states, copied = _states(ablation, runs_dir)
     todo = [job for job in ablation.jobs() if states[job] != "finished"]
+    if report and not todo and not copied:
+        current = up_to_date_report(
+            Path(reports_dir), ablation, _identity(ablation, runs_dir)
+        )
+        if current is not None:
+            log(f"up to date: {current}")
+            return current
     workers = workers or max(1, (os.cpu_count() or 1) // max(1, jobs))
     log(_plan(ablation, len(states), len(todo), copied, jobs, workers))
     start = time.time()
@@ -180,12 +206,24 @@ def _plan(
     ablation: Ablation, runs: int, todo: int, copied: int, jobs: int, workers: int
 ) -> str:
     """The line that opens an ablation's log: its runs, how many are
-    finished (``copied`` of them from other ablations), and how they run."""
+    finished (``copied`` of them from other ablations), how they run, and
+    which notebooks are the working folder's own (when any is)."""
     reused = f", {copied} of them copied from other ablations' identical runs"
+    own = [
+        path
+        for name in ("run_experiment", "ablation_report")
+        if (path := notebook_path(name, ablation.path)).parent != NOTEBOOKS.resolve()
+    ]
+    mine = ""
+    if own:
+        folder = own[0].parent
+        here = Path.cwd().resolve()
+        shown = folder.relative_to(here) if folder.is_relative_to(here) else folder
+        mine = f"; the working folder's {' and '.join(p.name for p in own)} ({shown})"
     return (
         f"ablation {ablation.name}: {runs} runs "
         f"({runs - todo} finished already{reused if copied else ''}), "
-        f"{jobs} at a time, {workers} evaluation worker(s) each"
+        f"{jobs} at a time, {workers} evaluation worker(s) each{mine}"
     )
 
 
@@ -217,10 +255,12 @@ def _run_jobs(
     log: Callable[[str], object],
 ) -> list[tuple[str, Exception]]:
     """Run ``todo`` on ``executor`` or a local pool of ``jobs`` threads,
-    logging each outcome; returns the failures as ``(label, error)``. After a
-    stop request no queued job starts."""
+    logging each outcome with the ablation's progress (:class:`Progress`);
+    returns the failures as ``(label, error)``. After a stop request no
+    queued job starts."""
     start = time.time()
     failures = []
+    progress = Progress(states, runs_dir)
     pool = executor or ThreadPoolExecutor(max_workers=jobs)
     try:
         futures = {
@@ -230,8 +270,12 @@ def _run_jobs(
         for done, future in enumerate(as_completed(futures), 1):
             if future.cancelled():
                 continue
+            job = futures[future]
             counter = f"  [{done}/{len(todo)}] "
-            _log_outcome(future, futures[future], counter, stop, failures, log, start)
+            outcome = _outcome(future, job, stop, failures, start)
+            progress.ended(job, finished=outcome.startswith("done"))
+            running = sum(f.running() for f in futures if not f.done())
+            log(f"{counter}{_label(job)}: {outcome}; {progress.line(running)}")
             if stop is not None and stop.signal:
                 for other in futures:
                     other.cancel()  # queued runs never start
@@ -241,27 +285,118 @@ def _run_jobs(
     return failures
 
 
-def _log_outcome(
+def _label(job: Job) -> str:
+    return f"{job.arm.name} {job.task} seed {job.seed}"
+
+
+def _outcome(
     future: Future,
     job: Job,
-    counter: str,
     stop: _KernelStopRequests | None,
     failures: list[tuple[str, Exception]],
-    log: Callable[[str], object],
     start: float,
-) -> None:
-    """Log how ``job``'s ``future`` ended; a failure (not a stop) joins
+) -> str:
+    """How ``job``'s ``future`` ended, in words; a failure (not a stop) joins
     ``failures``."""
-    label = f"{job.arm.name} {job.task} seed {job.seed}"
     try:
         future.result()
-        log(f"{counter}{label}: done ({time.time() - start:.0f} s so far)")
+        return f"done ({time.time() - start:.0f} s so far)"
     except Exception as err:  # noqa: BLE001 - report every failed run, then stop
         if stop is not None and stop.signal:
-            log(f"{counter}{label}: stopped ({stop.signal})")
-            return
-        failures.append((label, err))
-        log(f"{counter}{label}: FAILED: {str(err).splitlines()[-1]}")
+            return f"stopped ({stop.signal})"
+        failures.append((_label(job), err))
+        return f"FAILED: {str(err).splitlines()[-1]}"
+
+
+class Progress:
+    """An ablation's progress as its runs end: how many are done, running
+    and left to start, and the CPU time the unfinished ones need, estimated
+    from the finished runs of the same arm and task (the ablation has one
+    budget).
+
+    The estimate of an unfinished run is the median CPU seconds (its
+    manifest's ``cpu_s``) of the finished runs of its arm and task, those
+    finished before this ablate and those finished since; a running run
+    counts whole. A run whose arm and task have no finished run yet has no
+    estimate, and the line says so.
+
+    Args:
+        states: every job's state when the ablation started
+            (:func:`bdlab.ablation.jobs.job_state`).
+        runs_dir: the runs' folder.
+    """
+
+    def __init__(self, states: dict[Job, str], runs_dir: Path) -> None:
+        self.runs_dir = runs_dir
+        self.unfinished = [job for job, state in states.items() if state != "finished"]
+        self.done = 0
+        self.cpu_s: dict[tuple[str, str], list[float]] = {}
+        for job, state in states.items():
+            if state == "finished":
+                self._record(job)
+
+    def _record(self, job: Job) -> None:
+        """Add ``job``'s CPU seconds (from its manifest) to its arm's and
+        task's, when its manifest records them."""
+        from bdlab.io import RunFolderError, read_json_object
+        from bdlab.manifest import recorded_cpu_s
+
+        try:
+            manifest = read_json_object(
+                job.folder(self.runs_dir) / "manifest.json", "the run's manifest"
+            )
+        except (RunFolderError, OSError):
+            return  # no estimate from it
+        cpu = recorded_cpu_s(manifest)
+        if cpu is not None:
+            self.cpu_s.setdefault((job.arm.name, job.task), []).append(cpu)
+
+    def ended(self, job: Job, finished: bool) -> None:
+        """``job`` ended: finished (its CPU seconds join the estimate), or
+        failed or stopped (it is no longer counted as unfinished work)."""
+        self.unfinished.remove(job)
+        if finished:
+            self.done += 1
+            self._record(job)
+
+    def estimate(self) -> tuple[float, int]:
+        """``(CPU seconds, runs)``: the estimated CPU seconds of the
+        unfinished runs that have an estimate, and how many have one."""
+        known = [
+            statistics.median(self.cpu_s[key])
+            for job in self.unfinished
+            if (key := (job.arm.name, job.task)) in self.cpu_s
+        ]
+        return sum(known), len(known)
+
+    def line(self, running: int) -> str:
+        """The progress after a run ended, ``running`` runs still running:
+        e.g. "3 done, 2 running, 3 left; about 1.2 CPU-h in the 5 unfinished
+        runs" or "1 done, 2 running, 5 left; no estimate yet"."""
+        left = len(self.unfinished) - running
+        counts = f"{self.done} done, {running} running, {left} left"
+        if not self.unfinished:
+            return counts
+        cpu, known = self.estimate()
+        if not known:
+            return f"{counts}; no estimate yet"
+        total = len(self.unfinished)
+        runs = f"the {total} unfinished runs" if total > 1 else "the unfinished run"
+        if known < total:
+            runs = f"{known} of the {total} unfinished runs (no estimate yet for the others)"
+        return f"{counts}; about {_cpu_time(cpu)} in {runs}"
+
+
+def _cpu_time(seconds: float) -> str:
+    """CPU seconds in words: CPU-s below 2 minutes (one decimal below 10),
+    CPU-min below 2 hours, else CPU-h."""
+    if seconds < 10:
+        return f"{seconds:.1f} CPU-s"
+    if seconds < 120:
+        return f"{seconds:.0f} CPU-s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} CPU-min"
+    return f"{seconds / 3600:.1f} CPU-h"
 
 
 def _raise_unless_finished(
@@ -287,12 +422,26 @@ def _raise_unless_finished(
         )
 
 
+def _identity(ablation: Ablation, runs_dir: Path) -> dict:
+    """:func:`bdlab.ablation.publish.report_identity` of the report that
+    ``ablation``'s runs in ``runs_dir`` make."""
+    notebooks = {
+        name: notebook_path(name, ablation.path)
+        for name in ("run_experiment", "ablation_report")
+    }
+    return report_identity(ablation, runs_dir, notebooks)
+
+
 def _write_report(
     ablation: Ablation, runs_dir: Path, reports_dir: Path, start: float
 ) -> Path:
-    """Execute ``notebooks/ablation_report`` into a new report folder and
-    finalise it; returns the folder."""
+    """Execute ``notebooks/ablation_report`` (the working folder's or
+    bdlab's) into a new report folder and finalise it, its manifest naming
+    the notebooks and the runs' fingerprint (:func:`_identity`); returns the
+    folder."""
+    identity = _identity(ablation, runs_dir)
     final, folder = new_report_folder(reports_dir, ablation)
+    source = notebook_path("ablation_report", ablation.path)
     execute_notebook(
         "ablation_report",
         folder / "ablation_report.ipynb",
@@ -305,6 +454,7 @@ def _write_report(
             "report_dir": str(folder.resolve()),
             "started": start,
         },
+        folder=source.parent,
     )
     run_notebooks = [
         job.folder(runs_dir).with_suffix(".run_experiment.ipynb")
@@ -312,4 +462,4 @@ def _write_report(
     ]
     run_notebooks = [nb for nb in run_notebooks if nb.exists()]
     paths = [runs_dir, Path.cwd().resolve(), Path(ablation.path).parent]
-    return finalise_report(folder, paths, run_notebooks, final=final)
+    return finalise_report(folder, paths, run_notebooks, final=final, identity=identity)
