@@ -231,3 +231,39 @@ def test_a_copy_slimmed_without_shown_elites_says_how_to_get_them(elite_runs, tm
     assert isinstance(said, str) and said.startswith("me, median-QD seed 0: ")
     assert "`bdlab rerun RUNS/elites/point-omni/smoke/me/s0 --out NEW`" in said
     assert not (tmp_path / "report" / "elites").exists()
+
+
+def test_the_reports_curves_draw_the_band_when_the_file_asks(
+    monkeypatch, tmp_path, ablation_file
+):
+    """write_figures hands the file's curve_bootstrap to the QD-score curves
+    only (None when it is 0), and to no other figure."""
+    import matplotlib.pyplot as plt
+
+    from bdlab.ablation import figures
+
+    asked = []
+
+    def fake_curves(rows, task, x="evaluations", metrics=None, **kw):
+        asked.append((x, kw.get("bootstrap")))
+        return plt.figure()
+
+    def blank(*args, **kwargs):
+        return plt.figure()
+
+    monkeypatch.setattr(figures, "plot_arm_curves", fake_curves)
+    for name in ("plot_calibrated_curves", "plot_archives", "plot_operators",
+                 "plot_descriptor_errors", "plot_final_archives"):  # fmt: skip
+        monkeypatch.setattr(figures, name, blank)
+    monkeypatch.setattr(figures, "run_compute", lambda *a: {})
+    text = ablation_file.text.replace(
+        "description", "curve_bootstrap = 300\ndescription", 1
+    )
+    for path, band in ((ablation_file(), None), (ablation_file(text), 300)):
+        asked.clear()
+        figures.write_figures(tmp_path, load_ablation(path), [], tmp_path)
+        assert asked == [
+            ("evaluations", band),
+            ("env_steps", None),
+            ("wall_time_s", None),
+        ]

@@ -53,6 +53,9 @@ def test_a_good_file_lists_every_job(ablation_file):
         (("algo = \"me\"", "greedy_actors = 1"), "arm 'me' has no algo"),
         (("name = \"tiny\"\n", ""), "missing key 'name'"),
         (("[arms.me]", "[arms.me"), "not valid TOML"),
+        (("description", "curve_bootstrap = 5\ndescription"), "line 2: curve_bootstrap = 5 must be 0 (the IQR band only) or an integer from 10 to 100_000"),
+        (("description", "curve_bootstrap = true\ndescription"), "line 2: curve_bootstrap = True must be"),
+        (("description", "curve_bootstrap = 1.5\ndescription"), "line 2: curve_bootstrap = 1.5 must be an integer"),
     ],
 )  # fmt: skip
 def test_a_bad_ablation_file_names_the_line_and_what_is_allowed(
@@ -220,3 +223,15 @@ def test_an_override_that_breaks_an_arm_is_an_ablation_error(tmp_path, ablation_
     smoke = ablation.with_overrides(budget="smoke")
     with pytest.raises(AblationError, match="arm 'bd' on point-omni at budget 'smoke'"):
         job_state(smoke.jobs()[-1], tmp_path / "runs")
+
+
+def test_curve_bootstrap_is_read_and_kept_through_overrides(ablation_file):
+    plain = load_ablation(ablation_file())
+    path = ablation_file(
+        ablation_file.text.replace(
+            "description", "curve_bootstrap = 500\ndescription", 1
+        )
+    )
+    banded = load_ablation(path)
+    assert (plain.curve_bootstrap, banded.curve_bootstrap) == (0, 500)
+    assert banded.with_overrides(seeds=[0, 1, 2]).curve_bootstrap == 500

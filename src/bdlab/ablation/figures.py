@@ -570,7 +570,9 @@ def write_figures(folder: Path, ablation, rows, runs_dir: Path) -> dict[str, Pat
         compute = run_compute(ablation, runs_dir, task)
         hosts = {key: c["host"] for key, c in compute.items()}
         makers = {
-            "curves": lambda t=task: plot_arm_curves(rows, t),
+            "curves": lambda t=task: plot_arm_curves(
+                rows, t, bootstrap=ablation.curve_bootstrap or None
+            ),
             "compute": lambda t=task: plot_arm_curves(
                 rows, t, "env_steps", ("qd_score", "coverage_frac")
             ),

@@ -10,6 +10,8 @@ An ablation file (``ablations/*.toml``)::
     baseline = "pga-me"           # the arm every other arm is tested against
     reevaluate = 10               # optional: rollouts per elite of each final
                                   # archive on stochastic tasks (bdlab.reevaluation)
+    curve_bootstrap = 1000        # optional: the curves also draw the 95 %
+                                  # bootstrap band of the median (resamples)
 
     [arms.pga-me]
     algo = "pga-me"
@@ -56,9 +58,12 @@ TOP_KEYS = {
     "baseline": str,
     "arms": dict,
     "reevaluate": int,
+    "curve_bootstrap": int,
 }
 """The keys of an ablation file itself; any other top-level key is a setting
 for every arm."""
+KIND_NAMES = {str: "a string", list: "a list", dict: "a table", int: "an integer"}
+"""The TOML words for the types of :data:`TOP_KEYS`, in messages."""
 ARM_KEYS = {"label": str, "pg_settings": str}
 """Keys of an arm that are not config fields: a display label, and a PG preset
 (``pg_settings`` expands to ``rl.pg_steps`` and ``rl.pg_lr``)."""
@@ -152,6 +157,9 @@ class Ablation:
     """Rollouts per elite of each finished run's final archive on the
     stochastic tasks (:mod:`bdlab.reevaluation`; not counted in the budget);
     0: none."""
+    curve_bootstrap: int = 0
+    """Resamples of the seeds for the bootstrap band of the median that the
+    report's curves draw beside the IQR band; 0: the IQR band only."""
 
     def arm(self, name: str) -> Arm:
         """The arm called ``name``."""
@@ -398,8 +406,8 @@ def _extras(spec: dict, where, whose: str) -> dict:
     for key, kind in ARM_KEYS.items():
         if key in extra and not isinstance(extra[key], kind):
             raise AblationError(
-                f"{where(key)}: {key} = {extra[key]!r} in {whose} must be a "
-                f"{kind.__name__}"
+                f"{where(key)}: {key} = {extra[key]!r} in {whose} must be "
+                f"{KIND_NAMES[kind]}"
             )
     preset = extra.get("pg_settings")
     if preset is not None and preset not in PG_SETTINGS:
@@ -562,12 +570,15 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
     )
     arms = _arms(path, data["arms"], top, draft, where)
     rollouts = _rollouts(data, where)
+    resamples = _curve_bootstrap(data, where)
     if data["baseline"] not in data["arms"]:
         raise AblationError(
             f"{where('baseline')}: baseline {data['baseline']!r} is not "
             f"an arm; choose one of {list(data['arms'])}"
         )
-    return dataclasses.replace(draft, arms=arms, reevaluate=rollouts)
+    return dataclasses.replace(
+        draft, arms=arms, reevaluate=rollouts, curve_bootstrap=resamples
+    )
 
 
 def _check_keys(path: Path, data: dict, where) -> None:
@@ -575,7 +586,7 @@ def _check_keys(path: Path, data: dict, where) -> None:
     for key, kind in TOP_KEYS.items():
         if key in data and not isinstance(data[key], kind):
             raise AblationError(
-                f"{where(key)}: {key} = {data[key]!r} must be a {kind.__name__}"
+                f"{where(key)}: {key} = {data[key]!r} must be {KIND_NAMES[kind]}"
             )
     for key in ("name", "tasks", "seeds", "budget", "baseline", "arms"):
         if key not in data:
@@ -684,3 +695,22 @@ def _rollouts(data: dict, where) -> int:
             "per elite"
         )
     return rollouts
+
+
+MAX_CURVE_BOOTSTRAP = 100_000
+"""The most resamples a report's curve band may take (10 000 give a 95 %
+band's ends to about a tenth of a percentile; more only cost time)."""
+
+
+def _curve_bootstrap(data: dict, where) -> int:
+    """The file's ``curve_bootstrap`` (0 when absent), checked."""
+    resamples = data.get("curve_bootstrap", 0)
+    if isinstance(resamples, bool) or not (
+        resamples == 0 or 10 <= resamples <= MAX_CURVE_BOOTSTRAP
+    ):
+        raise AblationError(
+            f"{where('curve_bootstrap')}: curve_bootstrap = {resamples!r} must "
+            f"be 0 (the IQR band only) or an integer from 10 to "
+            f"{MAX_CURVE_BOOTSTRAP:_} resamples"
+        )
+    return resamples

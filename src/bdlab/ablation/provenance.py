@@ -181,7 +181,7 @@ def notebook_record(
 def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> str:
     """The sha256 of what a report of ``ablation`` is made from: the
     ablation (name, description, baseline, arms, tasks, seeds, budget,
-    re-evaluation), bdlab's version and commit, the notebooks
+    re-evaluation, the curves' bootstrap band), bdlab's version and commit, the notebooks
     (:func:`notebook_record`'s hashes) and each run's :data:`RUN_FILES` (a
     missing one as missing). Two reports with one fingerprint show the same
     runs the same way; ``bdlab ablate`` writes no second one.
@@ -209,6 +209,7 @@ def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> st
         "arms": [[a.name, a.label, repr(a.settings)] for a in ablation.arms],
         "jobs": [list(ablation.tasks), list(ablation.seeds), ablation.budget],
         "reevaluate": ablation.reevaluate,
+        "curve_bootstrap": ablation.curve_bootstrap,
         "code": [__version__, git_state(project_root())["git_sha"]],
         "notebooks": {name: n["sha256"] for name, n in sorted(notebooks.items())},
         "runs": runs,
