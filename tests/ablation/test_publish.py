@@ -33,6 +33,13 @@ def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
     assert "**Superseded by [new](abl/new/index.html).**" in lines[1]
     assert "Superseded" not in lines[2]  # another budget: its own current report
     assert "z 1 (0.50), a 2 (0.60)" in lines[0]  # the file's order, one format
+    assert "uncertainty" not in text
+    (tmp_path / "abl" / "old" / "uncertainty.md").write_text("# restated\n")
+    update_index(tmp_path)
+    lines = (tmp_path / "index.md").read_text().splitlines()
+    old = next(line for line in lines if "abl/old/index.html" in line)
+    assert "([stats](abl/old/stats.md), [uncertainty](abl/old/uncertainty.md))" in old
+    assert sum("uncertainty" in line for line in lines) == 1
 
 
 def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(

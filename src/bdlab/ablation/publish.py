@@ -282,7 +282,8 @@ def _headline_text(head) -> str:
 def update_index(reports_dir: Path) -> None:
     """Rewrite ``<reports>/index.md``: every report, newest first, with its
     headline numbers (median final QD-score and coverage per arm), linking its
-    index.html. Of reports of the same ablation, tasks, budget, seeds and arms,
+    index.html, stats.md and, where :mod:`bdlab.ablation.restate` wrote one,
+    uncertainty.md. Of reports of the same ablation, tasks, budget, seeds and arms,
     only the newest is current; every older one stays listed, marked
     superseded by it."""
     reports_dir = Path(reports_dir)
@@ -309,9 +310,12 @@ def update_index(reports_dir: Path) -> None:
     ]
     for _, group, folder, m, head in entries:
         link = folder.relative_to(reports_dir).as_posix()
+        shown = f"[stats]({link}/stats.md)"
+        if (folder / "uncertainty.md").is_file():  # bdlab.ablation.restate's
+            shown += f", [uncertainty]({link}/uncertainty.md)"
         line = (
             f"- [{m['ablation']} / {folder.name}]({link}/index.html) "
-            f"([stats]({link}/stats.md)): budget {m['budget']}, seeds "
+            f"({shown}): budget {m['budget']}, seeds "
             f"{len(m['seeds'])}. QD-score (coverage): {_headline_text(head)}"
         )
         current = newest[group]
