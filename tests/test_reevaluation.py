@@ -59,7 +59,11 @@ def test_the_corrected_archive_by_hand():
     """Two elites whose mean descriptors fall in one cell compete again (the
     better mean wins), and the expected score keeps each in its own cell."""
     archive = CVTArchive(np.array([[0.25], [0.75]]), 1)
-    archive.add(np.array([[1.0], [2.0]]), [[0.2], [0.8]], [10.0, 8.0])
+    archive.add(
+        genomes=np.array([[1.0], [2.0]]),
+        descriptors=[[0.2], [0.8]],
+        fitness=[10.0, 8.0],
+    )
     fitness = np.array([[6.0, 8.0], [7.0, 9.0]])  # means 7 and 8
     descriptors = np.array([[[0.2], [0.3]], [[0.3], [0.4]]])  # both -> cell 0
     s = summarise(archive, np.array([0, 1]), fitness, descriptors, qd_offset=100)
@@ -75,7 +79,11 @@ def test_the_corrected_archive_by_hand():
 
 def test_a_lost_cell_lowers_the_offset_score_even_with_negative_fitness():
     archive = CVTArchive(np.array([[0.25], [0.75]]), 1)
-    archive.add(np.array([[1.0], [2.0]]), [[0.2], [0.8]], [-10.0, -20.0])
+    archive.add(
+        genomes=np.array([[1.0], [2.0]]),
+        descriptors=[[0.2], [0.8]],
+        fitness=[-10.0, -20.0],
+    )
     fitness = np.array([[-10.0, -10.0], [-20.0, -20.0]])
     descriptors = np.full((2, 2, 1), 0.2)  # both elites now land in cell 0
     s = summarise(archive, [0, 1], fitness, descriptors, qd_offset=100)
@@ -88,7 +96,7 @@ def test_a_grid_archive_is_corrected_with_its_own_cells():
     and the grid's floor disagree: the corrected archive uses the grid's."""
     archive = GridArchive(4, 1, 1)
     border = [[0.25], [0.5], [0.75]]  # each on a border between two cells
-    archive.add(np.zeros((3, 1)), border, [1.0, 2.0, 3.0])
+    archive.add(genomes=np.zeros((3, 1)), descriptors=border, fitness=[1.0, 2.0, 3.0])
     cells = np.flatnonzero(archive.filled)
     fitness = archive.fitness[cells][:, None].repeat(2, axis=1)
     descriptors = np.asarray(border)[:, None, :].repeat(2, axis=1)

@@ -32,7 +32,9 @@ def test_a_results_only_snapshot_keeps_everything_but_the_genomes(kind, tmp_path
     else:
         archive = GridArchive(resolution=4, descriptor_dim=2, genome_dim=5)
     archive.add(
-        rng.normal(size=(30, 5)), rng.uniform(size=(30, 2)), rng.normal(size=30)
+        genomes=rng.normal(size=(30, 5)),
+        descriptors=rng.uniform(size=(30, 2)),
+        fitness=rng.normal(size=30),
     )
     archive.save(tmp_path / "full.npz")
     archive.save(tmp_path / "slim.npz", genomes=False)

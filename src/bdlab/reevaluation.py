@@ -232,7 +232,11 @@ def summarise(archive: Archive, cells, fitness, descriptors, qd_offset=0.0) -> d
     mean_descriptor = descriptors.mean(axis=1)
     corrected = archive.empty_like()
     if len(cells):
-        corrected.add(archive.genomes[cells], mean_descriptor, mean_fitness)
+        corrected.add(
+            genomes=archive.genomes[cells],
+            descriptors=mean_descriptor,
+            fitness=mean_fitness,
+        )
     own = archive.index_of(descriptors.reshape(-1, archive.descriptor_dim))
     own = own.reshape(fitness.shape) == cells[:, None]
     n, rollouts = fitness.shape
