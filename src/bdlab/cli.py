@@ -776,15 +776,21 @@ def _rerun(args, parser, argv: list[str]) -> int:
 
 
 def _ablate(args, parser) -> int:
-    from bdlab.ablation import (
-        AblationError,
-        AblationInterrupted,
-        ablation_path,
-        job_state,
-        load_ablation,
-        run_ablation,
-    )
+    """Run an ablation file's runs and write its report: the flags and the
+    file checked (exit 2), then the runs on the executor the flags ask for."""
+    _check_ablate_flags(args, parser)
+    ablation = _ablation(args, parser)
+    client = _client(args, parser)
+    try:
+        return _ablate_locked(ablation, args, client)
+    finally:
+        if client is not None:
+            client.close()
 
+
+def _check_ablate_flags(args, parser) -> None:
+    """``--jobs``, ``--workers`` and ``--seeds`` are >= 1 and the runs and
+    reports folders are not files (else exit 2)."""
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs} must be >= 1")
     if args.workers is not None and args.workers < 1:
@@ -795,6 +801,13 @@ def _ablate(args, parser) -> int:
                          ("--reports-dir", args.reports_dir)):  # fmt: skip
         if folder.exists() and not folder.is_dir():
             parser.error(f"{flag} {folder} is a file, not a folder")
+
+
+def _ablation(args, parser):
+    """The ablation file with the flags' overrides, every job's folder
+    checked before any compute (a folder of another run: exit 2)."""
+    from bdlab.ablation import AblationError, ablation_path, job_state, load_ablation
+
     try:
         ablation = load_ablation(ablation_path(args.file)).with_overrides(
             budget=args.budget,
@@ -805,7 +818,12 @@ def _ablate(args, parser) -> int:
             job_state(job, args.runs_dir)
     except AblationError as err:
         parser.error(str(err))
-    client = _client(args, parser)
+    return ablation
+
+
+def _ablate_locked(ablation, args, client) -> int:
+    """:func:`_ablation_outcome` while holding the runs folder's lock (a
+    folder another ablate holds, or that cannot be made: exit 1)."""
     executor = None
     if client is not None:
         from bdlab.executors import executor_for
@@ -814,15 +832,22 @@ def _ablate(args, parser) -> int:
     try:
         lock = lock_runs_folder(args.runs_dir)
     except RunFolderError as err:
-        if client is not None:
-            client.close()
         return _fail(str(err))
     except OSError as err:
-        if client is not None:
-            client.close()
         return _fail(f"cannot create --runs-dir {args.runs_dir}: {err}")
     if lock.stale_message():  # left by an ablate that was killed
         print(f"bdlab: warning: {lock.stale_message()}", file=sys.stderr)
+    try:
+        return _ablation_outcome(ablation, args, executor)
+    finally:
+        lock.release()
+
+
+def _ablation_outcome(ablation, args, executor) -> int:
+    """Run the ablation and its report; the exit code: 0 done, 130 stopped
+    (run the command again to go on), 1 failed (one line saying why)."""
+    from bdlab.ablation import AblationInterrupted, run_ablation
+
     try:
         run_ablation(
             ablation,
@@ -843,10 +868,6 @@ def _ablate(args, parser) -> int:
         return 130
     except RuntimeError as err:
         return _fail(_condensed(str(err)))
-    finally:
-        lock.release()
-        if client is not None:
-            client.close()
     return 0
 
 

@@ -160,10 +160,22 @@ def _load(folder: Path):
 
 def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
     """Re-evaluate the final archive of the run in ``folder`` (see the module
-    docstring); write :data:`SUMMARY` and :data:`ARRAYS` there and return the
-    summary. ``workers`` evaluation processes (never changes the result)."""
-    from bdlab.evaluation import EvaluationError, Evaluator
+    docstring) and write :data:`SUMMARY` and :data:`ARRAYS` there.
 
+    Args:
+        folder: a finished run's folder.
+        rollouts: rollouts per elite, 1 to :data:`MAX_ROLLOUTS`.
+        workers: evaluation processes (never changes the result).
+
+    Returns:
+        The summary written to :data:`SUMMARY`: :func:`summarise`'s numbers,
+        the rollouts, the task, the archive's digest and the cost.
+
+    Raises:
+        ReevaluationError: the folder or ``rollouts`` cannot be used, the
+            rollouts failed or were not finite, or the results cannot be
+            written (nothing is written then).
+    """
     folder = Path(folder)
     _check(folder, rollouts)
     digest = archive_digest(folder)
@@ -173,16 +185,48 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
     except RunFolderError as err:
         raise ReevaluationError(str(err)) from None
     cells = np.flatnonzero(archive.filled)
-    n, d = len(cells), task.descriptor_dim
     seeds = reevaluation_seeds(config.seed, cells, rollouts)
     genomes = np.repeat(archive.genomes[cells], rollouts, axis=0)
     start, cpu_start = time.perf_counter(), time.process_time()
+    results = _roll_out(folder, task, shape, genomes, seeds.reshape(-1), workers)
+    wall_s = time.perf_counter() - start
+    fitness, descriptors = _per_elite(folder, cells, results, rollouts, task)
+    summary = summarise(archive, cells, fitness, descriptors, task.qd_offset)
+    summary |= {
+        "rollouts": rollouts,
+        "task": task.name,
+        "archive_sha256": digest,
+        "cost": {
+            "episodes": int(len(cells) * rollouts),
+            "env_steps": results.env_steps,
+            "wall_s": round(wall_s, 2),
+            "main_cpu_s": round(time.process_time() - cpu_start, 2),
+            "workers": workers,
+            "counted_in_budget": False,
+        },
+    }
+    _write(folder, summary, cells, archive.fitness[cells], fitness, descriptors)
+    return summary
+
+
+def _roll_out(folder: Path, task, shape, genomes, seeds, workers: int):
+    """The evaluation results of ``genomes (n * rollouts, genome_dim)`` from
+    reset ``seeds (n * rollouts,)`` on ``workers`` processes, or a
+    :class:`ReevaluationError` when the evaluation fails."""
+    from bdlab.evaluation import EvaluationError, Evaluator
+
     try:
         with Evaluator(task, shape, workers=workers) as evaluate:
-            results = evaluate(genomes, seeds.reshape(-1), collect=False)
+            return evaluate(genomes, seeds, collect=False)
     except EvaluationError as err:
         raise ReevaluationError(f"{folder}: re-evaluation failed: {err}") from None
-    wall_s = time.perf_counter() - start
+
+
+def _per_elite(folder: Path, cells, results, rollouts: int, task):
+    """``(fitness (n, rollouts), descriptors (n, rollouts, d))`` of the
+    rollouts ``results`` of the elites in ``cells (n,)`` on ``task``; a
+    :class:`ReevaluationError` names the cells of any non-finite one."""
+    n, d = len(cells), task.descriptor_dim
     fitness = results.fitness.reshape(n, rollouts)
     descriptors = results.descriptors.reshape(n, rollouts, d)
     bad = ~(
@@ -193,25 +237,17 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
             f"{folder}: non-finite fitness or descriptors in the rollouts of "
             f"cells {cells[bad][:10].tolist()}; nothing written"
         )
-    summary = summarise(archive, cells, fitness, descriptors, task.qd_offset)
-    summary |= {
-        "rollouts": rollouts,
-        "task": task.name,
-        "archive_sha256": digest,
-        "cost": {
-            "episodes": int(n * rollouts),
-            "env_steps": results.env_steps,
-            "wall_s": round(wall_s, 2),
-            "main_cpu_s": round(time.process_time() - cpu_start, 2),
-            "workers": workers,
-            "counted_in_budget": False,
-        },
-    }
-    try:  # the arrays first: a summary is only ever beside its arrays
+    return fitness, descriptors
+
+
+def _write(folder: Path, summary, cells, recorded, fitness, descriptors) -> None:
+    """:data:`ARRAYS` first, then :data:`SUMMARY` (a summary is only ever
+    beside its arrays); a :class:`ReevaluationError` when they cannot be."""
+    try:
         save_npz(
             folder / ARRAYS,
             cells=cells,
-            recorded_fitness=archive.fitness[cells],
+            recorded_fitness=recorded,
             fitness=fitness,
             descriptors=descriptors,
         )
@@ -221,7 +257,6 @@ def reevaluate(folder, rollouts: int = 10, workers: int = 1) -> dict:
             f"{folder}: the re-evaluation cannot be written "
             f"({err.strerror or err}); no summary was written"
         ) from None
-    return summary
 
 
 def summarise(archive: Archive, cells, fitness, descriptors, qd_offset=0.0) -> dict:

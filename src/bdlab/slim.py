@@ -196,14 +196,20 @@ def _shown_record(path: Path) -> dict:
 
 
 def slim_run(folder: Path, dest: Path, root: Path) -> None:
-    """Write the results-only copy of the finished run ``folder`` to ``dest``
-    (which must not exist), atomically; ``root``: the folder of runs it lies
-    in, whose path its notebook names as ``<here>``. The notebook beside
-    ``dest`` is written inside the copy and moved out after the rename."""
-    import nbformat
+    """Write the results-only copy of the finished run ``folder`` to ``dest``,
+    atomically: into ``<dest>.slimming``, renamed when complete. The notebook
+    beside ``dest`` is written inside the copy and moved out after the rename.
 
-    from bdlab.reevaluation import archive_digest
+    Args:
+        folder: a finished run's folder.
+        dest: where its copy goes (must not exist).
+        root: the folder of runs it lies in, whose path its notebook names as
+            ``<here>``.
 
+    Raises:
+        RunFolderError: a file of the run is a symlink or cannot be read.
+        OSError: a file cannot be copied or written.
+    """
     partial = dest.with_name(dest.name + PARTIAL)
     if partial.exists():
         shutil.rmtree(partial)
@@ -214,6 +220,23 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
     for name in KEPT:
         if (folder / name).is_file():
             shutil.copy2(folder / name, partial / name)
+    last = _slim_snapshots(folder, partial)
+    if last is not None and not last.results_only and last.filled.any():
+        keep_shown(last, partial / SHOWN)
+    elif (folder / SHOWN).is_file():  # a copy of a copy
+        shutil.copy2(folder / SHOWN, partial / SHOWN)
+    write_json(partial / "manifest.json", _slimmed_manifest(folder, partial))
+    staged = _stage_notebook(folder, partial, root)
+    os.rename(partial, dest)
+    if staged is not None:
+        os.replace(dest / staged.name, dest.with_name(dest.name + NOTEBOOK))
+
+
+def _slim_snapshots(folder: Path, partial: Path) -> Archive | None:
+    """Save every ``archive_*.npz`` of ``folder`` into ``partial`` without its
+    genomes, ``archive_final.npz`` as a hard link to its twin snapshot where
+    it has one; return the final archive as loaded (None: the run has no
+    ``archive_final.npz``)."""
     final = folder / "archive_final.npz"
     snapshots = sorted(folder.glob("archive_*.npz"), key=lambda p: p == final)
     for snapshot in snapshots:
@@ -230,10 +253,14 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
             archive.save(partial / snapshot.name, genomes=False)
             if snapshot == final or _same_file(snapshot, final):
                 last = archive
-    if last is not None and not last.results_only and last.filled.any():
-        keep_shown(last, partial / SHOWN)
-    elif (folder / SHOWN).is_file():  # a copy of a copy
-        shutil.copy2(folder / SHOWN, partial / SHOWN)
+    return last
+
+
+def _slimmed_manifest(folder: Path, partial: Path) -> dict:
+    """The run's manifest with its ``slimmed`` record (the digest of the
+    archive the copy came from; the shown elites' file, cells and sha256)."""
+    from bdlab.reevaluation import archive_digest
+
     manifest = read_json_object(folder / "manifest.json", "the run's manifest")
     origin = manifest.get("copied_from")
     if origin and Path(origin).is_absolute():
@@ -241,23 +268,31 @@ def slim_run(folder: Path, dest: Path, root: Path) -> None:
         # may lie outside ``root`` (a run copied from another ablation). Its
         # last parts are the runs-folder form copy_run writes now.
         manifest["copied_from"] = Path(*Path(origin).parts[-RUN_DEPTH:]).as_posix()
+    final = folder / "archive_final.npz"
     manifest["slimmed"] = {  # a copy of a copy: the digest its source recorded
         "archive_final_sha256": archive_digest(folder) if final.is_file() else None
     }
     if (partial / SHOWN).is_file():
         manifest["slimmed"]["elites_shown"] = _shown_record(partial / SHOWN)
-    write_json(partial / "manifest.json", manifest)
+    return manifest
+
+
+def _stage_notebook(folder: Path, partial: Path, root: Path) -> Path | None:
+    """Write the run's executed notebook, without images and machine paths,
+    inside ``partial`` as a hidden file; return its path (None: the run has
+    no notebook)."""
+    import nbformat
+
     executed = folder.with_name(folder.name + NOTEBOOK)
+    if not executed.is_file():
+        return None
     staged = partial / ("." + NOTEBOOK.lstrip("."))
-    if executed.is_file():
-        nb = without_images(nbformat.reads(executed.read_text(), as_version=4))
-        # SRC may be the run folder itself; its notebook lies beside it
-        here = root.resolve()
-        here = here.parent if here == folder.resolve() else here
-        write_bytes(staged, strip_paths(nbformat.writes(nb), [here]).encode())
-    os.rename(partial, dest)
-    if executed.is_file():
-        os.replace(dest / staged.name, dest.with_name(dest.name + NOTEBOOK))
+    nb = without_images(nbformat.reads(executed.read_text(), as_version=4))
+    # SRC may be the run folder itself; its notebook lies beside it
+    here = root.resolve()
+    here = here.parent if here == folder.resolve() else here
+    write_bytes(staged, strip_paths(nbformat.writes(nb), [here]).encode())
+    return staged
 
 
 def slim_runs(src, dst, log=print) -> list[Path]:
