@@ -41,8 +41,8 @@ def run_cli(args, capsys):
             "greedy_actors = 0 must be >= 1",
         ),
         (
-            ["--algo", "bd-pga", "--greedy-actors", "100"],
-            "greedy_actors = 100 does not fit a batch of 100",
+            ["--algo", "bd-pga", "--greedy-actors", "20"],
+            "greedy_actors = 20 does not fit a batch of 20",
         ),
         (["--pg-settings", "fast"], "invalid choice: 'fast'"),
         (["--critic-steps", "-1"], "rl.critic_steps = -1 must be >= 0"),
@@ -304,28 +304,48 @@ def test_each_flag_reaches_its_field(path):
 
 
 def test_only_the_flags_given_reach_make_config(monkeypatch):
+    """The flags given, and the front door's task and budget where not given."""
     calls = []
     monkeypatch.setattr(cli, "make_config", lambda **kw: calls.append(kw) or kw)
     cli.run_config([])
-    cli.run_config(["--budget", "smoke", "--seed", "3", "--critic-lr", "1e-3"])
+    cli.run_config(["--budget", "teach", "--seed", "3", "--critic-lr", "1e-3"])
     cli.run_config(["--sigma-line", "0.1", "--pg-settings", "gecco21"])
-    assert calls[0] == {"rl": {}}
-    assert calls[1] == {"budget": "smoke", "seed": 3, "rl": {"critic_lr": 0.001}}
+    front = {"task": "point-omni", "budget": "smoke"}
+    assert calls[0] == {**front, "rl": {}}
+    assert calls[1] == {
+        "task": "point-omni", "budget": "teach", "seed": 3, "rl": {"critic_lr": 0.001}
+    }
     assert calls[2] == {
+        **front,
         "rl": {"pg_steps": 10, "pg_lr": 0.001},
         "variation": VariationConfig(sigma_line=0.1),
     }
 
 
+def test_plain_bdlab_run_is_a_quick_point_omni_run_and_says_so():
+    """Issue 51: no flags is MAP-Elites on point-omni at smoke (seconds), not
+    RunConfig's own ant-omni at demo (10-15 minutes); flags still win."""
+    assert cli.run_config([]) == make_config("smoke", task="point-omni")
+    assert cli.run_config([]).task != RunConfig().task == "ant-omni"
+    assert cli.run_config(["--task", "ant-omni"]) == make_config("smoke", task="ant-omni")
+    assert cli.run_config(["--budget", "demo"]) == make_config("demo", task="point-omni")
+    flags = {s.path: s for s in cli.settings()}
+    assert "Default: point-omni." in flags["task"].help()
+    assert "Default: smoke." in flags["budget"].help()
+    run_help = cli._subcommand(cli._parser(), "run").description
+    assert "Plain 'bdlab run' is a first run of seconds" in run_help
+    assert "on point-omni at the smoke budget" in run_help
+
+
 def test_no_flags_give_the_budgets_numbers_and_the_dataclass_defaults():
-    assert cli.run_config([]) == make_config()
     smoke = cli.run_config(["--budget", "smoke"])
-    assert smoke == make_config("smoke")
+    assert smoke == make_config("smoke", task="point-omni")
     assert (smoke.evaluations, smoke.rl.critic_steps) == (60, 20)
     config = cli.run_config(["--budget", "smoke", "--evaluations", "80",
                              "--no-reward-clip", "--operator", "gaussian"])  # fmt: skip
     assert config == make_config(
         "smoke",
+        task="point-omni",
         evaluations=80,
         rl=RLConfig(critic_steps=20, pg_steps=5, reward_clip=False),
         variation=VariationConfig(operator="gaussian"),
@@ -414,18 +434,79 @@ def _noise(text: str) -> list[str]:
 
 
 def test_a_successful_run_prints_no_error_or_warning_line(tmp_path):
-    """`bdlab run` as the README's quickstart writes it first (MAP-Elites on
-    point-omni at smoke, the progress bar on), in its own process so that the
-    evaluation workers' output counts too. The algorithms with a critic run
-    quietly in the ablation test below."""
+    """Plain `bdlab run`, no flag at all (MAP-Elites on point-omni at smoke,
+    the progress bar on, into runs/ under the current folder), in its own
+    process so that the evaluation workers' output counts too. The
+    algorithms with a critic run quietly in the ablation test below."""
     done = subprocess.run(
-        [sys.executable, "-m", "bdlab.cli", "run", "--task", "point-omni",
-         "--budget", "smoke", "--out", str(tmp_path / "run")],
-        capture_output=True, text=True, timeout=300,
+        [sys.executable, "-m", "bdlab.cli", "run"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "coverage" in done.stdout
     assert not _noise(done.stdout + done.stderr)
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert folder.name.startswith("point-omni_me_smoke_s0_")
+
+
+UNREAD_BY_ME = ["--critic-lr", "1e-3", "--no-reward-clip", "--greedy-slots", "extra"]
+
+
+def test_settings_the_algorithm_does_not_read_get_one_warning_line(tmp_path, capsys):
+    """Issue 51: --critic-lr and --no-reward-clip (and greedy slots) with me,
+    which has no critic: one line naming exactly those flags, as typed (in
+    the settings' order), and the run still happens."""
+    base = ["run", "--algo", "me", "--budget", "smoke", "--workers", "1",
+            "--no-progress", "--sigma-iso", "0.01", "--cells", "16"]  # fmt: skip
+    assert main([*base, *UNREAD_BY_ME, "--out", str(tmp_path / "a")]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert warnings == [
+        "bdlab: warning: algo 'me' does not read --greedy-slots, --critic-lr, "
+        "--no-reward-clip; the run goes on without them"
+    ]
+    assert main([*base, "--out", str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().err == ""
+    metrics = [(tmp_path / f / "metrics.csv").read_text().splitlines() for f in "ab"]
+    assert [len(m) for m in metrics] == [4, 4]  # the header and three generations
+
+
+@pytest.mark.parametrize(
+    "algo, flags, unread",
+    [
+        ("me", ["--pg-settings", "gecco21"], "--pg-settings"),
+        ("pga-me", ["--explore-share", "0.2", "--critic-lr", "1e-3"], "--explore-share"),
+        ("bd-pga", ["--actor-rollouts", "0.5"], "--actor-rollouts"),
+        ("pga-me", ["--critic-lr", "1e-3", "--no-reward-clip", "--seed", "2"], None),
+        ("bd-pga-explore", ["--explore-share", "0.2", "--length-scale", "0.2"], None),
+        ("dcg-me", ["--actor-rollouts", "0.5", "--negatives", "synthetic"], None),
+        ("me", ["--sigma-iso", "0.01", "--cells", "16", "--task", "walker"], None),
+    ],
+)
+def test_the_warning_names_the_unread_flags_and_only_those(
+    algo, flags, unread, monkeypatch, capsys
+):
+    """No warning when every setting given is read (defaults never count)."""
+    from bdlab import runner
+
+    monkeypatch.setattr(runner.Runner, "__init__", _no_run)
+    with pytest.raises(_NotRun):
+        main(["run", "--algo", algo, *flags])
+    err = capsys.readouterr().err
+    if unread is None:
+        assert "warning" not in err
+    else:
+        assert err == (
+            f"bdlab: warning: algo {algo!r} does not read {unread}; the run goes "
+            "on without it\n"
+        )
+
+
+class _NotRun(Exception):
+    pass
+
+
+def _no_run(self, *args, **kwargs):
+    raise _NotRun
 
 
 def _notebook_outputs(path: Path) -> str:

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import inspect
 import re
 import sys
 import types
@@ -48,6 +47,7 @@ from bdlab.config import (
     allowed_values,
     field_docs,
     make_config,
+    reads,
 )
 from bdlab.io import RunFolderError, lock_runs_folder
 
@@ -91,6 +91,12 @@ METAVARS = {"greedy_actors": "M", "checkpoint_every": "G", "rl.reward_offset": "
 RESERVED = ("--help", "--version", "--out", "--resume", "--strict-version",
             "--pg-settings", "--executor", "--scheduler")  # fmt: skip
 """``bdlab run``'s flags that are not config fields."""
+
+RUN_DEFAULTS = {"task": "point-omni", "budget": "smoke"}
+"""What plain ``bdlab run`` runs where these flags are not given: a first run
+of seconds (the README's quickstart), not :class:`RunConfig`'s own defaults
+(``ant-omni`` at ``demo``: 10-15 minutes), which ablations and notebooks never
+rely on (they name their task and budget)."""
 
 RESUMABLE = ("workers", "progress")
 """Settings that ``--resume`` and ``bdlab rerun`` may change (they never
@@ -167,6 +173,8 @@ def _kind(annotation) -> tuple[type | None, str]:
 def _default_words(path: str, field: dataclasses.Field, kind: type, flag: str) -> str:
     """What a run gets without the flag: the budget preset's number for the
     fields :func:`make_config` takes from it, else the dataclass default."""
+    if path in RUN_DEFAULTS:
+        return RUN_DEFAULTS[path]
     presets = {f.name for f in dataclasses.fields(Budget)} - {"name"}
     top_level = {f.name for f in dataclasses.fields(RunConfig)}
     # a preset number is a top-level field, or an rl one RunConfig lacks (critic_steps)
@@ -176,8 +184,6 @@ def _default_words(path: str, field: dataclasses.Field, kind: type, flag: str) -
             + ", ".join(f"{b.name} {_words(getattr(b, field.name))}" for b in BUDGETS.values())
             + ")"
         )
-    if path == "budget":
-        return str(inspect.signature(make_config).parameters["budget"].default)
     value = field.default
     if value is dataclasses.MISSING:
         value = field.default_factory()
@@ -390,7 +396,10 @@ def _run_parser(sub) -> None:
         description="Run one (config, seed) into a run folder: config.json, "
         "manifest.json, metrics.csv, archive_<evals>.npz snapshots, archive.png. "
         "Every field of the run config is a flag (the config dataclasses' "
-        "fields, with dashes); the budget preset fills in those not given.",
+        "fields, with dashes); the budget preset fills in those not given. "
+        "Plain 'bdlab run' is a first run of seconds: MAP-Elites on point-omni "
+        "at the smoke budget. A setting that the algorithm does not read gets "
+        "a warning line naming it, and the run goes on without it.",
     )
     control = run.add_argument_group("run folder")
     control.add_argument(
@@ -671,8 +680,9 @@ def _fail(message: str) -> int:
 
 def _config(args, given: dict, parser, argv: list[str]) -> RunConfig:
     """The run config of the settings given: ``make_config(budget, **given)``,
-    with ``rl.*`` as its ``rl`` dict and ``variation.*`` as a VariationConfig."""
-    top = {p: v for p, v in given.items() if "." not in p}
+    with ``rl.*`` as its ``rl`` dict and ``variation.*`` as a VariationConfig,
+    and :data:`RUN_DEFAULTS` for the task and budget not given."""
+    top = {**RUN_DEFAULTS, **{p: v for p, v in given.items() if "." not in p}}
     nested = {section: {s.name: given[s.path] for s in settings()
                         if s.section == section and s.path in given}
               for section in ("rl", "variation")}  # fmt: skip
@@ -739,12 +749,36 @@ def _run(args, parser, argv: list[str]) -> int:
     if args.strict_version:
         parser.error("--strict-version applies to --resume only")
     config = _config(args, given, parser, argv)
+    _warn_unread(config.algo, given, args, argv)
     out = args.out
     if out is None:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         name = f"{config.task}_{config.algo}_{config.budget}_s{config.seed}_{stamp}"
         out = Path("runs") / name
     return _execute_on(lambda executor: Runner(config, out, executor), args, parser)
+
+
+def _warn_unread(algo: str, given: dict, args, argv: list[str]) -> None:
+    """One warning line naming the flags given whose settings ``algo`` does
+    not read (:func:`bdlab.config.reads`), as they were typed."""
+    unread = [_as_typed(_setting(p), v, argv) for p, v in given.items()
+              if not reads(algo, p)]  # fmt: skip
+    if args.pg_settings is not None and not reads(algo, "rl.pg_steps"):
+        unread.append("--pg-settings")
+    if unread:
+        print(
+            f"bdlab: warning: algo {algo!r} does not read {', '.join(unread)}; "
+            f"the run goes on without {'it' if len(unread) == 1 else 'them'}",
+            file=sys.stderr,
+        )
+
+
+def _as_typed(setting: Setting, value, argv: list[str]) -> str:
+    """The flag of ``setting`` as the command line gave it: an alias, or the
+    ``--no-`` form of a bool set to False."""
+    if setting.kind is bool and value is False:
+        return "--no-" + setting.flag[2:]
+    return _typed(setting, argv)
 
 
 def _execute_on(make_runner, args, parser) -> int:

@@ -109,7 +109,7 @@ class ConfigError(ValueError):
     """A configuration value that bdlab cannot use."""
 
 
-def one_of(default, allowed):
+def one_of(default, allowed, only_if=None):
     """A dataclass field whose value must be one of ``allowed``: a tuple, or
     a function returning one (for names another module defines, such as the
     tasks). Checked by :func:`check_choices`, read by :func:`allowed_values`.
@@ -117,11 +117,32 @@ def one_of(default, allowed):
     Args:
         default: the field's default (None: None is allowed too).
         allowed: the allowed values, or a function of no argument giving them.
+        only_if: the algorithms that read the field, as :func:`only_if` takes
+            them (None: every algorithm).
 
     Returns:
         A ``dataclasses.field`` with ``metadata["choices"] = allowed``.
     """
-    return field(default=default, metadata={"choices": allowed})
+    return field(default=default, metadata={"choices": allowed, "only_if": only_if})
+
+
+def only_if(spec, default=dataclasses.MISSING, default_factory=dataclasses.MISSING):
+    """A dataclass field that only some algorithms read (:func:`reads`): those
+    whose :class:`AlgorithmSpec` has ``spec``.
+
+    Args:
+        spec: an AlgorithmSpec attribute, read as true or false ('critic':
+            the algorithms with a critic), or ``(attribute, value)``
+            (``("critic", "contrastive")``).
+        default: the field's default.
+        default_factory: or what makes it (a nested config).
+
+    Returns:
+        A ``dataclasses.field`` with ``metadata["only_if"] = spec``.
+    """
+    return field(
+        default=default, default_factory=default_factory, metadata={"only_if": spec}
+    )
 
 
 def _task_names() -> tuple[str, ...]:
@@ -284,7 +305,7 @@ class RLConfig:
     """States per PG gradient step (shared by all PG offspring of a generation)."""
     pg_share: float = 0.5
     """Share of the non-greedy offspring made by PG variation (the rest by GA)."""
-    length_scale: float = 0.1
+    length_scale: float = only_if(("critic", "contrastive"), 0.1)
     """Length scale l of the contrastive kernel exp(-||b_goal - b|| / l), with
     descriptors in [-1, 1] (DCRL-ME's value)."""
     reward_offset: float | None = None
@@ -296,16 +317,16 @@ class RLConfig:
     falling step (alive bonus -1) stays below the task's offset."""
     buffer_capacity: int = 1_000_000
     """Replay buffer capacity in transitions."""
-    explore_share: float = 0.5
+    explore_share: float = only_if("explore", 0.5)
     """bd-pga-explore: share of PG offspring conditioned on a nearby empty cell."""
-    negatives: str | None = one_of(None, NEGATIVES)
+    negatives: str | None = one_of(None, NEGATIVES, only_if=("critic", "contrastive"))
     """Contrastive critics: 'synthetic' (thesis Algorithm 6) or 'intended'
     (DCRL-ME); None: the algorithm's (synthetic for bd-pga, intended for
     dcg-me and dcrl-me)."""
-    injection_share: float = 0.5
+    injection_share: float = only_if("injection", 0.5)
     """dcrl-me: share of the PG slots that are actor-injection offspring
     (DCRL-ME: 64 of 128, so its 128 GA + 64 PG + 64 AI becomes 50 + 25 + 25)."""
-    actor_rollouts: float = 0.25
+    actor_rollouts: float = only_if("actor_rollouts", 0.25)
     """dcg-me: rollouts of the conditioned actor per generation, as a share of
     batch_size, on top of the batch (DCG-ME: 64 on top of 256)."""
     torch_threads: int = 1
@@ -403,20 +424,20 @@ class RunConfig:
     """Hidden layer widths of the MLP policies."""
     variation: VariationConfig = field(default_factory=VariationConfig)
     """The GA operator."""
-    greedy_actors: int = 1
+    greedy_actors: int = only_if("critic", 1)
     """Greedy actors M, each offered to the archive every generation (algorithms
     with a critic; M > 1 needs a BD-aware one). Their target descriptors are the
     M centroids of a CVT of the descriptor space; M = 1 is its centre."""
-    greedy_slots: str = one_of("shared", GREEDY_SLOTS)
+    greedy_slots: str = one_of("shared", GREEDY_SLOTS, only_if="critic")
     """Where M greedy actors' evaluations come from: 'shared' takes them out of
     the batch (batch_size = M + GA + PG, so more actors mean fewer GA and PG
     offspring), 'extra' keeps the GA and PG counts of M = 1 and grows the
     batch by M - 1. Either way every evaluation counts against the budget."""
-    greedy_kind: str | None = one_of(None, GREEDY_KINDS)
+    greedy_kind: str | None = one_of(None, GREEDY_KINDS, only_if="critic")
     """The actor trained with the critic: 'greedy' (M greedy actors with target
     descriptors, the thesis) or 'conditioned' (one pi(s | d), DCG-ME's; BD-aware
     critics only); None: the algorithm's ('conditioned' for dcg-me and dcrl-me)."""
-    schedule: str = one_of("sync", SCHEDULES)
+    schedule: str = one_of("sync", SCHEDULES, only_if="critic")
     """When the critic and greedy actors train (algorithms with a critic).
     'sync' (Algorithm 1 as the thesis writes it): before each generation's
     variation, on every transition so far. 'pipelined' (the original
@@ -425,7 +446,7 @@ class RunConfig:
     g's transitions, so each generation's offspring come from a critic one
     generation stale; the same seed gives the same run on any number of
     workers."""
-    rl: RLConfig = field(default_factory=RLConfig)
+    rl: RLConfig = only_if("critic", default_factory=RLConfig)
     """Critic, greedy actors and PG variation."""
     snapshots: tuple[float, ...] = (0.1, 0.5, 1.0)
     """Fractions of the budget at which the archive is saved as .npz."""
@@ -993,6 +1014,42 @@ def allowed_values() -> dict[str, tuple]:
             if allowed is not None:
                 found[f"{section}.{f.name}" if section else f.name] = allowed
     return found
+
+
+def reads(algo: str, path: str) -> bool:
+    """Whether algorithm ``algo`` reads the setting ``path``: the
+    :func:`only_if` of its field and of the section it lies in (``rl``: the
+    algorithms with a critic) hold for the algorithm's :class:`AlgorithmSpec`.
+
+    >>> reads("me", "rl.critic_lr"), reads("pga-me", "rl.critic_lr")
+    (False, True)
+    >>> reads("bd-pga", "rl.explore_share"), reads("bd-pga", "seed")
+    (False, True)
+
+    Args:
+        algo: one of :data:`ALGORITHMS`.
+        path: a dotted setting ('seed', 'rl.critic_lr', 'variation.sigma_iso').
+
+    Returns:
+        True where the algorithm reads it.
+    """
+    spec, cls = ALGORITHM_SPECS[algo], RunConfig
+    for name in path.split("."):
+        f = next(f for f in dataclasses.fields(cls) if f.name == name)
+        if not _has(spec, f.metadata.get("only_if")):
+            return False
+        cls = f.default_factory  # a section's dataclass (rl, variation)
+    return True
+
+
+def _has(spec: AlgorithmSpec, condition) -> bool:
+    """Whether ``spec`` meets an :func:`only_if` condition (None: always)."""
+    if condition is None:
+        return True
+    if isinstance(condition, tuple):
+        attribute, value = condition
+        return getattr(spec, attribute) == value
+    return bool(getattr(spec, condition))
 
 
 def _choice(name, value, allowed) -> None:
