@@ -267,18 +267,25 @@ class Runner:
                 self._fail(f"cannot write to {self.folder}: {err}", consistent=True)
                 raise
         except KeyboardInterrupt:  # a second SIGINT: at once, the last checkpoint
-            if self.folder is not None and self._failure is None:
-                self._manifest.update(
-                    status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
-                )
-                try:
-                    write_json(self.folder / "manifest.json", self._manifest)
-                except OSError:
-                    pass
+            self._record_interrupted()
             raise
         finally:
             self._release()
         return self
+
+    def _record_interrupted(self) -> None:
+        """Mark the run 'interrupted' in its manifest, as far as the disk
+        allows (a run stopped at once keeps its last checkpoint; a failed
+        run keeps its 'failed')."""
+        if self.folder is None or self._failure is not None:
+            return
+        self._manifest.update(
+            status="interrupted", interrupted=now(), cpu_s=self._cpu_spent()
+        )
+        try:
+            write_json(self.folder / "manifest.json", self._manifest)
+        except OSError:
+            pass
 
     def close(self) -> None:
         """Stop the evaluation workers and learning threads and release the
@@ -537,21 +544,7 @@ class Runner:
                 f"{str(source)!r} holds no run to rerun (no config.json there)"
             )
         config = _folder_config(source, workers, progress)
-        recorded = {}
-        if (source / "manifest.json").exists():
-            try:
-                recorded = read_json_object(
-                    source / "manifest.json", "the run's manifest"
-                )
-            except RunFolderError as err:
-                raise RunFolderError(
-                    f"{err}; cannot compare the code and machine versions"
-                ) from None
-        else:
-            _warn(
-                f"{source} has no manifest.json: the code and machine it ran on "
-                "are unknown; results may differ"
-            )
+        recorded = _recorded_manifest(source)
         _, warnings = _compare_code(recorded, config, source, strict_version)
         for line in warnings:
             _warn(line)
@@ -595,6 +588,27 @@ class Runner:
         runner = cls.__new__(cls)
         runner._open(config, lock, executor, state, run_manifest)
         return runner
+
+
+def _recorded_manifest(source: Path) -> dict:
+    """The manifest of run folder ``source``, to compare the code and machine
+    with; ``{}`` (and a warning) where it has none.
+
+    Raises:
+        RunFolderError: the manifest is damaged.
+    """
+    if not (source / "manifest.json").exists():
+        _warn(
+            f"{source} has no manifest.json: the code and machine it ran on "
+            "are unknown; results may differ"
+        )
+        return {}
+    try:
+        return read_json_object(source / "manifest.json", "the run's manifest")
+    except RunFolderError as err:
+        raise RunFolderError(
+            f"{err}; cannot compare the code and machine versions"
+        ) from None
 
 
 def _folder_config(folder: Path, workers, progress, hint: str = "") -> RunConfig:
