@@ -5,7 +5,8 @@
 #                PGA-MAP-Elites vs BD-aware PGA) on point-omni at the demo
 #                budget into a versioned report under runs/reports/ (outside
 #                the tracked tree; committed reports use --reports-dir reports)
-#   make test    set up, then run the whole test suite (what CI runs)
+#   make test    set up, then run the whole test suite on every core (what
+#                CI runs)
 #
 # make lab        open the notebooks in JupyterLab (kernel 'bdlab')
 # make test-fast  the suite without tests marked slow, on every core
@@ -42,17 +43,20 @@ demo: venv
 lab: venv
 	$(BIN)/jupyter lab notebooks/
 
+# Both suites spread their tests over every core (pytest-xdist, -n auto; the
+# tests that share a module-scoped fixture stay on one worker, see
+# pyproject.toml's --dist loadgroup and tests/conftest.py). Every test writes
+# only under its own temporary folder and signals only processes it started,
+# so the slow ones run side by side too. PYTEST_ARGS='-n 0' keeps one process.
 # pytest exits 5 when a selection collects no test; that is not a failure of
 # the suite, so it is reported and mapped to 0. Any other code is passed on.
 test: venv
-	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	@$(BIN)/python -m pytest -n auto $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests (exit 5)"; exit 0; fi; \
 	exit $$rc
 
-# The quick suite spreads its tests over every core (pytest-xdist, -n auto);
-# make test, what CI runs, keeps one process.
 test-fast:
-	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" -n auto $(PYTEST_ARGS)'
+	@$(MAKE) --no-print-directory test PYTEST_ARGS='-m "not slow" $(PYTEST_ARGS)'
 
 lint: venv
 	$(BIN)/python -m ruff check src tests benchmarks notebooks

@@ -20,6 +20,22 @@ greedy_actors = 2
 """
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n``, with pyproject.toml's ``--dist loadgroup``)
+    the tests of a module that use one of its module-scoped fixtures (a
+    finished ablation, a run each test copies) run on one worker, so that the
+    fixture is made once rather than once per worker; every other test goes
+    wherever a worker is free. Without xdist the mark does nothing."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)  # pytest's; no public form
+        if info is None:  # a doctest
+            continue
+        defs = [d for name in info.names_closure
+                for d in info.name2fixturedefs.get(name, ())]  # fmt: skip
+        if any(d.scope == "module" for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory, monkeypatch):
     """Centroid caches go to a per-session temporary folder, never ~/.cache."""
