@@ -327,6 +327,18 @@ class BulletLocomotionEnv(gymnasium.Env):
         ]
         self._floor_x = [xyz[0] for xyz in floor_xyz]
         self._floor_y = [xyz[1] for xyz in floor_xyz]
+        self._step_buffers(parts, joints, torso)
+        self._bind_step_calls()
+
+    def _step_buffers(self, parts, joints, torso):
+        """The arrays and row indices each step reuses, made once per world.
+
+        Args:
+            parts: body-part name -> ``(body, link)``
+                (:meth:`_parts_and_joints`).
+            joints: ``(name, joint id, lower, upper)`` of each motor.
+            torso: the torso's link (-1: the base).
+        """
         # Arrays the step writes into (the same numbers as fresh ones each
         # step, without making them) and their views.
         self._to_target = np.zeros(2)
@@ -359,7 +371,6 @@ class BulletLocomotionEnv(gymnasium.Env):
             if not self.omni
             else []
         )
-        self._bind_step_calls()
 
     def _parts_and_joints(self, bodies, floor_bodies):
         """Name body parts and joints with pybullet_envs_gymnasium's rules.
@@ -499,20 +510,7 @@ class BulletLocomotionEnv(gymnasium.Env):
             append(2 * (pos - low) / span - 1.0)
             append(0.1 * vel)
         self._joints[:] = j
-        links = self._link_states()
-        if self._base_part:  # the base among the links, in the parts' order
-            poses = list(links)
-            poses.insert(self._base_row, self._base_pose())
-        else:
-            poses = links
-        # The mean over body parts (floor included), as numpy's mean.
-        xs = [pose[0][0] for pose in poses]
-        xs += self._floor_x
-        ys = [pose[0][1] for pose in poses]
-        ys += self._floor_y
-        x = pairwise_sum(xs) / len(xs)
-        y = pairwise_sum(ys) / len(ys)
-        torso = poses[self._torso_row]
+        x, y, torso = self._centre_and_torso()
         z = torso[0][2]
         speed = self._speed
         speed[:] = torso[6] if self._vel else self._base_velocity()[0]
@@ -552,6 +550,28 @@ class BulletLocomotionEnv(gymnasium.Env):
         return np.array(
             [5.0 if v > 5.0 else -5.0 if v < -5.0 else v for v in head], np.float32
         )
+
+    def _centre_and_torso(self):
+        """The body parts' mean (x, y), floor included, as numpy's mean sums
+        it, and the torso's link state (the base's pose where it is a part).
+
+        Returns:
+            ``(x, y, torso)``: two Python floats and the torso's
+            ``getLinkState`` tuple.
+        """
+        links = self._link_states()
+        if self._base_part:  # the base among the links, in the parts' order
+            poses = list(links)
+            poses.insert(self._base_row, self._base_pose())
+        else:
+            poses = links
+        xs = [pose[0][0] for pose in poses]
+        xs += self._floor_x
+        ys = [pose[0][1] for pose in poses]
+        ys += self._floor_y
+        x = pairwise_sum(xs) / len(xs)
+        y = pairwise_sum(ys) / len(ys)
+        return x, y, poses[self._torso_row]
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float32)
