@@ -80,7 +80,11 @@ def main() -> None:
                 )
             archive = algorithm.archive
             parents = archive.genomes[archive.sample(archive.n_cells, rng)]
-            archive.add(parents, archive.centroids, np.full(archive.n_cells, 1e6))
+            archive.add(
+                genomes=parents,
+                descriptors=archive.centroids,
+                fitness=np.full(archive.n_cells, 1e6),
+            )
             for _ in range(2):
                 runner.step()
             runner.checkpoint()

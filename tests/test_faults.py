@@ -66,7 +66,9 @@ def test_a_worker_killed_mid_generation_is_replaced_with_the_same_results():
 @pytest.mark.slow
 def test_a_hung_worker_is_detected_within_the_timeout_and_replaced():
     task, shape, genomes, seeds = _ant_batch()
+    began = time.perf_counter()
     reference = Evaluator(task, shape, workers=1)(genomes, seeds)
+    serial_s = time.perf_counter() - began  # this machine's speed, as loaded now
     # the timeout leaves room for a fresh pool to start and run one episode
     with Evaluator(task, shape, workers=2, episode_timeout_s=10.0) as evaluator:
         thread = _disturb(evaluator, signal.SIGSTOP, after_s=0.5)  # frozen, not dead
@@ -74,8 +76,10 @@ def test_a_hung_worker_is_detected_within_the_timeout_and_replaced():
         results = evaluator(genomes, seeds)
         thread.join()
         assert evaluator.replacements == 1
-    # the healthy worker's episodes, the 10 s wait, then the whole batch again
-    assert time.perf_counter() - start < 10.0 + 5 * len(genomes)
+    # the healthy worker's episodes, the 10 s wait, then the whole batch
+    # again: well under the wait plus twice the serial batch (a hang that is
+    # never detected waits for ever; one detected late, another timeout)
+    assert time.perf_counter() - start < 10.0 + 2 * serial_s + 10.0
     np.testing.assert_array_equal(results.fitness, reference.fitness)
 
 

@@ -245,7 +245,11 @@ def test_an_empty_cell_or_a_missing_run_is_refused(point_run, tmp_path):
 
 def test_regions_take_the_best_elite_of_each_far_apart_part_of_the_archive():
     archive = CVTArchive(np.array([[0.1, 0.1], [0.2, 0.1], [0.9, 0.9], [0.8, 0.9]]), 1)
-    archive.add(np.zeros((4, 1)), archive.centroids, np.array([1.0, 5.0, 2.0, 3.0]))
+    archive.add(
+        genomes=np.zeros((4, 1)),
+        descriptors=archive.centroids,
+        fitness=np.array([1.0, 5.0, 2.0, 3.0]),
+    )
     assert render.select_cells(archive, "best") == [1]
     assert render.select_cells(archive, 2) == [1, 3]  # one per corner, fittest first
     assert render.select_cells(archive, 9) == [1, 3, 2, 0]  # at most every elite

@@ -382,6 +382,7 @@ def _parser() -> argparse.ArgumentParser:
     _slim_parser(sub)
     _render_parser(sub)
     _init_parser(sub)
+    _restate_parser(sub)
     return parser
 
 
@@ -584,9 +585,42 @@ def _init_parser(sub) -> None:
         description="Copy bdlab's notebooks (notebooks/*.py, jupytext) and "
         "ablation files (ablations/*.toml) into DIR/notebooks and DIR/ablations, "
         "from the installed package or the checkout; an existing file is "
-        "never overwritten.",
+        "never overwritten. Also registers the Jupyter kernel 'bdlab' (which "
+        "the notebooks name) for this Python. 'bdlab ablate ablations/X.toml' "
+        "run in DIR then runs DIR's notebooks.",
     )
     init.add_argument("dir", type=_folder, help="the working folder (created)")
+
+
+def _restate_parser(sub) -> None:
+    """``bdlab restate``: a report's uncertainty from its own metrics.csv."""
+    restate = sub.add_parser(
+        "restate",
+        help="restate a report's intervals, paired tests and evaluations to "
+        "reach from its own metrics.csv, into its uncertainty.md",
+        description="Write REPORT_FOLDER/uncertainty.md from the folder's tidy "
+        "metrics.csv and manifest.json (baseline, arms, tasks, seeds), with the "
+        "functions that write today's stats.md: per task the final metrics; "
+        "each arm against the baseline (Mann-Whitney U, Holm, A12; the offset "
+        "QD-score too where the task has a QD offset), said to agree or not "
+        "with the folder's stats.md; the difference and ratio of medians with "
+        "95 % bootstrap intervals, paired by seed where the arms share seeds, "
+        "with the Wilcoxon signed-rank test and Spearman's rho where every arm "
+        "ran the same seeds; and the evaluations each arm took to reach the "
+        "baseline's final median QD-score. For reports whose runs were not "
+        "kept: it reads no run folder, so it cannot count cells above fitness "
+        "thresholds (the archive snapshots) nor draw the host-aware compute "
+        "view (the runs' calibrations), and says so. The folder's other files "
+        "are never changed; an uncertainty.md already there is left as it is "
+        "when it holds the same numbers and refused otherwise.",
+    )
+    restate.add_argument(
+        "report",
+        type=_folder,
+        metavar="REPORT_FOLDER",
+        help="a report folder (reports/<ablation>/<name>) with metrics.csv and "
+        "manifest.json",
+    )
 
 
 def _executor_flags(parser, what: str) -> None:
@@ -972,6 +1006,9 @@ def _init(args, parser) -> int:
     print(f"{args.dir}: {copied} files copied (notebooks/, ablations/)")
     if kept:
         print(f"kept {len(kept)} existing file(s) as they were, e.g. {kept[0]}")
+    from bdlab.ablation.kernels import install_kernel
+
+    print(install_kernel())
     print(f"next: cd {args.dir} && bdlab ablate ablations/contrastive_only.toml "
           "--budget smoke --task point-omni")  # fmt: skip
     return 0
@@ -984,6 +1021,17 @@ def _slim(args, parser) -> int:
     try:
         slim_runs(args.src, args.dst)
     except (SlimError, OSError) as err:
+        return _fail(str(err))
+    return 0
+
+
+def _restate(args, parser) -> int:
+    """A report's uncertainty.md from its own metrics.csv."""
+    from bdlab.ablation.restate import restate
+
+    try:
+        restate(args.report)
+    except (ValueError, OSError) as err:
         return _fail(str(err))
     return 0
 
@@ -1007,6 +1055,8 @@ def main(argv: list[str] | None = None) -> int:
         return _slim(args, sub)
     if args.command == "render":
         return _render(args, sub)
+    if args.command == "restate":
+        return _restate(args, sub)
     return 2  # pragma: no cover - argparse rejects unknown commands
 
 
