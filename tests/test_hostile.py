@@ -370,6 +370,21 @@ def test_crafted_checkpoints_with_the_right_digest_are_one_line(tmp_path, capsys
     assert checkpoint.load(folder, config)["generation"] == 1
 
 
+def test_random_bytes_with_the_right_digest_are_one_line_without_unsafe_advice(
+    tmp_path, capsys
+):
+    folder = _stopped(tmp_path)
+    latest = folder / "checkpoint" / "latest.json"
+    meta = json.loads(latest.read_text())
+    path = folder / "checkpoint" / meta["file"]
+    path.write_bytes(np.random.default_rng(0).bytes(500))
+    latest.write_text(json.dumps({**meta, "sha256": checkpoint._sha256(path)}))
+    code, line = _exit(["run", "--resume", str(folder), "--no-progress"], capsys)
+    assert code == 2, line
+    assert f"checkpoint {path} is damaged: not a checkpoint bdlab can read" in line
+    assert "weights_only" not in line and "arbitrary code" not in line
+
+
 # ------------------------------------------------------------------ files and folders
 
 

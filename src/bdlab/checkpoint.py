@@ -227,7 +227,12 @@ def load(folder: str | Path, config: dict, run_manifest: dict | None = None) -> 
     try:
         state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - any unreadable file is the same error
-        raise CheckpointError(f"checkpoint {path} cannot be read: {err}") from None
+        # torch's own text can advise weights_only=False (unsafe): not shown
+        raise CheckpointError(
+            f"checkpoint {path} is damaged: not a checkpoint bdlab can read "
+            f"({type(err).__name__}, though its sha256 matches {path.parent / 'latest.json'}); "
+            "refusing it"
+        ) from None
     check_layout(state, path)
     _check_config(state, config, path)
     state["archive"] = _arrays(state["archive"])

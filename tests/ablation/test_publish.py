@@ -1,6 +1,9 @@
 """Report folders and the index (bdlab.ablation.publish)."""
 
 import json
+import time
+
+import pytest
 
 from bdlab.ablation import load_ablation
 from bdlab.ablation.publish import new_report_folder, update_index
@@ -108,3 +111,53 @@ def test_finalise_records_the_notebooks_and_the_fingerprint_in_the_manifest(
     assert folder == final
     manifest = json.loads((final / "manifest.json").read_text())
     assert manifest == {"ablation": "tiny", **identity}
+
+
+def test_two_report_steps_take_turns_and_never_share_a_folder(
+    tmp_path, ablation_file, capsys
+):
+    """Two ablates (other runs folders, one reports folder) that reach the
+    report step together: the second waits for the first's lock, then names
+    its report after the first's; neither builds in the other's partial."""
+    import threading
+
+    from bdlab.ablation.publish import report_step
+
+    ablation = load_ablation(ablation_file(ablation_file.text))
+    reports = tmp_path / "reports"
+    inside, names = threading.Event(), []
+
+    def first():
+        with report_step(reports, ablation):
+            final, partial = new_report_folder(reports, ablation)
+            inside.set()
+            time.sleep(0.5)  # the report notebook runs
+            partial.rename(final)
+            names.append(final.name)
+
+    thread = threading.Thread(target=first)
+    thread.start()
+    inside.wait(10)
+    with report_step(reports, ablation):
+        assert names, "the second step entered while the first held the lock"
+        final, partial = new_report_folder(reports, ablation)
+    thread.join()
+    assert final.name == f"{names[0]}-2" and partial.is_dir()
+    assert "waiting for another report step of tiny" in capsys.readouterr().out
+    assert not (reports / ablation.name / ".report.lock").is_symlink()
+
+
+def test_a_report_lock_that_is_a_symlink_is_refused(tmp_path, ablation_file):
+    from bdlab.ablation.publish import report_step
+    from bdlab.io import RunFolderError
+
+    ablation = load_ablation(ablation_file(ablation_file.text))
+    folder = tmp_path / "reports" / ablation.name
+    folder.mkdir(parents=True)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    (folder / ".report.lock").symlink_to(victim)
+    with pytest.raises(RunFolderError, match="symbolic link"):
+        with report_step(tmp_path / "reports", ablation):
+            pass
+    assert victim.read_text() == "keep"

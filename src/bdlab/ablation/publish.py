@@ -13,6 +13,8 @@ of ``index.md`` with a warning; it never stops a later report.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import shutil
 import sys
@@ -34,12 +36,51 @@ from bdlab.ablation.tidy import write_table
 from bdlab.io import (
     RunFolderError,
     read_json_object,
+    refuse_symlink,
     strip_paths,
     without_images,
     write_bytes,
     write_json,
 )
 from bdlab.manifest import git_state, project_root
+
+REPORT_LOCK_NAME = ".report.lock"
+"""The lock file of an ablation's reports folder (``reports/<ablation>/``)."""
+
+
+@contextlib.contextmanager
+def report_step(reports_dir: Path, ablation):
+    """Hold ``reports/<ablation>/.report.lock`` (an exclusive ``flock``) for a
+    report step, from :func:`new_report_folder` to :func:`finalise_report`:
+    two ablates that reach their report steps together (on other runs
+    folders) take turns, the second naming its report after the first's
+    (``-2``) instead of building in the same partial folder. A process that
+    dies drops the lock.
+
+    Args:
+        reports_dir: where reports go.
+        ablation: the ablation.
+
+    Raises:
+        RunFolderError: the lock file is a symbolic link.
+    """
+    folder = Path(reports_dir) / ablation.name
+    folder.mkdir(parents=True, exist_ok=True)
+    path = refuse_symlink(folder / REPORT_LOCK_NAME)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(
+                f"waiting for another report step of {ablation.name} in {folder} "
+                "to end",
+                flush=True,
+            )
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # drops the lock
 
 
 def new_report_folder(reports_dir: Path, ablation) -> tuple[Path, Path]:

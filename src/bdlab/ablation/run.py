@@ -37,6 +37,7 @@ from bdlab.ablation.publish import (
     finalise_report,
     new_report_folder,
     report_identity,
+    report_step,
     up_to_date_report,
 )
 from bdlab.stopping import StopRequests
@@ -439,6 +440,14 @@ def _write_report(
     bdlab's) into a new report folder and finalise it, its manifest naming
     the notebooks and the runs' fingerprint (:func:`_identity`); returns the
     folder."""
+    with report_step(reports_dir, ablation):
+        return _report(ablation, runs_dir, reports_dir, start)
+
+
+def _report(
+    ablation: Ablation, runs_dir: Path, reports_dir: Path, start: float
+) -> Path:
+    """:func:`_write_report`'s work, holding the reports folder's lock."""
     identity = _identity(ablation, runs_dir)
     final, folder = new_report_folder(reports_dir, ablation)
     source = notebook_path("ablation_report", ablation.path)
