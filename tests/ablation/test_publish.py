@@ -161,3 +161,26 @@ def test_a_report_lock_that_is_a_symlink_is_refused(tmp_path, ablation_file):
         with report_step(tmp_path / "reports", ablation):
             pass
     assert victim.read_text() == "keep"
+
+
+def test_stats_md_shows_the_files_description_as_text_not_html(
+    tmp_path, ablation_file, monkeypatch
+):
+    """stats.md is read raw too (an editor, a viewer that renders HTML): the
+    file author's description is escaped there as in index.html."""
+    from bdlab.ablation import publish
+
+    attack = "<script>alert(1)</script> & <b>bold</b>"
+    text = ablation_file.text.replace('description = "', f'description = "{attack} ', 1)
+    ablation = load_ablation(ablation_file(text))
+    monkeypatch.setattr(publish, "run_provenance", lambda *a: [])
+    monkeypatch.setattr(publish, "provenance_markdown", lambda runs: "")
+    monkeypatch.setattr(publish, "stats_markdown", lambda *a: "")
+    monkeypatch.setattr(publish, "headline", lambda *a: {})
+    monkeypatch.setattr(publish, "report_manifest", lambda *a: {})
+    publish.write_report_files(tmp_path, ablation, [], tmp_path, 0.0, {})
+    stats = (tmp_path / "stats.md").read_text()
+    assert "<script>" not in stats and "<b>" not in stats
+    assert (
+        "&lt;script&gt;alert(1)&lt;/script&gt; &amp; &lt;b&gt;bold&lt;/b&gt;" in stats
+    )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import html
 import os
 import shutil
 import sys
@@ -140,7 +141,7 @@ def write_report_files(
         else "at the runs' commit"
     )
     text = (
-        f"# {ablation.name}\n\n{ablation.description}\n\n"
+        f"# {ablation.name}\n\n{html.escape(ablation.description, quote=False)}\n\n"
         f"Budget `{ablation.budget}`, seeds {list(ablation.seeds)}, baseline "
         f"`{ablation.baseline}`. {provenance_markdown(runs)} Made again (runs "
         f"that exist are skipped) with `{reproduce_command(ablation)}` {where}; "
