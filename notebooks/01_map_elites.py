@@ -65,6 +65,7 @@ from bdlab.archive import IMPROVED, NEW, REJECTED, STATUS_NAMES
 from bdlab.config import make_config
 from bdlab.plotting import plot_archive
 from bdlab.render import select_cells, show_elites
+from bdlab.runner import generations
 
 config = make_config(budget, task=task, algo="me", seed=seed)
 K = config.batch_size  # the generation size of Algorithm 1
@@ -353,7 +354,7 @@ hand.close()
 # $\text{QD} = \sum_{c \text{ filled}} f_c$.
 
 # %%
-while not api.finished:
+for _ in generations(api):
     api.step()
 rows = api.rows
 api.close()

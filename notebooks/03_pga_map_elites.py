@@ -51,6 +51,7 @@ from bdlab.config import make_config
 from bdlab.metrics import operator_counts
 from bdlab.plotting import plot_archive
 from bdlab.render import select_cells, show_elites
+from bdlab.runner import generations
 
 configs = {
     algo: make_config(budget, task=task, algo=algo, seed=seed)
@@ -260,7 +261,7 @@ landed = {}  # per operator, one (evaluations, fitness, descriptors) per generat
 for op in ("ga", "pg", "greedy"):
     mine = operators == op  # generation 1, made by hand above
     landed[op] = [(api.evaluations, results.fitness[mine], results.descriptors[mine])]
-while not api.finished:
+for _ in generations(api):
     offspring = api.ask()
     results = api.evaluate(offspring.genomes, offspring.generation)
     api.tell(offspring, results)
@@ -270,7 +271,7 @@ while not api.finished:
             (api.evaluations, results.fitness[mine], results.descriptors[mine])
         )
 me = Algorithm(configs["me"])
-while not me.finished:
+for _ in generations(me):
     me.step()
 runs = {"me": me, "pga-me": api}
 for run in runs.values():

@@ -82,6 +82,7 @@ from bdlab.critic import contrastive_goals, kernel, smoothed_actions, td3_target
 from bdlab.nets import critic_descriptor
 from bdlab.plotting import plot_curves
 from bdlab.render import select_cells, show_elites
+from bdlab.runner import generations
 from bdlab.tasks import get_task
 
 config = make_config(
@@ -115,7 +116,7 @@ if task != "point-omni":
 
 # %%
 algorithm = Algorithm(config)
-while not algorithm.finished:
+for _ in generations(algorithm):
     algorithm.step()
 bd_rows = algorithm.rows
 learner, buffer = algorithm.learner, algorithm.buffer
@@ -481,7 +482,7 @@ plt.show()
 
 # %%
 baseline = Algorithm(make_config(budget, task=task, algo="pga-me", seed=seed))
-while not baseline.finished:
+for _ in generations(baseline):
     baseline.step()
 pga_rows = baseline.rows
 baseline.close()

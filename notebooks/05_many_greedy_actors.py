@@ -58,6 +58,7 @@ from bdlab.greedy import target_descriptors
 from bdlab.plotting import plot_curves
 from bdlab.policy import policy_shape_for
 from bdlab.render import select_cells, show_elites
+from bdlab.runner import generations
 
 
 def bd_pga(m: int):
@@ -170,7 +171,7 @@ print("closest by hand == GreedyActors.closest:", closest_equal)
 runs, reached, found = {}, {}, {}
 for m in actor_counts:
     algorithm = Algorithm(bd_pga(m))
-    while not algorithm.finished:
+    for _ in generations(algorithm):
         algorithm.step()
     runs[m] = algorithm
     final = algorithm.evaluate(

@@ -75,6 +75,7 @@ from bdlab.critic import kernel
 from bdlab.metrics import descriptor_errors
 from bdlab.plotting import plot_curves
 from bdlab.render import select_cells, show_elites
+from bdlab.runner import generations
 
 config = make_config(budget, task=task, algo="dcrl-me", seed=seed)
 rl = config.rl
@@ -109,7 +110,7 @@ if task != "point-omni":
 
 # %%
 algorithm = Algorithm(config)
-while not algorithm.finished:
+for _ in generations(algorithm):
     offspring = algorithm.ask()  # = algorithm.step(), in three lines
     results = algorithm.evaluate(offspring.genomes, offspring.generation)
     last_row = algorithm.tell(offspring, results)
@@ -514,7 +515,7 @@ print(
 
 # %%
 baseline = Algorithm(make_config(budget, task=task, algo="bd-pga", seed=seed))
-while not baseline.finished:
+for _ in generations(baseline):
     baseline.step()
 bd_rows = baseline.rows
 baseline.close()

@@ -50,6 +50,35 @@ from bdlab.manifest import (
 from bdlab.stopping import StopRequests
 
 
+def generations(algorithm, desc: str | None = None):
+    """Loop until ``algorithm``'s budget is spent, with a progress bar over its
+    evaluations (the notebooks' generation loops: ``for _ in
+    generations(api): api.step()``). The body makes the generations; this
+    only asks :attr:`~bdlab.algorithms.Algorithm.finished` before each one
+    and moves the bar after it.
+
+    Args:
+        algorithm: a :class:`~bdlab.algorithms.Algorithm`.
+        desc: the bar's label (None: ``"<algo> <task>"``); the bar is off
+            when the config's ``progress`` is False.
+
+    Yields:
+        The number of the generation about to be made.
+    """
+    config = algorithm.config
+    with tqdm(
+        total=config.evaluations,
+        initial=algorithm.evaluations,
+        disable=not config.progress,
+        unit="eval",
+        desc=desc or f"{config.algo} {config.task}",
+    ) as bar:
+        while not algorithm.finished:
+            before = algorithm.evaluations
+            yield algorithm.generation + 1
+            bar.update(algorithm.evaluations - before)
+
+
 class RunInterrupted(RuntimeError):
     """A run stopped by SIGINT or SIGTERM, after writing its checkpoint."""
 
