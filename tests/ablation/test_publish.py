@@ -143,8 +143,12 @@ def test_two_report_steps_take_turns_and_never_share_a_folder(
         final, partial = new_report_folder(reports, ablation)
     thread.join()
     assert final.name == f"{names[0]}-2" and partial.is_dir()
-    assert "waiting for another report step of tiny" in capsys.readouterr().out
-    assert not (reports / ablation.name / ".report.lock").is_symlink()
+    assert "waiting for another report step in" in capsys.readouterr().out
+    assert sorted(p.name for p in (reports / ablation.name).iterdir()) == [
+        f".{final.name}.partial",
+        names[0],
+    ]  # the ablation's folder holds reports only; the lock is beside index.md
+    assert (reports / ".report.lock").is_file()
 
 
 def test_a_report_lock_that_is_a_symlink_is_refused(tmp_path, ablation_file):
@@ -152,7 +156,7 @@ def test_a_report_lock_that_is_a_symlink_is_refused(tmp_path, ablation_file):
     from bdlab.io import RunFolderError
 
     ablation = load_ablation(ablation_file(ablation_file.text))
-    folder = tmp_path / "reports" / ablation.name
+    folder = tmp_path / "reports"
     folder.mkdir(parents=True)
     victim = tmp_path / "victim.txt"
     victim.write_text("keep")

@@ -46,26 +46,27 @@ from bdlab.io import (
 from bdlab.manifest import git_state, project_root
 
 REPORT_LOCK_NAME = ".report.lock"
-"""The lock file of an ablation's reports folder (``reports/<ablation>/``)."""
+"""The lock file of a reports folder (``reports/.report.lock``)."""
 
 
 @contextlib.contextmanager
 def report_step(reports_dir: Path, ablation):
-    """Hold ``reports/<ablation>/.report.lock`` (an exclusive ``flock``) for a
-    report step, from :func:`new_report_folder` to :func:`finalise_report`:
-    two ablates that reach their report steps together (on other runs
-    folders) take turns, the second naming its report after the first's
-    (``-2``) instead of building in the same partial folder. A process that
-    dies drops the lock.
+    """Hold ``<reports>/.report.lock`` (an exclusive ``flock``) for a report
+    step, from :func:`new_report_folder` to :func:`finalise_report`: two
+    ablates that reach their report steps together (on other runs folders)
+    take turns, the second naming its report after the first's (``-2``)
+    instead of building in the same partial folder. A process that dies drops
+    the lock. The lock sits beside ``index.md``, not among an ablation's
+    reports, whose folder holds reports only.
 
     Args:
         reports_dir: where reports go.
-        ablation: the ablation.
+        ablation: the ablation (named in the line printed while waiting).
 
     Raises:
         RunFolderError: the lock file is a symbolic link.
     """
-    folder = Path(reports_dir) / ablation.name
+    folder = Path(reports_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = refuse_symlink(folder / REPORT_LOCK_NAME)
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
@@ -74,8 +75,8 @@ def report_step(reports_dir: Path, ablation):
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             print(
-                f"waiting for another report step of {ablation.name} in {folder} "
-                "to end",
+                f"waiting for another report step in {folder} to end "
+                f"(this one: {ablation.name})",
                 flush=True,
             )
             fcntl.flock(fd, fcntl.LOCK_EX)
