@@ -50,6 +50,19 @@ from bdlab.manifest import (
 from bdlab.stopping import StopRequests
 
 
+def evaluations_bar(config, algorithm, desc: str | None = None) -> tqdm:
+    """A progress bar over ``config``'s budget of evaluations, from those
+    ``algorithm`` already spent (a resumed run starts part-way); off when
+    ``config.progress`` is False. Label: ``desc``, else ``"<algo> <task>"``."""
+    return tqdm(
+        total=config.evaluations,
+        initial=algorithm.evaluations,
+        disable=not config.progress,
+        unit="eval",
+        desc=desc or f"{config.algo} {config.task}",
+    )
+
+
 def generations(algorithm, desc: str | None = None):
     """Loop until ``algorithm``'s budget is spent, with a progress bar over its
     evaluations (the notebooks' generation loops: ``for _ in
@@ -65,14 +78,7 @@ def generations(algorithm, desc: str | None = None):
     Yields:
         The number of the generation about to be made.
     """
-    config = algorithm.config
-    with tqdm(
-        total=config.evaluations,
-        initial=algorithm.evaluations,
-        disable=not config.progress,
-        unit="eval",
-        desc=desc or f"{config.algo} {config.task}",
-    ) as bar:
+    with evaluations_bar(algorithm.config, algorithm, desc) as bar:
         while not algorithm.finished:
             before = algorithm.evaluations
             yield algorithm.generation + 1
@@ -267,13 +273,7 @@ class Runner:
             NonFiniteError, EvaluationError, OSError: as :meth:`step`.
         """
         config, algorithm = self.config, self.algorithm
-        bar = tqdm(
-            total=config.evaluations,
-            initial=algorithm.evaluations,
-            disable=not config.progress,
-            unit="eval",
-            desc=f"{config.algo} {config.task}",
-        )
+        bar = evaluations_bar(config, algorithm)
         try:
             with StopRequests(_STOP_MESSAGE) as stop:
                 try:
