@@ -147,6 +147,44 @@ def test_teaching_notebooks_reach_their_results_at_their_defaults(name, tmp_path
     assert images >= 2
 
 
+def reading_minutes(path) -> float:
+    """The minutes a reader needs for a notebook: 200 words of prose a minute
+    (every markdown cell, hidden answers included) and 10 code lines a minute
+    (non-blank lines that are not only a comment).
+
+    Args:
+        path: a jupytext ``.py`` notebook.
+
+    Returns:
+        words / 200 + code lines / 10.
+    """
+    cells = jupytext.read(path).cells
+    words = sum(len(c.source.split()) for c in cells if c.cell_type == "markdown")
+    code = sum(
+        1
+        for c in cells
+        if c.cell_type == "code"
+        for line in c.source.splitlines()
+        if line.strip() and not line.strip().startswith("#")
+    )
+    return words / 200 + code / 10
+
+
+def test_reading_minutes_follow_the_rule(tmp_path):
+    path = tmp_path / "nb.py"
+    prose = " ".join(["word"] * 400)
+    path.write_text(
+        f"# %% [markdown]\n# {prose}\n\n# %%\n# a comment\nx = 1\n\ny = 2\n"
+    )
+    assert reading_minutes(path) == 400 / 200 + 2 / 10
+
+
+def test_the_six_teaching_notebooks_read_in_about_two_hours():
+    """Issue 49's aim: all six readable in about two hours (README's 'read')."""
+    minutes = {name: reading_minutes(NOTEBOOKS / f"{name}.py") for name in TEACHING}
+    assert sum(minutes.values()) <= 130, {k: round(v, 1) for k, v in minutes.items()}
+
+
 def test_every_teaching_notebook_is_tested():
     names = {p.stem for p in NOTEBOOKS.glob("0*.py")}
     assert names == set(TEACHING) == set(RESULTS)
