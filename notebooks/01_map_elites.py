@@ -317,9 +317,9 @@ print(coverage_monotone, qd_monotone, offset_monotone)
 # ## Watch the behaviours
 #
 # An archive cell is a coloured dot; its elite is a policy.
-# `bdlab.render.rollout(run, cell)` replays the elite's episode (on
-# point-omni the very episode that earned the cell: asserted).
-# `select_cells(archive, 3)` takes the fittest elite of three distant regions.
+# `bdlab.render.rollout(run, cell)` replays its episode (on point-omni the
+# very one that earned the cell: asserted), here for the fittest elite of
+# three distant regions (`select_cells(archive, 3)`).
 
 
 # %%

@@ -99,13 +99,13 @@ assert batch.obs.shape == (rl.critic_batch, algorithm.task.obs_dim)
 # %% [markdown]
 # ## The TD3 target $y$, by hand
 #
-# Target policy smoothing: the greedy actor's *target* network proposes the
-# next action and a clipped noise is added,
+# The greedy actor's *target* network proposes the next action, plus a
+# clipped noise (target policy smoothing),
 #
 # $$\tilde a = \text{clip}\big(\pi_{\phi'_c}(s') + \epsilon,\ -1, 1\big), \qquad
 # \epsilon \sim \text{clip}(\mathcal{N}(0, \tilde\sigma), -c, c)$$
 #
-# and clipped double Q-learning takes the smaller of the two target critics:
+# and clipped double Q-learning takes the smaller target critic:
 #
 # $$y = r + \gamma \, \text{not\_done} \, \min_{i=1,2} Q_{\theta'_i}(s', \tilde a)$$
 #

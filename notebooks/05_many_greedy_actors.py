@@ -12,13 +12,11 @@
 # # 05 · Many greedy actors
 #
 # **What you will learn.** The thesis's second mechanism (section 3.2.1).
-# PGA-ME trains one greedy actor with its critic, and that actor drives the
-# critic's TD targets towards the single fittest behaviour. BD-aware PGA-ME
-# trains $M$ of them, each with its own **target descriptor**
-# $b_{target_m}$ spread over the behaviour space, each maximising
-# $Q(s, \pi_{\phi_m}(s), b_{target_m})$; in the critic's TD target, the
-# actor whose target is **closest** to a goal gives the next action, a
-# "regional expert".
+# PGA-ME's one greedy actor drives the critic's TD targets towards the
+# single fittest behaviour. BD-aware PGA-ME trains $M$, each maximising
+# $Q(s, \pi_{\phi_m}(s), b_{target_m})$ at its own **target descriptor**;
+# in the TD target, the actor whose target is **closest** to the goal gives
+# the next action, a "regional expert".
 #
 # | Algorithm 6 | call |
 # | --- | --- |
@@ -178,9 +176,8 @@ print("spread of the final descriptors:", {m: round(v, 3) for m, v in spread.ite
 # %% [markdown]
 # **You should see** each of the sixteen actors end on its own target (the
 # red dot on its cross: the test asserts a mean distance under 0.05 and a
-# spread above 0.1 at the defaults), and the single actor on the centre: with
-# one actor, every TD target's next action comes from an actor that stays
-# at the centre, the fittest behaviour.
+# spread above 0.1 at the defaults), and the single actor on the centre,
+# where every TD target's next action then comes from.
 
 # %% [markdown]
 # ## The greedy actors' update, one call
@@ -193,10 +190,10 @@ print("spread of the final descriptors:", {m: round(v, 3) for m, v in spread.ite
 # \phi_m \leftarrow \phi_m + \alpha \nabla_{\phi_m} J(\phi_m), \qquad
 # \phi'_m \leftarrow \tau \phi_m + (1 - \tau) \phi'_m$$
 #
-# `GreedyActors.update(critic, s)` is that loop for all $M$ actors at once
-# (one stack of networks, one Adam). We compute actor $m$'s loss
-# $-J(\phi_m)$ by hand, one actor at a time, against `GreedyActors.losses`,
-# on a minibatch of the $M = 16$ run; then check the Polyak step.
+# `GreedyActors.update(critic, s)` is that loop for all $M$ actors at once.
+# We compute each actor's loss $-J(\phi_m)$ by hand against
+# `GreedyActors.losses`, on a minibatch of the $M = 16$ run, then check the
+# Polyak step.
 
 # %%
 m_big = max(actor_counts)
