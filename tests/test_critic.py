@@ -332,3 +332,34 @@ def test_the_conditioned_actor_climbs_the_critic_at_the_minibatch_goals():
     learner.step(batch)
     assert len(goals) == 1
     torch.testing.assert_close(goals[0], batch.intended, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    "k, x_shape, x_grad",
+    [
+        (2, (64, 12), False),  # the twin critics on a minibatch: one bmm
+        (1, (64, 12), False),  # one target actor: bmm of a stack of one
+        (3, (3, 64, 12), True),  # a stack with its own batches (PG, M actors)
+        (1, (64, 12), True),  # Q1 of actions that need a gradient: matmul's mm
+        (1, (5, 64, 12), True),  # a stack of one against 5 batches: broadcast
+    ],
+)
+def test_forward_gives_torch_matmul_bits_values_and_gradients(k, x_shape, x_grad):
+    # nets.forward calls bmm itself where torch.matmul would: the same bits
+    # as the matmul-per-layer forward, forward and backward
+    sizes = [(12, 16), (16, 16), (16, 3)]
+
+    def run(product):
+        params = nets.init_linear(k, sizes, torch.Generator().manual_seed(1))
+        x = torch.randn(x_shape, generator=torch.Generator().manual_seed(2))
+        x.requires_grad_(x_grad)
+        with pytest.MonkeyPatch.context() as mp:
+            if product is not None:
+                mp.setattr(nets, "_product", product)
+            out = nets.forward(params, x, tanh_output=True)
+        (out**2).sum().backward()
+        grads = [p.grad for p in params] + ([x.grad] if x_grad else [])
+        return [out.detach(), *grads]
+
+    for ours, reference in zip(run(None), run(torch.matmul), strict=True):
+        assert torch.equal(ours, reference)

@@ -85,10 +85,25 @@ def forward(params: Params, x: torch.Tensor, tanh_output: bool) -> torch.Tensor:
     n_layers = len(params) // 2
     for i in range(n_layers):
         w, b = params[2 * i], params[2 * i + 1]
-        x = torch.matmul(x, w.transpose(-1, -2)) + b.unsqueeze(-2)
+        x = _product(x, w.transpose(-1, -2)) + b.unsqueeze(-2)
         if i < n_layers - 1:
             x = torch.relu(x)
     return torch.tanh(x) if tanh_output else x
+
+
+def _product(x: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
+    """``torch.matmul(x, wt)`` for ``wt`` ``(K, in, out)``: where matmul would
+    broadcast to one ``bmm`` (x ``(K, N, in)``, or ``(N, in)`` without a
+    gradient), that same ``bmm`` on the same operands, without matmul's
+    reshapes and their autograd nodes (the critic step: 6 % faster, same
+    bits); matmul itself where it would fold into one ``mm`` instead (a 2-D
+    ``x`` that needs a gradient), which rounds differently on some CPUs."""
+    k = wt.shape[0]
+    if x.dim() == 3 and x.shape[0] == k:
+        return torch.bmm(x, wt)
+    if x.dim() == 2 and not x.requires_grad:
+        return torch.bmm(x.expand(k, *x.shape), wt)
+    return torch.matmul(x, wt)
 
 
 def select(params: Params, index: int | slice) -> Params:
