@@ -810,9 +810,11 @@ EXECUTION_ONLY = (
     "rl.device",
     "rl.torch_threads",
 )
-"""Settings that never change what a run computes (where it runs, how it
-reports, checkpoints): not science, so an ablation arm may not set them
-(``snapshots`` too: a report needs them at 1/10, 1/2 and the end)."""
+"""Settings of where and how a run executes (its workers, device, threads,
+reports and checkpoints): not science, so an ablation arm may not set them
+(``snapshots`` too: a report needs them at 1/10, 1/2 and the end). Most never
+change what a run computes; ``rl.device`` and ``rl.torch_threads`` above 2 can
+change the last bits (docs/reproducibility.md), and config.json records both."""
 
 RUN_AXES = ("task", "seed", "budget")
 """Settings an ablation file gives for all its runs (tasks, seeds, budget)."""

@@ -459,9 +459,9 @@ def _settings(spec: dict, where, whose: str) -> tuple[dict, str | None]:
     for path in settings:
         if path in EXECUTION_ONLY:
             raise AblationError(
-                f"{where(path.rpartition('.')[2])}: {path!r} in {whose} never "
-                "changes results (it is where and how a run executes), so it is "
-                "not an ablation setting; bdlab ablate --workers sets workers"
+                f"{where(path.rpartition('.')[2])}: {path!r} in {whose} is where "
+                "and how a run executes, not an ablation setting; bdlab ablate "
+                "--workers sets workers"
             )
     if preset is not None:
         settings["rl.pg_steps"], settings["rl.pg_lr"] = PG_SETTINGS[preset]
