@@ -13,8 +13,9 @@
    little more weight on generation 0 and the start-up.
 2. **Ant-omni, a generation**: ``pga-me`` at the ``small`` budget's sizes
    (as above, 50 000 CVT samples, 50 PG steps at 0.005), the median of
-   ``--generations`` generations after the initial population. Target:
-   ``sync`` <= 0.85x of the older commit's.
+   ``--generations`` generations after the initial population, in ``sync``
+   (and ``pipelined`` with ``--pipelined-generations``). Target: ``sync``
+   <= 0.85x of the older commit's.
 
 Each code runs in its own process, interleaved (old, new sync, new pipelined,
 old, ...) so that the machine's noise hits them alike; the older one from a
@@ -31,8 +32,13 @@ it is timed, not compared; its env steps are printed beside it. In
 'pipelined' the critic trains while the generation is varied and evaluated,
 so "critic" is the time the generation waited for it.
 
-    .venv/bin/python benchmarks/bench_throughput.py                 # ~6 minutes
-    .venv/bin/python benchmarks/bench_throughput.py --walker-evaluations 5000 --generations 4 --repeats 2
+    .venv/bin/python benchmarks/bench_throughput.py                 # ~5 minutes
+    .venv/bin/python benchmarks/bench_throughput.py --walker-evaluations 5000 \
+        --generations 4 --repeats 2 --pipelined-generations         # ~45 minutes
+
+The figures of the first round (docs/benchmarks.md, "A generation"):
+``--against a165bdb --skip-walker-run --tasks walker,ant-omni --algos
+pga-me,bd-pga --generations 3 --repeats 2 --pipelined-generations``.
 """
 
 from __future__ import annotations
@@ -245,7 +251,7 @@ def report_generations(
         print(f"  {name:<14}{cells}   {m['env_steps']:>8,.0f}")
     old = med["old"]
     learning_old = old["time_critic_s"] + old["time_variation_s"]
-    for name in ("new sync", "new pipelined"):
+    for name in [n for n in ("new sync", "new pipelined") if n in med]:
         m = med[name]
         learning = m["time_critic_s"] + m["time_variation_s"]
         print(
@@ -282,6 +288,8 @@ def main() -> None:
     parser.add_argument("--tasks", default="ant-omni",
                         help="tasks of the per-generation comparison")  # fmt: skip
     parser.add_argument("--algos", default="pga-me")
+    parser.add_argument("--pipelined-generations", action="store_true",
+                        help="time 'pipelined' generations too (the walker run always is)")  # fmt: skip
     parser.add_argument("--skip-walker-run", action="store_true")
     parser.add_argument("--child", metavar="SPEC")
     args = parser.parse_args()
@@ -340,7 +348,8 @@ def compare(old: Path, args) -> list[str]:
         for algo in args.algos.split(","):
             spec = {"kind": "generations", "task": task, "algo": algo, "budget": "small",
                     "generations": args.generations, **common}  # fmt: skip
-            runs = side_by_side(old, spec, args.repeats)
+            codes = CODES if args.pipelined_generations else CODES[:2]
+            runs = side_by_side(old, spec, args.repeats, codes)
             ratio, same = report_generations(task, algo, runs, args.against)
             target = TARGETS.get(task)
             summary.append(
