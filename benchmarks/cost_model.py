@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import time
 
 import numpy as np
@@ -90,12 +91,20 @@ def hours(schedule, evaluations, learn, steps, rate, workers, eta, batch=100):
     )
 
 
+def cpu_model() -> str:
+    """The CPU's model name, as ``lscpu`` gives it."""
+    out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    return next((line.split(":", 1)[1].strip() for line in out.splitlines()
+                 if line.startswith("Model name")), "unknown CPU")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--check-evaluations", type=int, default=600)
     args = parser.parse_args()
     n = args.workers
+    print(f"{cpu_model()}, load average {os.getloadavg()[0]:.1f}")
 
     r = steps_per_second(1, 8)
     eta = steps_per_second(n, 8 * n) / (r * n) if n > 1 else 1.0
@@ -128,6 +137,14 @@ def main() -> None:
                     f"{algo:<8} {schedule:<10} {e:>11,} "
                     + " ".join(f"{h:>13,.1f}" for h in row)
                 )
+    print(
+        f"\na 1e5 ant-omni run on {n} cores (every episode 1 000 steps): "
+        + ", ".join(
+            f"{algo} {schedule} {hours(schedule, 10**5, learn[algo], 10**8, r, n, eta):.1f} h"
+            for algo in ("pga-me", "bd-pga")
+            for schedule in ("sync", "pipelined")
+        )
+    )
 
     for schedule in ("sync", "pipelined"):
         config = make_config(
