@@ -227,7 +227,7 @@ def report_run(runs: dict, evaluations: int, against: str) -> tuple[float, bool]
         f"  new sync / old: {ratio:.2f}x, target <= {TARGETS['walker']:.2f}x: "
         f"{verdict(ratio, TARGETS['walker'])}\n"
         f"  sync bit-identical to {against}: {'yes' if same else 'NO'} "
-        f"({', '.join(sorted({r['hash'] for rs in runs.values() for r in rs[:1]}))})"
+        f"(old {runs['old'][0]['hash']}, new {runs['new sync'][0]['hash']})"
     )
     if evaluations != 5000:
         print(
