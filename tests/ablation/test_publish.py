@@ -6,7 +6,12 @@ import time
 import pytest
 
 from bdlab.ablation import load_ablation
-from bdlab.ablation.publish import new_report_folder, update_index
+from bdlab.ablation.publish import (
+    markdown_text,
+    new_report_folder,
+    update_index,
+    withdrawn_reason,
+)
 
 
 def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
@@ -43,6 +48,76 @@ def test_index_keeps_superseded_reports_and_marks_them(tmp_path):
     old = next(line for line in lines if "abl/old/index.html" in line)
     assert "([stats](abl/old/stats.md), [uncertainty](abl/old/uncertainty.md))" in old
     assert sum("uncertainty" in line for line in lines) == 1
+
+
+def _fake_report(root, name, finished, budget="small"):
+    folder = root / "abl" / name
+    folder.mkdir(parents=True)
+    (folder / "manifest.json").write_text(json.dumps({
+        "ablation": "abl", "tasks": ["point-omni"], "budget": budget,
+        "seeds": [0, 1], "finished": finished}))  # fmt: skip
+    (folder / "headline.json").write_text(json.dumps(
+        {"point-omni": [{"arm": "a", "qd_score": 2.0, "coverage_frac": 0.6}]}))  # fmt: skip
+    return folder
+
+
+def test_a_withdrawn_report_is_listed_apart_never_as_current(tmp_path):
+    _fake_report(tmp_path, "old", "2026-12-01T00:00:00+00:00")
+    new = _fake_report(tmp_path, "new", "2026-12-02T00:00:00+00:00")
+    _fake_report(tmp_path, "demo", "2026-12-03T00:00:00+00:00", budget="demo")
+    (new / "WITHDRAWN.md").write_text(
+        "\n# Runs not kept: no *threshold* counts\n\nRemake: `bdlab ablate abl`\n"
+    )
+    update_index(tmp_path)
+    text = (tmp_path / "index.md").read_text()
+    current, _, apart = text.partition("\n## Withdrawn\n")
+    assert apart, "a Withdrawn section"
+    listed = [line for line in current.splitlines() if line.startswith("- ")]
+    assert [line.split("](")[1].split("/index")[0] for line in listed] == [
+        "abl/demo",
+        "abl/old",
+    ]  # the newest report is another budget's: "new" is never the headline
+    assert "**Superseded by [new](abl/new/index.html).**" in listed[1]
+    (line,) = [line for line in apart.splitlines() if line.startswith("- ")]
+    assert line.startswith("- [abl / new](abl/new/index.html)")
+    assert line.endswith(
+        "Withdrawn ([why](abl/new/WITHDRAWN.md)): Runs not kept: no \\*threshold\\* counts"
+    )
+    assert "Superseded" not in line
+    (new / "WITHDRAWN.md").unlink()
+    update_index(tmp_path)
+    assert "Withdrawn" not in (tmp_path / "index.md").read_text().split("\n", 3)[-1]
+
+
+def test_a_withdrawal_note_is_shown_as_text(tmp_path):
+    folder = _fake_report(tmp_path, "r", "2026-12-01T00:00:00+00:00")
+    assert withdrawn_reason(folder) is None
+    hostile = '<img src=x onerror="alert(1)"> [x](javascript:alert(1)) `a` | b & c'
+    (folder / "WITHDRAWN.md").write_text(hostile + "\nsecond line\n")
+    reason = withdrawn_reason(folder)
+    assert reason == (
+        '&lt;img src=x onerror="alert(1)"&gt; \\[x\\](javascript:alert(1)) '
+        "\\`a\\` \\| b &amp; c"
+    )
+    assert "<" not in reason and "second" not in reason
+    assert markdown_text("a\\b  _c_\n~d~") == "a\\\\b \\_c\\_ \\~d\\~"
+    update_index(tmp_path)
+    index = (tmp_path / "index.md").read_text()
+    assert reason in index and "<img" not in index
+    (folder / "WITHDRAWN.md").write_text("\n\n")
+    assert withdrawn_reason(folder) == "(no reason given)"
+
+
+def test_a_withdrawal_note_that_is_a_symlink_is_not_followed(tmp_path, capsys):
+    folder = _fake_report(tmp_path, "r", "2026-12-01T00:00:00+00:00")
+    secret = tmp_path / "secret.txt"
+    secret.write_text("do not show me\n")
+    (folder / "WITHDRAWN.md").symlink_to(secret)
+    update_index(tmp_path)
+    index = (tmp_path / "index.md").read_text()
+    assert "do not show me" not in index
+    assert "(its WITHDRAWN.md cannot be read)" in index.split("## Withdrawn")[1]
+    assert "listed as withdrawn" in capsys.readouterr().err
 
 
 def test_a_report_is_built_aside_and_a_stopped_one_is_never_listed(

@@ -3,7 +3,10 @@
 ``reports/<ablation>/<date>_<sha>[-dirty]_<tasks>_<budget>/`` holds the
 executed ``ablation_report`` notebook and its HTML export, ``stats.md``, the
 tidy ``metrics.csv``, ``headline.json``, the figures and the report's
-``manifest.json``; ``reports/index.md`` lists every report.
+``manifest.json``; ``reports/index.md`` lists every report. A report folder
+that holds a ``WITHDRAWN.md`` (written by hand: why, and the command that
+would make it again) is listed apart, under "Withdrawn", never as a current
+report.
 
 The HTML export is sanitised (:func:`export_html`): the ablation's
 description and its arms' labels are the file author's text, shown as text,
@@ -36,6 +39,7 @@ from bdlab.ablation.stats import headline
 from bdlab.ablation.tidy import write_table
 from bdlab.io import (
     RunFolderError,
+    read_bytes,
     read_json_object,
     refuse_symlink,
     strip_paths,
@@ -47,6 +51,9 @@ from bdlab.manifest import git_state, project_root
 
 REPORT_LOCK_NAME = ".report.lock"
 """The lock file of a reports folder (``reports/.report.lock``)."""
+WITHDRAWN_NAME = "WITHDRAWN.md"
+"""A withdrawn report's note in its folder: its first line is the reason
+``index.md`` shows."""
 
 
 @contextlib.contextmanager
@@ -328,7 +335,15 @@ def update_index(reports_dir: Path) -> None:
     index.html, stats.md and, where :mod:`bdlab.ablation.restate` wrote one,
     uncertainty.md. Of reports of the same ablation, tasks, budget, seeds and arms,
     only the newest is current; every older one stays listed, marked
-    superseded by it."""
+    superseded by it. A report whose folder holds a ``WITHDRAWN.md``
+    (:func:`withdrawn_reason`) is listed in a "Withdrawn" section of its own,
+    after the others, with that file's first line and a link to it: it is
+    never current, so never the index's first (headline) report, and it
+    still supersedes the older reports of its group, which it remade.
+
+    Args:
+        reports_dir: the reports folder (``reports``).
+    """
     reports_dir = Path(reports_dir)
     entries = []
     for manifest_path in sorted(reports_dir.glob("*/*/manifest.json")):
@@ -348,9 +363,10 @@ def update_index(reports_dir: Path) -> None:
         "Median final QD-score (coverage fraction) per arm, arms in the ablation "
         "file's order; newest first. A report is superseded by a newer one of the "
         "same ablation, tasks, budget, seeds and arms; it stays here and in its "
-        "folder.",
+        "folder. Withdrawn reports are listed apart, at the end.",
         "",
     ]
+    withdrawn = []
     for _, group, folder, m, head in entries:
         link = folder.relative_to(reports_dir).as_posix()
         shown = f"[stats]({link}/stats.md)"
@@ -365,8 +381,78 @@ def update_index(reports_dir: Path) -> None:
         if current != folder:
             rel = current.relative_to(reports_dir).as_posix()
             line += f". **Superseded by [{current.name}]({rel}/index.html).**"
-        lines.append(line)
+        try:
+            reason = withdrawn_reason(folder)
+        except (RunFolderError, OSError) as err:
+            print(f"bdlab: warning: {err}; that report is listed as withdrawn",
+                  file=sys.stderr)  # fmt: skip
+            reason = f"(its {WITHDRAWN_NAME} cannot be read)"
+        if reason is None:
+            lines.append(line)
+        else:
+            withdrawn.append(
+                f"{line}. Withdrawn ([why]({link}/{WITHDRAWN_NAME})): {reason}"
+            )
+    if withdrawn:
+        lines += [
+            "",
+            "## Withdrawn",
+            "",
+            "Reports that are kept for the record but no longer stand as results: "
+            f"each folder's {WITHDRAWN_NAME} says why and how to make the report "
+            "again.",
+            "",
+            *withdrawn,
+        ]
     write_bytes(reports_dir / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def withdrawn_reason(folder: Path) -> str | None:
+    """The reason a report was withdrawn, as ``index.md`` shows it, or None
+    when its folder holds no ``WITHDRAWN.md``.
+
+    The reason is the file's first non-blank line, a leading markdown heading
+    mark dropped, with the characters that would make markdown or HTML of it
+    escaped (:func:`markdown_text`): the note is hand-written text, shown as
+    text.
+
+    Args:
+        folder: a report folder.
+
+    Returns:
+        The escaped first line ("(no reason given)" for an empty note), or None.
+
+    Raises:
+        bdlab.io.RunFolderError: ``WITHDRAWN.md`` is a symbolic link.
+        OSError: it cannot be read.
+    """
+    path = Path(folder) / WITHDRAWN_NAME
+    if not path.exists() and not path.is_symlink():
+        return None
+    text = read_bytes(path).decode("utf-8", errors="replace")
+    first = next((t.strip() for t in text.splitlines() if t.strip()), "")
+    first = first.lstrip("#").strip()
+    return markdown_text(first) if first else "(no reason given)"
+
+
+MARKDOWN_SPECIAL = "\\`*_[]!|~"
+"""Characters that :func:`markdown_text` backslash-escapes."""
+
+
+def markdown_text(text: str) -> str:
+    """``text`` for one line of markdown, shown as written: ``&``, ``<`` and
+    ``>`` as HTML entities (no tag, no entity of the author's), each of
+    :data:`MARKDOWN_SPECIAL` after a backslash (no emphasis, code span, link
+    or table cell), line breaks as spaces.
+
+    Args:
+        text: hand-written text.
+
+    Returns:
+        The escaped text.
+    """
+    text = html.escape(" ".join(text.split()), quote=False)
+    return "".join("\\" + c if c in MARKDOWN_SPECIAL else c for c in text)
 
 
 def _index_entry(folder: Path):
