@@ -4,10 +4,12 @@ for headline differences, the seeds behind the reward_offset_ant reading,
 the host speeds, the equal-wall-time order of DCRL-ME and bd-pga-dc, the
 thesis's good-solution counts and the operators' success rates.
 
-Runs come from ``reports/run-results``; the five reports made before it
-existed (2026-12-13 and 14, runs not kept) are read from their own tidy
-``metrics.csv``, and what the page quotes of their intervals, paired tests and
-evaluations to reach is also checked against their ``uncertainty.md``.
+Runs come from ``reports/run-results``. Of the five reports made before it
+existed (2026-12-13 and 14, runs not kept), contrastive_only's three are made
+again from runs there; what the page still quotes of the old ones (the
+withdrawn greedy_actors and greedy_slots point-omni reports, for the record,
+and the history of the fair-ablation changes) is read from their own tidy
+``metrics.csv`` and checked against their ``uncertainty.md``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import PermutationMethod, mannwhitneyu
+from scipy.stats import mannwhitneyu
 
 from bdlab.ablation.stats import bootstrap, median_ratio
 
@@ -115,8 +117,11 @@ def test_the_interval_is_a_paired_percentile_bootstrap():
     assert ratio == 2.0 and low == 1.0 and high == 9.0
 
 
+# contrastive_only's ant-omni demo report is not made again yet: read from
+# its tidy metrics.csv (runs not kept).
 CO_ANT_DEMO = ("contrastive_only/2026-12-13_ea38d10_ant-omni_demo", "ant-omni")
-CO_PT_SMALL = ("contrastive_only/2026-12-13_49ea7b4_point-omni_small", "point-omni")
+CO_PT_SMALL = ("contrastive_only", "point-omni", "small")
+CO_PT_DEMO = ("contrastive_only", "point-omni", "demo")
 CO_ANT_SMALL = ("contrastive_only", "ant-omni", "small")
 WALKER = ("tasks", "walker", "small")
 TASKS_ANT = ("tasks", "ant-omni", "small")
@@ -135,6 +140,8 @@ QUOTED = [
     (CO_PT_SMALL, "bd-pga-1", "pga-me"),
     (CO_PT_SMALL, "bd-pga-1", "me"),
     (CO_PT_SMALL, "pga-me", "me"),
+    (CO_PT_DEMO, "bd-pga-1", "pga-me"),
+    (CO_PT_DEMO, "me", "pga-me"),
     (CO_ANT_SMALL, "bd-pga-1", "pga-me"),
     (CO_ANT_SMALL, "pga-me", "me"),
     (WALKER, "pga-me", "me"),
@@ -414,6 +421,8 @@ def test_a_cross_instruction_set_check_names_its_run(run, capability, sha):
     [
         "reward_offset_ant/2026-12-24_3c148c6_ant-omni_demo",
         "tasks/2026-12-24_545041f_walker+ant-omni_small",
+        "contrastive_only/2026-12-25_f9c1f30_point-omni_small",
+        "contrastive_only/2026-12-25_86b24e1_point-omni_demo",
     ],
 )
 def test_the_reports_from_several_commits_are_named_with_their_commits(report):
@@ -430,19 +439,19 @@ def test_only_the_reports_named_come_from_several_commits():
         for p in REPORTS.glob("*/*/manifest.json")
         if len(json.loads(p.read_text()).get("run_commits", [])) > 1
     }
-    assert several == {"reward_offset_ant", "tasks"}
+    assert several == {"reward_offset_ant", "tasks", "contrastive_only"}
 
 
-# The five older reports whose runs were not kept: their numbers come from
-# their tidy metrics.csv and are restated in each folder's uncertainty.md.
-CO_PT_DEMO = ("contrastive_only/2026-12-13_5044c64_point-omni_demo", "point-omni")
+# The older reports whose runs were not kept and that the page still quotes
+# (contrastive_only's ant-omni demo report, not yet made again, and the
+# withdrawn greedy_actors and greedy_slots point-omni reports, for the record):
+# their numbers come from their tidy metrics.csv and are restated in each
+# folder's uncertainty.md.
 GA_PT = ("greedy_actors/2026-12-13_f09a219_point-omni_small", "point-omni")
 GS_PT = ("greedy_slots/2026-12-14_840a38a_point-omni_small", "point-omni")
 SLOTS = ["bd-pga-4-shared", "bd-pga-4-extra", "bd-pga-16-shared", "bd-pga-16-extra"]
 
 RESTATED = [
-    (CO_PT_DEMO, "bd-pga-1", "pga-me", "qd_score"),
-    (CO_PT_DEMO, "me", "pga-me", "qd_score"),
     (CO_ANT_DEMO, "bd-pga-1", "pga-me", "qd_score_offset"),
     (GA_PT, "bd-pga-1", "pga-me", "qd_score"),
     (GA_PT, "bd-pga-16", "pga-me", "qd_score"),
@@ -475,21 +484,45 @@ def test_a_quoted_interval_of_an_older_report_is_its_uncertainty_md(
     assert any(line.startswith(row) and cell in line for line in table)
 
 
-def _reach(source, base: str):
+ARMS = {"contrastive_only": ("me", "pga-me", "bd-pga-1")}
+"""The arms of an ablation whose reach the page quotes, in its file's order."""
+
+
+def _tidy(source) -> list[dict]:
+    """The tidy rows (arm, task, seed and each metrics.csv column) of
+    ``source``: the runs in reports/run-results, or an old report's tidy
+    metrics.csv."""
     from bdlab.ablation.restate import read_tidy
+
+    if len(source) == 2:
+        return read_tidy(REPORTS / source[0] / "metrics.csv")
+    ablation, task, _ = source
+    return [
+        {"arm": arm, "task": task, "seed": seed, **row}
+        for arm in ARMS[ablation]
+        for seed, folder in _seeds(*source, arm).items()
+        for row in _rows(folder)
+    ]
+
+
+def _reach(source, base: str):
     from bdlab.ablation.stats import reach_table
 
-    return reach_table(read_tidy(REPORTS / source[0] / "metrics.csv"), source[1], base)
+    task = source[1]
+    return reach_table(_tidy(source), task, base)
 
 
 REACH = [
     (CO_PT_SMALL, "pga-me", "bd-pga-1"),
     (CO_PT_DEMO, "pga-me", "bd-pga-1"),
+    (CO_PT_DEMO, "pga-me", "me"),
     (CO_ANT_DEMO, "pga-me", "bd-pga-1"),
 ]
 
 
-@pytest.mark.parametrize(("source", "base", "arm"), REACH, ids=[r[0][0] for r in REACH])
+@pytest.mark.parametrize(
+    ("source", "base", "arm"), REACH, ids=["-".join((*r[0], r[2])) for r in REACH]
+)
 def test_a_quoted_evaluations_to_reach_is_the_reports(source, base, arm):
     (e,) = [e for e in _reach(source, base)[1] if e["arm"] == arm]
     high = "not reached" if np.isinf(e["ci"][1]) else _n(e["ci"][1])
@@ -554,21 +587,9 @@ def test_the_quoted_paired_tests_of_five_seeds_are_at_their_floor():
     assert {(w, round(p, 4)) for w, p, _ in actors} == {(0.0, 0.0625)}
     rho = sorted(t[2] for t in actors)
     assert f"negative ({rho[0]:.2f} to {rho[-1]:.2f})" in TEXT
-    small = {_paired(CO_PT_SMALL, arm, "pga-me") for arm in ("me", "bd-pga-1")}
-    assert {(w, round(p, 4)) for w, p, _ in small} == {(0.0, 0.0625)}
-    (rho,) = {t[2] for t in small}
-    assert f"seeds is {rho:.2f}: sharing" in TEXT
-
-
-def test_the_tied_coverage_test_of_the_point_omni_demo():
-    """Today's exact permutation p against the report's normal approximation."""
-    x, y = _pairs(CO_PT_DEMO, "me", "pga-me", "coverage_frac")
-    assert len(set(x + y)) < len(x + y)
-    exact = mannwhitneyu(x, y, method=PermutationMethod(n_resamples=np.inf)).pvalue
-    normal = mannwhitneyu(x, y, method="asymptotic").pvalue
+    me, bd = (_paired(CO_PT_SMALL, arm, "pga-me") for arm in ("me", "bd-pga-1"))
+    assert {(w, round(p, 4)) for w, p, _ in (me, bd)} == {(0.0, 0.0625)}
     assert (
-        f"exact permutation p of MAP-Elites against PGA-ME is {exact:.2f}, the "
-        f"report's normal approximation {normal:.2f}" in TEXT
+        f"seeds is {me[2]:+.2f} (MAP-Elites) and {bd[2]:+.2f} (BD-aware PGA): sharing"
+        in TEXT
     )
-    stats = (REPORTS / CO_PT_DEMO[0] / "stats.md").read_text()
-    assert f"| coverage | me | 5 vs 5 | 14.0 | {normal:.4f} |" in stats
