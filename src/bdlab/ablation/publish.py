@@ -368,28 +368,12 @@ def update_index(reports_dir: Path) -> None:
     ]
     withdrawn = []
     for _, group, folder, m, head in entries:
-        link = folder.relative_to(reports_dir).as_posix()
-        shown = f"[stats]({link}/stats.md)"
-        if (folder / "uncertainty.md").is_file():  # bdlab.ablation.restate's
-            shown += f", [uncertainty]({link}/uncertainty.md)"
-        line = (
-            f"- [{m['ablation']} / {folder.name}]({link}/index.html) "
-            f"({shown}): budget {m['budget']}, seeds "
-            f"{len(m['seeds'])}. QD-score (coverage): {_headline_text(head)}"
-        )
-        current = newest[group]
-        if current != folder:
-            rel = current.relative_to(reports_dir).as_posix()
-            line += f". **Superseded by [{current.name}]({rel}/index.html).**"
-        try:
-            reason = withdrawn_reason(folder)
-        except (RunFolderError, OSError) as err:
-            print(f"bdlab: warning: {err}; that report is listed as withdrawn",
-                  file=sys.stderr)  # fmt: skip
-            reason = f"(its {WITHDRAWN_NAME} cannot be read)"
+        line = _index_line(reports_dir, folder, m, head, newest[group])
+        reason = _withdrawn_or_warn(folder)
         if reason is None:
             lines.append(line)
         else:
+            link = folder.relative_to(reports_dir).as_posix()
             withdrawn.append(
                 f"{line}. Withdrawn ([why]({link}/{WITHDRAWN_NAME})): {reason}"
             )
@@ -405,6 +389,35 @@ def update_index(reports_dir: Path) -> None:
             *withdrawn,
         ]
     write_bytes(reports_dir / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def _index_line(reports_dir: Path, folder: Path, m: dict, head, current: Path) -> str:
+    """One report's line of ``index.md``: its links, budget, seeds and headline
+    numbers, and the report that supersedes it when ``current`` is another."""
+    link = folder.relative_to(reports_dir).as_posix()
+    shown = f"[stats]({link}/stats.md)"
+    if (folder / "uncertainty.md").is_file():  # bdlab.ablation.restate's
+        shown += f", [uncertainty]({link}/uncertainty.md)"
+    line = (
+        f"- [{m['ablation']} / {folder.name}]({link}/index.html) "
+        f"({shown}): budget {m['budget']}, seeds "
+        f"{len(m['seeds'])}. QD-score (coverage): {_headline_text(head)}"
+    )
+    if current != folder:
+        rel = current.relative_to(reports_dir).as_posix()
+        line += f". **Superseded by [{current.name}]({rel}/index.html).**"
+    return line
+
+
+def _withdrawn_or_warn(folder: Path) -> str | None:
+    """:func:`withdrawn_reason`, with a note that cannot be read counted as
+    withdrawn (one warning line) rather than ending the index."""
+    try:
+        return withdrawn_reason(folder)
+    except (RunFolderError, OSError) as err:
+        print(f"bdlab: warning: {err}; that report is listed as withdrawn",
+              file=sys.stderr)  # fmt: skip
+        return f"(its {WITHDRAWN_NAME} cannot be read)"
 
 
 def withdrawn_reason(folder: Path) -> str | None:
