@@ -67,6 +67,7 @@ def _same_results(a, b):
         np.testing.assert_array_equal(getattr(p, field), getattr(q, field))
 
 
+@pytest.mark.slow  # two whole runs, one calibrated
 def test_a_fresh_run_records_it_at_start_and_end_and_its_results_do_not_change(
     tmp_path, monkeypatch
 ):

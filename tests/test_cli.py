@@ -433,6 +433,7 @@ def _noise(text: str) -> list[str]:
     return [line for line in text.splitlines() if NOISE.search(line)]
 
 
+@pytest.mark.slow  # a whole run in its own process, its workers on every core
 def test_a_successful_run_prints_no_error_or_warning_line(tmp_path):
     """Plain `bdlab run`, no flag at all (MAP-Elites on point-omni at smoke,
     the progress bar on, into runs/ under the current folder), in its own

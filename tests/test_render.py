@@ -143,6 +143,7 @@ def _gif_frames(path):
         return [f.convert("RGB") for f in ImageSequence.Iterator(gif)], gif.info
 
 
+@pytest.mark.slow  # an ant-omni run of its own (the quick suite renders point-omni below)
 @pytest.mark.parametrize(
     "which, every, n_frames", [("point", 5, 21), ("ant", 50, None)]
 )

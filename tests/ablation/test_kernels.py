@@ -5,6 +5,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 
 def test_bdlabs_kernel_managers_send_no_interrupt_at_shutdown(monkeypatch):
     """jupyter_client interrupts a kernel before shutting it down; a kernel
@@ -32,6 +34,7 @@ def test_bdlabs_kernel_managers_send_no_interrupt_at_shutdown(monkeypatch):
     assert calls == [False, False]
 
 
+@pytest.mark.slow  # a kernel killed mid-write
 def test_a_run_notebook_killed_mid_write_is_never_left_truncated(tmp_path):
     """papermill rewrites its output after every cell; an ablate killed while
     it writes must leave the executed notebook whole (the report step reads

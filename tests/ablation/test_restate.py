@@ -215,7 +215,9 @@ def test_tests_that_differ_from_the_folders_stats_md_are_said_to(tmp_path, pace,
 
 
 RESTATED = [
-    "greedy_slots/2026-12-14_840a38a_point-omni_small",
+    pytest.param(  # 60 runs' table: the one that takes seconds
+        "greedy_slots/2026-12-14_840a38a_point-omni_small", marks=pytest.mark.slow
+    ),
     "greedy_actors/2026-12-13_f09a219_point-omni_small",
     "contrastive_only/2026-12-13_49ea7b4_point-omni_small",
     "contrastive_only/2026-12-13_ea38d10_ant-omni_demo",
