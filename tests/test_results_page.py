@@ -117,9 +117,10 @@ def test_the_interval_is_a_paired_percentile_bootstrap():
     assert ratio == 2.0 and low == 1.0 and high == 9.0
 
 
-# contrastive_only's ant-omni demo report is not made again yet: read from
-# its tidy metrics.csv (runs not kept).
-CO_ANT_DEMO = ("contrastive_only/2026-12-13_ea38d10_ant-omni_demo", "ant-omni")
+# contrastive_only's superseded Xeon ant-omni demo report, whose account the
+# page keeps for the record: read from its tidy metrics.csv (runs not kept).
+CO_ANT_DEMO_OLD = ("contrastive_only/2026-12-13_ea38d10_ant-omni_demo", "ant-omni")
+CO_ANT_DEMO = ("contrastive_only", "ant-omni", "demo")
 CO_PT_SMALL = ("contrastive_only", "point-omni", "small")
 CO_PT_DEMO = ("contrastive_only", "point-omni", "demo")
 CO_ANT_SMALL = ("contrastive_only", "ant-omni", "small")
@@ -135,6 +136,8 @@ SUCC_ANT = ("successors", "ant-omni", "demo")
 SUCC_PT = ("successors", "point-omni", "small")
 
 QUOTED = [
+    (CO_ANT_DEMO_OLD, "bd-pga-1", "pga-me"),
+    (CO_ANT_DEMO_OLD, "pga-me", "me"),
     (CO_ANT_DEMO, "bd-pga-1", "pga-me"),
     (CO_ANT_DEMO, "pga-me", "me"),
     (CO_PT_SMALL, "bd-pga-1", "pga-me"),
@@ -226,7 +229,43 @@ def test_every_quoted_interval_is_tested():
     tested = {_interval(_finals(s, a), _finals(s, b)) for s, a, b in QUOTED}
     tested |= {_interval(_corrected(a), _corrected("pga-me")) for a in REEVALUATED}
     tested |= {_interval(_finals(s, a, m), _finals(s, b, m)) for s, a, b, m in RESTATED}
+    tested |= {
+        _interval(_finals(s, a, m), _finals(s, b, m)) for s, a, b, m in OFFSET_QUOTED
+    }
     assert set(re.findall(pattern, TEXT)) <= tested
+
+
+OFFSET_QUOTED = [(CO_ANT_DEMO, "bd-pga-1", "pga-me", "qd_score_offset")]
+"""Offset QD-score ratios the page quotes from runs in reports/run-results."""
+
+
+@pytest.mark.parametrize(("source", "arm", "against", "metric"), OFFSET_QUOTED)
+def test_a_quoted_offset_interval_is_the_runs(source, arm, against, metric):
+    quote = _interval(_finals(source, arm, metric), _finals(source, against, metric))
+    assert f"on the offset QD-score ({quote})" in TEXT
+
+
+def test_contrastive_only_ant_omni_demo_remade_its_seeds_and_reach():
+    """The remade report's sentences: which BD-aware seeds take off, the
+    two that reach PGA-ME's final median and when, and the one seed where
+    PGA-ME is barely above MAP-Elites."""
+    bd = _finals(CO_ANT_DEMO, "bd-pga-1")
+    pga, me = _finals(CO_ANT_DEMO, "pga-me"), _finals(CO_ANT_DEMO, "me")
+    high = sorted(v for v in bd.values() if v > max(pga.values()))
+    low = sorted(v for v in bd.values() if v <= max(pga.values()))
+    assert f"two take off ({_n(high[0])}\n  and {_n(high[1])}".replace("\\n  ", " ")
+    assert (
+        f"two take off ({_n(high[0])} and {_n(high[1])}, above every PGA-ME seed)"
+        in TEXT
+    )
+    assert f"three stay at {_n(low[0])}-{_n(low[-1])}" in TEXT
+    (e,) = [e for e in _reach(CO_ANT_DEMO, "pga-me")[1] if e["arm"] == "bd-pga-1"]
+    reached = sorted(int(v) for v in e["per_seed"] if np.isfinite(v))
+    assert len(reached) == 2 and e["not_reached"] == 3
+    assert f"(after {_n(reached[0])} and {_n(reached[1])} evaluations)" in TEXT
+    gaps = {s: pga[s] - me[s] for s in pga}
+    assert min(gaps.values()) > 0
+    assert f"above MAP-Elites on every seed, by {_n(min(gaps.values()))} on one" in TEXT
 
 
 def test_reward_offset_ant_the_seeds_that_do_not_take_off():
@@ -443,7 +482,7 @@ def test_only_the_reports_named_come_from_several_commits():
 
 
 # The older reports whose runs were not kept and that the page still quotes
-# (contrastive_only's ant-omni demo report, not yet made again, and the
+# (contrastive_only's superseded Xeon ant-omni demo report, and the
 # withdrawn greedy_actors and greedy_slots point-omni reports, for the record):
 # their numbers come from their tidy metrics.csv and are restated in each
 # folder's uncertainty.md.
@@ -452,7 +491,7 @@ GS_PT = ("greedy_slots/2026-12-14_840a38a_point-omni_small", "point-omni")
 SLOTS = ["bd-pga-4-shared", "bd-pga-4-extra", "bd-pga-16-shared", "bd-pga-16-extra"]
 
 RESTATED = [
-    (CO_ANT_DEMO, "bd-pga-1", "pga-me", "qd_score_offset"),
+    (CO_ANT_DEMO_OLD, "bd-pga-1", "pga-me", "qd_score_offset"),
     (GA_PT, "bd-pga-1", "pga-me", "qd_score"),
     (GA_PT, "bd-pga-16", "pga-me", "qd_score"),
     *((GS_PT, arm, "bd-pga-1", "qd_score") for arm in SLOTS),
@@ -516,7 +555,7 @@ REACH = [
     (CO_PT_SMALL, "pga-me", "bd-pga-1"),
     (CO_PT_DEMO, "pga-me", "bd-pga-1"),
     (CO_PT_DEMO, "pga-me", "me"),
-    (CO_ANT_DEMO, "pga-me", "bd-pga-1"),
+    (CO_ANT_DEMO_OLD, "pga-me", "bd-pga-1"),
 ]
 
 
