@@ -432,11 +432,8 @@ class Algorithm:
             pipeline.trained_for = g
         trained = self._trained(learner.critic.frozen(), pipeline.learning)
         if not last:  # the last generation's successor is never used
-            if self._critic_thread is None:  # rl.torch_threads, as on the main thread
-                self._critic_thread = ThreadPoolExecutor(
-                    1, "bdlab-critic", initializer=torch.set_num_threads,
-                    initargs=(self.config.rl.torch_threads,),
-                )  # fmt: skip
+            if self._critic_thread is None:
+                self._critic_thread = ThreadPoolExecutor(1, "bdlab-critic")
             pipeline.training = self._critic_thread.submit(self._train, g + 1)
         return trained
 
@@ -541,10 +538,8 @@ class Algorithm:
         up grad_phi (1/N) sum Q1(s, pi_phi(s)[, b]) on minibatches of N replay
         states (the same states for every offspring of generation ``g``).
         The offspring are split into min(``workers``, P // 2) shares on as
-        many threads (none below 4 offspring), each on one torch thread;
-        each offspring's computation is its own, so the split changes nothing
-        (see :func:`pg_variation`). Unsplit, they compute on the main thread
-        with ``rl.torch_threads`` threads, as the critic does.
+        many threads (none below 4 offspring); each offspring's computation is
+        its own, so the split changes nothing (see :func:`pg_variation`).
 
         Args:
             parents: ``(P,)`` cell indices of the parents.
@@ -557,12 +552,7 @@ class Algorithm:
         """
         rl, threads = self.config.rl, self.config.n_workers()
         if threads > 1 and self._pg_threads is None:
-            # the shares fill the cores: one torch thread each, whatever
-            # rl.torch_threads gives the main thread (a torch thread count
-            # is a thread's own, set when it first computes)
-            self._pg_threads = ThreadPoolExecutor(
-                threads, "bdlab-pg", initializer=torch.set_num_threads, initargs=(1,)
-            )
+            self._pg_threads = ThreadPoolExecutor(threads, "bdlab-pg")
         rng = seeding.generator(self.config.seed, "torch", 4, g)
         states = self.buffer.sample_states(rl.pg_steps * rl.pg_batch, rng)
         states = states.reshape(rl.pg_steps, rl.pg_batch, self.task.obs_dim)
