@@ -6,7 +6,10 @@ same robot in the same world, timed on the very states the envs step through
 (b) env steps per second of bdlab's ``fast`` simulator and of the ``reference``
 one (pybullet_envs_gymnasium), on a fixed action sequence in one process
 (reward, descriptor bookkeeping and resets included), and their ratios to (a);
-(c) the fast env with a policy computing each action (what an evaluation runs).
+(c) the fast env with a policy computing each action (what an evaluation runs),
+(d) the ceiling of (b)'s fast / raw: a loop that makes only the fast env's
+pybullet calls (torques, ``stepSimulation``, the state queries), on the states
+of the same episodes, with no Python arithmetic at all.
 For ``point-omni``: policy-steps per second of the vectorised simulation and
 the time of one generation of 100 policies. Then evaluation throughput of a
 batch with 1 vs N worker processes (N = the cores) and the parallel efficiency.
@@ -78,6 +81,62 @@ def env_step_rates(name: str, steps: int, simulator: str, policy: bool):
         done = term or trunc
     elapsed = time.perf_counter() - t
     return steps / elapsed, (steps / physics[0] if physics[0] else float("nan"))
+
+
+def episode_ends(env, actions) -> list[int]:
+    """The steps (indices into ``actions``) at which the fast env's episodes
+    end, from ``env.reset(seed=0)`` on, resetting with seeds 0, 1, ... as
+    :func:`env_step_rates` does."""
+    ends, done, seed = [], True, 0
+    for n, action in enumerate(actions):
+        if done:
+            env.reset(seed=seed)
+            seed += 1
+        _, _, term, trunc, _ = env.step(action)
+        done = term or trunc
+        if done:
+            ends.append(n)
+    return ends
+
+
+def calls_only_ratio(name: str, steps: int) -> float:
+    """``stepSimulation``'s share of a loop that makes exactly the pybullet
+    calls of the fast env's steps and nothing else: the torques (computed
+    before the clock starts), ``stepSimulation``, the joint and link states,
+    the base pose and velocity where the env reads them, the floor contacts;
+    resets where the env's episodes ended (so on the same states as
+    :func:`env_step_rates`). The ceiling of fast / raw for any code that
+    needs these calls: each query asks pybullet for the body's whole state
+    and builds Python tuples, whatever the env then does with them."""
+    task = get_task(name)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, task.action_dim))
+    actions = actions.astype(np.float32)
+    env = make_env(task)
+    ends = set(episode_ends(env, actions))
+    gains = env._gains
+    forces = [
+        [g * min(max(v, -1.0), 1.0) for g, v in zip(gains, a.tolist(), strict=True)]
+        for a in actions
+    ]
+    queries = [env._joint_states, env._link_states]  # in the step's order
+    queries += [env._base_pose] if env._base_part else []
+    queries += [env._base_velocity] if not env._vel else []
+    queries.append(env._floor_contacts)
+    set_torques, step_simulation = env._set_torques, env._step_simulation
+    clock, physics, seed = time.perf_counter, 0.0, 0
+    env.reset(seed=seed)
+    t = clock()
+    for n in range(steps):
+        set_torques(forces=forces[n])
+        t0 = clock()
+        step_simulation()
+        physics += clock() - t0
+        for query in queries:
+            query()
+        if n in ends:
+            seed += 1
+            env.reset(seed=seed)
+    return physics / (clock() - t)
 
 
 def resting_raw_rate(name: str, steps: int) -> float:
@@ -214,7 +273,7 @@ def main() -> None:
         print(
             f"{'task':<10} {'raw stepSim':>12} {'fast':>8} {'reference':>10} "
             f"{'fast/raw':>9} {'ref/raw':>8} {'fast/ref':>9} {'policy':>8} "
-            f"{'raw resting':>12} {'fast/rest':>9}"
+            f"{'raw resting':>12} {'fast/rest':>9} {'calls/raw':>9}"
         )
         for name in args.task or LOCOMOTION:
             rates = [
@@ -223,16 +282,17 @@ def main() -> None:
                     env_step_rates(name, steps, "reference", False)[0],
                     env_step_rates(name, steps, "fast", True)[0],
                     resting_raw_rate(name, steps),
+                    calls_only_ratio(name, steps),
                 )
                 for _ in range(repeats)
             ]  # interleaved, so that machine noise hits all of them alike
-            fast, raw, ref, policy, resting = (
-                statistics.median(r[i] for r in rates) for i in range(5)
+            fast, raw, ref, policy, resting, ceiling = (
+                statistics.median(r[i] for r in rates) for i in range(6)
             )
             print(
                 f"{name:<10} {raw:>12,.0f} {fast:>8,.0f} {ref:>10,.0f} {fast / raw:>9.2f} "
                 f"{ref / raw:>8.2f} {fast / ref:>9.2f} {policy:>8,.0f} "
-                f"{resting:>12,.0f} {fast / resting:>9.2f}"
+                f"{resting:>12,.0f} {fast / resting:>9.2f} {ceiling:>9.2f}"
             )
         if args.task:
             return
