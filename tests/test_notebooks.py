@@ -6,9 +6,13 @@ import math
 from pathlib import Path
 
 import jupytext
+import matplotlib
 import nbformat
 import papermill
 import pytest
+import torch
+from IPython.core.getipython import get_ipython
+from notebook_runner import NotebookCellError, run_notebook
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
@@ -24,8 +28,7 @@ TEACHING = [
 
 
 def _execute(name, tmp_path, parameters) -> tuple[dict, int]:
-    """Run a notebook with papermill; its ``summary:`` line (JSON) and how many
-    figures it drew. A failing assertion cell fails the run."""
+    """Run a notebook with papermill in a fresh kernel; see :func:`_results`."""
     source = tmp_path / f"{name}.ipynb"
     nbformat.write(jupytext.read(NOTEBOOKS / f"{name}.py"), source)
     out = tmp_path / f"{name}_out.ipynb"
@@ -34,9 +37,18 @@ def _execute(name, tmp_path, parameters) -> tuple[dict, int]:
         progress_bar=False, cwd=str(tmp_path),
     )  # fmt: skip
     executed = nbformat.read(out, as_version=4)
-    outputs = [
-        o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
-    ]
+    return _results(name, [o for c in executed.cells for o in c.get("outputs", [])])
+
+
+def _execute_here(name, tmp_path, parameters) -> tuple[dict, int]:
+    """Run a notebook in this process (tests/notebook_runner.py: papermill's
+    injection, an IPython shell, no kernel); see :func:`_results`."""
+    return _results(name, run_notebook(NOTEBOOKS / f"{name}.py", parameters, tmp_path))
+
+
+def _results(name, outputs) -> tuple[dict, int]:
+    """A run's ``summary:`` line (JSON) and how many figures it drew, from its
+    code cells' outputs. A failing assertion cell has failed the run."""
     text = "".join(o.get("text", "") for o in outputs)
     lines = [line for line in text.splitlines() if line.startswith("summary: ")]
     assert len(lines) == 1, f"{name} prints no single 'summary:' line"
@@ -52,19 +64,90 @@ def _checks_hold(name: str, summary: dict) -> None:
     assert summary["seconds"] > 0
 
 
-# At smoke each took 18-47 s on 2 AMD EPYC cores busy with an ablation
-# (load average 7-8), 04-06 no longer than 01-03 in one run of this file
-# (32-44 s against 32-47 s). Far less of it is the runs (2-9 s) than what
-# every notebook pays once: the kernel's start and imports (6-10 s), torch's
-# first optimiser (about 5 s: it imports torch._dynamo) and the replay of
-# three elites (3-5 s); so a smaller setting saves little (05 with M = 1 and
-# 4 instead of 1 and 16: 25-36 s against 36-45 s in the same hour). The slow
-# twin below asserts their RESULTS at their defaults.
+# The quick suite runs each notebook in its own process (notebook_runner:
+# papermill's parameter injection, an IPython shell with the inline backend,
+# the outputs as a kernel's): a kernel and papermill cost each notebook about
+# 4 s, importing bdlab and torch again 2 s and torch's first optimiser step
+# (it imports torch._dynamo) 1.5 s, which the test's process pays once. The
+# slow twins below run them with papermill in real kernels: at smoke (their
+# results equal this route's) and at their defaults (their RESULTS).
 @pytest.mark.parametrize("name", TEACHING)
 def test_teaching_notebooks_run_at_the_smoke_budget(name, tmp_path):
-    summary, images = _execute(name, tmp_path, {"budget": "smoke"})
+    summary, images = _execute_here(name, tmp_path, {"budget": "smoke"})
     _checks_hold(name, summary)
     assert images >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TEACHING)
+def test_teaching_notebooks_in_a_kernel_match_the_in_process_run(name, tmp_path):
+    (tmp_path / "here").mkdir()
+    here = _execute_here(name, tmp_path / "here", {"budget": "smoke"})
+    kernel = _execute(name, tmp_path, {"budget": "smoke"})
+    for summary, _ in (here, kernel):
+        _checks_hold(name, summary)
+        for key in [k for k in summary if "seconds" in k]:  # the clocks differ
+            del summary[key]
+    assert here == kernel
+
+
+TOY = """\
+# ---
+# jupyter:
+#   kernelspec:
+#     display_name: bdlab
+#     language: python
+#     name: bdlab
+# ---
+
+# %% tags=["parameters"]
+n: int = 1  # a number
+
+# %%
+import matplotlib.pyplot as plt
+
+print("n is", n)
+plt.plot([0, n])
+plt.show()
+plt.figure()
+plt.plot([n, 0]);  # left open: shown at the cell's end; ";": no result
+
+# %%
+%matplotlib inline
+from IPython.display import display
+
+display({"n": n}, raw=True)
+n * 10
+
+# %%
+assert n == 2, "n is not 2"
+
+# %%
+open("last_cell_ran", "w").close()  # in the working directory
+"""
+
+
+def test_the_in_process_run_injects_shows_and_fails_as_a_kernel(tmp_path):
+    path = tmp_path / "toy.py"
+    path.write_text(TOY)
+    before = matplotlib.get_backend(), torch.get_num_threads(), Path.cwd()
+    outputs = run_notebook(path, {"n": 2}, tmp_path)
+    text = "".join(o.get("text", "") for o in outputs)
+    assert "n is 2\n" in text and (tmp_path / "last_cell_ran").exists()
+    assert sum("image/png" in o.get("data", {}) for o in outputs) == 2
+    shown = [o["data"] for o in outputs if o["output_type"] == "display_data"]
+    assert {"n": 2} in shown
+    results = [o["data"] for o in outputs if o["output_type"] == "execute_result"]
+    assert results == [{"text/plain": "20"}]
+    (tmp_path / "last_cell_ran").unlink()
+    with pytest.raises(NotebookCellError, match="code cell 4") as failed:
+        run_notebook(path, {"n": 3}, tmp_path)  # 4: the injected cell is 1
+    assert str(failed.value).endswith("AssertionError: n is not 2\n")
+    assert not (tmp_path / "last_cell_ran").exists()
+    with pytest.raises(ValueError, match="declares no parameter"):
+        run_notebook(path, {"m": 2}, tmp_path)
+    assert get_ipython() is None
+    assert (matplotlib.get_backend(), torch.get_num_threads(), Path.cwd()) == before
 
 
 def _rises(pair) -> bool:
