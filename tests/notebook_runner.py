@@ -16,11 +16,12 @@ the outputs as nbformat output dicts; the first failing cell stops the run.
 
 What the run leaves behind, restored when it ends: the working directory,
 ``sys.path``, ``sys.modules`` (``__main__``, and any module imported from the
-working directory), the builtins the shell adds, ``os.environ``, the warnings filters, matplotlib's rc
-parameters, backend and figures, torch's thread count, and the global random
-states of ``random``, numpy and torch. Inside, torch's global generator starts
-from its default seed, as in a fresh process. The shell is dropped, so
-``get_ipython()`` is None again for the tests that follow.
+working directory), the builtins the shell adds, ``os.environ``, the warnings
+filters, matplotlib's rc parameters, backend and figures, torch's thread
+count, and the global random states of ``random``, numpy and torch (inside,
+they start from fresh entropy, as in a new process). The shell is dropped, so
+``get_ipython()`` is None again for the tests that follow (matplotlib_inline's
+settings object keeps the last one, its namespace emptied).
 """
 
 import ast
@@ -47,10 +48,6 @@ from matplotlib_inline.backend_inline import InlineBackend
 from papermill.parameterize import parameterize_notebook
 from traitlets import List
 from traitlets.config import Config
-
-# torch's global generator in a fresh process (torch.initial_seed() there)
-TORCH_DEFAULT_SEED = 67280421310721
-INLINE = "module://matplotlib_inline.backend_inline"
 
 
 class NotebookCellError(AssertionError):
@@ -180,7 +177,9 @@ def _isolated(cwd: Path):
         try:
             os.chdir(cwd)
             sys.path.insert(0, "")  # ipykernel puts '' first: the working directory
-            torch.manual_seed(TORCH_DEFAULT_SEED)
+            random.seed()  # fresh entropy, as in a new process
+            np.random.seed()
+            torch.seed()
             shell = _Shell.instance(
                 config=config,
                 ipython_dir=str(cwd / ".ipython"),

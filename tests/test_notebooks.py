@@ -64,13 +64,15 @@ def _checks_hold(name: str, summary: dict) -> None:
     assert summary["seconds"] > 0
 
 
-# The quick suite runs each notebook in its own process (notebook_runner:
+# The quick suite runs each notebook in the test's own process (notebook_runner:
 # papermill's parameter injection, an IPython shell with the inline backend,
 # the outputs as a kernel's): a kernel and papermill cost each notebook about
 # 4 s, importing bdlab and torch again 2 s and torch's first optimiser step
-# (it imports torch._dynamo) 1.5 s, which the test's process pays once. The
-# slow twins below run them with papermill in real kernels: at smoke (their
-# results equal this route's) and at their defaults (their RESULTS).
+# (it imports torch._dynamo) 1.5 s, which the test's process pays once
+# (measured with -n 0 on a loaded machine: 57.6 CPU-s for this file's quick
+# tests with papermill, 30.1 in-process). The slow twins below run them with
+# papermill in real kernels: at smoke (the same summary and figures as this
+# route's) and at their defaults (their RESULTS).
 @pytest.mark.parametrize("name", TEACHING)
 def test_teaching_notebooks_run_at_the_smoke_budget(name, tmp_path):
     summary, images = _execute_here(name, tmp_path, {"budget": "smoke"})
