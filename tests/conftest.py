@@ -1,7 +1,17 @@
+import sys
 import textwrap
 
 import numpy as np
 import pytest
+
+# jsonschema, which nbformat imports (and jupytext and papermill import
+# nbformat), loads rfc3987_syntax where it is installed, for its "iri" and
+# "iri-reference" format checks: 39 lark grammars compiled in every test
+# process, about 5 CPU-s under pytest (measured: collecting the quick suite
+# took 19 CPU-s, 11.5 without it). No schema that nbformat or bdlab checks
+# uses those formats; a None entry makes jsonschema skip them, as where the
+# package is not installed. Kernels and other child processes still load it.
+sys.modules.setdefault("rfc3987_syntax", None)
 
 TINY = """\
 name = "tiny"
