@@ -130,6 +130,7 @@ BD_INPUT = ("bd_input", "ant-omni", "demo")
 GA_ANT = ("greedy_actors", "ant-omni", "demo")
 OFFSET = ("reward_offset", "point-omni", "small")
 OFFSET_ANT = ("reward_offset_ant", "ant-omni", "demo")
+OFFSET_ANT_SMALL = ("reward_offset_ant", "ant-omni", "small")
 EXPLORE = ("explore", "point-omni", "small")
 LENGTH = ("length_scale", "point-omni", "small")
 SUCC_ANT = ("successors", "ant-omni", "demo")
@@ -167,6 +168,11 @@ QUOTED = [
     (OFFSET_ANT, "bd-pga-1", "pga-me"),
     (OFFSET_ANT, "bd-pga-1", "pga-me-raw"),
     (OFFSET_ANT, "pga-me-raw", "pga-me"),
+    (OFFSET_ANT_SMALL, "pga-me-raw", "pga-me"),
+    (OFFSET_ANT_SMALL, "bd-pga-1", "bd-pga-1-raw"),
+    (OFFSET_ANT_SMALL, "bd-pga-1", "pga-me"),
+    (OFFSET_ANT_SMALL, "bd-pga-1", "pga-me-raw"),
+    (OFFSET_ANT_SMALL, "bd-pga-1-raw", "pga-me-raw"),
     (EXPLORE, "explore-0.5", "pga-me"),
     (EXPLORE, "explore-0.5", "bd-pga-1"),
     (SUCC_ANT, "dcg-me", "pga-me"),
@@ -302,6 +308,48 @@ def test_reward_offset_ant_the_seeds_that_do_not_take_off():
     )
     assert (
         f"PGA-ME's seed 1 just above it ({_n(pga[1])}) and its seed 2 below every raw run ({_n(pga[2])})"
+        in TEXT
+    )
+
+
+THESIS_PGA_ME_1E5 = 226_075
+"""The thesis's PGA-ME, sum of fitness at 1e5 evaluations (Fig. 5.2 (a))."""
+
+
+def test_reward_offset_ant_small_which_pga_me_is_the_thesiss():
+    """The bound: no committed ant-omni QD-score ever falls, so the thesis's
+    PGA-ME was at most 226 075 at 1e4; bdlab's default is above it on 3 of 5
+    seeds, the raw one below it on all 5; and where BD-aware PGA reaches the
+    raw PGA-ME's final median."""
+    runs = sorted(p.parent for p in RUNS.glob("*/ant-omni/*/*/s*/metrics.csv"))
+    for folder in runs:
+        scores = [r["qd_score"] for r in _rows(folder)]
+        assert np.all(np.diff(scores) >= 0), folder
+    written = int(
+        re.search(r"in none of the (\d+) ant-omni runs committed by", TEXT)[1]
+    )
+    assert 165 == written <= len(runs)
+    default = _finals(OFFSET_ANT_SMALL, "pga-me")
+    raw = _finals(OFFSET_ANT_SMALL, "pga-me-raw")
+    above = sorted(v for v in default.values() if v > THESIS_PGA_ME_1E5)
+    below = sorted(v for v in default.values() if v <= THESIS_PGA_ME_1E5)
+    assert len(above) == 3 and np.median([*default.values()]) > THESIS_PGA_ME_1E5
+    assert all(0.98 <= v / THESIS_PGA_ME_1E5 < 0.99 for v in [below[1]])
+    assert 0.97 <= below[0] / THESIS_PGA_ME_1E5 < 0.98
+    other = f"other two end 1-2 % below it, at {_n(below[0])} and {_n(below[1])}"
+    assert f"({_n(above[0])}-{_n(above[-1])}; the {other})" in TEXT
+    assert max(raw.values()) < THESIS_PGA_ME_1E5
+    assert (
+        f"below it on all 5 ({_n(min(raw.values()))}-{_n(max(raw.values()))})" in TEXT
+    )
+    target = np.median([*raw.values()])
+    reached = []
+    for folder in _seeds(*OFFSET_ANT_SMALL, "bd-pga-1").values():
+        hits = [r["evaluations"] for r in _rows(folder) if r["qd_score"] >= target]
+        reached += hits[:1]
+    a, b, c = sorted(reached)
+    assert (
+        f"final median ({_n(target)}) on 3 of 5 seeds, after {_n(a)}, {_n(b)} and {_n(c)} evaluations"
         in TEXT
     )
 
