@@ -113,11 +113,7 @@ def calls_only_ratio(name: str, steps: int) -> float:
     actions = actions.astype(np.float32)
     env = make_env(task)
     ends = set(episode_ends(env, actions))
-    gains = env._gains
-    forces = [
-        [g * min(max(v, -1.0), 1.0) for g, v in zip(gains, a.tolist(), strict=True)]
-        for a in actions
-    ]
+    forces = [env.torques(a.tolist()) for a in actions]
     queries = [env._joint_states, env._link_states]  # in the step's order
     queries += [env._base_pose] if env._base_part else []
     queries += [env._base_velocity] if not env._vel else []

@@ -145,8 +145,7 @@ def run_notebook(path: Path, parameters: dict, cwd: Path) -> list[dict]:
             with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
                 result = shell.run_cell(source, store_history=True)
             for name, stream in (("stdout", stdout), ("stderr", stderr)):
-                if stream.getvalue():
-                    text = stream.getvalue()
+                if text := stream.getvalue():
                     outputs.append(
                         {"output_type": "stream", "name": name, "text": text}
                     )

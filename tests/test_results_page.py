@@ -334,7 +334,7 @@ def test_reward_offset_ant_small_which_pga_me_is_the_thesiss():
     above = sorted(v for v in default.values() if v > THESIS_PGA_ME_1E5)
     below = sorted(v for v in default.values() if v <= THESIS_PGA_ME_1E5)
     assert len(above) == 3 and np.median([*default.values()]) > THESIS_PGA_ME_1E5
-    assert all(0.98 <= v / THESIS_PGA_ME_1E5 < 0.99 for v in [below[1]])
+    assert 0.98 <= below[1] / THESIS_PGA_ME_1E5 < 0.99
     assert 0.97 <= below[0] / THESIS_PGA_ME_1E5 < 0.98
     other = f"other two end 1-2 % below it, at {_n(below[0])} and {_n(below[1])}"
     assert f"({_n(above[0])}-{_n(above[-1])}; the {other})" in TEXT

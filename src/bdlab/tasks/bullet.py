@@ -573,6 +573,21 @@ class BulletLocomotionEnv(gymnasium.Env):
         y = pairwise_sum(ys) / len(ys)
         return x, y, poses[self._torso_row]
 
+    def torques(self, values: list[float]) -> list[float]:
+        """The motor torques of an action: each joint's gain times its value
+        clipped to [-1, 1].
+
+        Args:
+            values: the action's float32 values as Python floats, one a joint.
+
+        Returns:
+            One torque a joint, in the order of the joints.
+        """
+        return [
+            g * (1.0 if v > 1.0 else -1.0 if v < -1.0 else v)
+            for g, v in zip(self._gains, values, strict=True)
+        ]
+
     def step(self, action):
         a = np.asarray(action, dtype=np.float32)
         values = a.tolist()
@@ -580,12 +595,7 @@ class BulletLocomotionEnv(gymnasium.Env):
             raise ValueError(
                 f"action {values} must be {self.action_space.shape[0]} finite numbers"
             )
-        self._set_torques(
-            forces=[
-                g * (1.0 if v > 1.0 else -1.0 if v < -1.0 else v)
-                for g, v in zip(self._gains, values, strict=True)
-            ]
-        )
+        self._set_torques(forces=self.torques(values))
         self._step_simulation()
 
         obs = self._observe()
