@@ -263,7 +263,7 @@ def candidate_table(buffer, steps, repeats, device, compile_too) -> None:
             )
 
 
-def thread_table(buffer, steps, repeats, device, threads) -> None:
+def thread_table(buffer, steps, repeats, device, threads, peak) -> None:
     counts = sorted({1, 2, os.cpu_count() or 1})
     print(
         "\ncritic steps on more torch threads (wall clock; bit-identical: the same "
@@ -281,11 +281,14 @@ def thread_table(buffer, steps, repeats, device, threads) -> None:
             )
         torch.set_num_threads(threads)
         times = side_by_side(fns, repeats, clock=time.perf_counter)
+        roof = step_gflop(mode != "td3", m) / peak
         for n in counts:
+            t = times[n] / steps
             print(
-                f"  {mode:12s} M={m} {n:3d} thread(s) {times[n] / steps * 1e3:7.2f} ms "
-                f"per step, {times[1] / times[n]:5.2f}x the speed of 1; bit-identical "
-                f"to 1 thread: {'yes' if same[n] == same[1] else 'NO'}"
+                f"  {mode:12s} M={m} {n:3d} thread(s) {t * 1e3:7.2f} ms per step, "
+                f"{times[1] / times[n]:5.2f}x the speed of 1, {t / roof:.2f}x of the "
+                f"1-thread roofline; bit-identical to 1 thread: "
+                f"{'yes' if same[n] == same[1] else 'NO'}"
             )
 
 
@@ -329,7 +332,7 @@ def main() -> None:
     roofline(buffer, rng, peak, steps, repeats, device)
     candidate_table(buffer, steps, repeats, device, args.compile)
     if device == "cpu":
-        thread_table(buffer, steps, repeats, device, args.threads)
+        thread_table(buffer, steps, repeats, device, args.threads, peak)
 
     print("\nPG variation, 50 offspring (states 256 per step, 10 steps)")
     shape = PolicyShape(OBS, ACT)

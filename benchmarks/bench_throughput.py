@@ -59,6 +59,13 @@ ROOT = Path(__file__).resolve().parents[1]
 PHASES = ("time_evaluation_s", "time_critic_s", "time_variation_s", "generation_s")
 LABELS = ("evaluation", "critic", "PG+GA", "generation")
 CODES = (("old", "old"), ("new sync", "sync"), ("new pipelined", "pipelined"))
+"""Each code: its name and its schedule ('old': the older commit, sync)."""
+CORES = os.cpu_count() or 1
+THREADED = (f"new sync {CORES}t", "sync-threads")
+"""``sync`` with ``rl.torch_threads`` = the machine's cores (issue 50, item 2:
+the critic and PG phases on every core while the evaluation workers wait).
+Bit-identical to 1 thread where the BLAS gives the same bits (checked and
+printed); not the default, since on busy cores it runs several times slower."""
 TARGETS = {"walker": 0.65, "ant-omni": 0.85}
 """Issue 50: new / old of the walker's whole sync run and of an ant-omni
 generation."""
@@ -104,11 +111,13 @@ def _algorithm():
 def _config(spec: dict, **more):
     from bdlab.config import make_config
 
-    extra = {} if spec["schedule"] == "old" else {"schedule": spec["schedule"]}
+    schedule, rl = spec["schedule"], dict(spec.get("rl", {}))
+    extra = {} if schedule == "old" else {"schedule": schedule.removesuffix("-threads")}
+    if schedule == "sync-threads":
+        rl["torch_threads"] = CORES
     return make_config(
         spec["budget"], task=spec["task"], algo=spec["algo"], seed=0,
-        workers=spec["workers"], progress=False, rl=dict(spec.get("rl", {})),
-        **extra, **more,
+        workers=spec["workers"], progress=False, rl=rl, **extra, **more,
     )  # fmt: skip
 
 
@@ -194,10 +203,27 @@ def medians(runs: dict, keys) -> dict:
     }
 
 
-def identical(runs: dict) -> bool:
-    """Whether every run of 'new sync' has the fingerprint of every 'old' one."""
-    hashes = {r["hash"] for name in ("old", "new sync") for r in runs[name]}
+def identical(runs: dict, name: str = "new sync") -> bool:
+    """Whether every run of ``name`` has the fingerprint of every 'old' one."""
+    hashes = {r["hash"] for code in ("old", name) for r in runs[code]}
     return len(hashes) == 1
+
+
+def threaded_lines(
+    med: dict, runs: dict, key: str, target: float | None, against: str
+) -> list[str]:
+    """The every-core sync code's ratio to old, its verdict (if the task has
+    a target) and its bits; none if that code was not timed."""
+    name = THREADED[0]
+    if name not in med:
+        return []
+    ratio = med[name][key] / med["old"][key]
+    same = identical(runs, name)
+    aim = f" (target <= {target:.2f}: {verdict(ratio, target)})" if target else ""
+    return [
+        f"{name} / old: {ratio:.2f}x{aim}, "
+        f"bit-identical to {against}: {'yes' if same else 'NO'}"
+    ]
 
 
 def verdict(ratio: float, target: float) -> str:
@@ -205,8 +231,9 @@ def verdict(ratio: float, target: float) -> str:
     return "met" if ratio <= target else "NOT met"
 
 
-def report_run(runs: dict, evaluations: int, against: str) -> tuple[float, bool]:
-    """Print the walker's whole runs; return the sync ratio and bit-identity."""
+def report_run(runs: dict, evaluations: int, against: str) -> tuple[float, bool, list]:
+    """Print the walker's whole runs; return the sync ratio, its bit-identity
+    and the every-core code's lines (none when it was not timed)."""
     keys = ("run_s", *PHASES[:3], "env_steps")
     med = medians(runs, keys)
     print(
@@ -229,18 +256,22 @@ def report_run(runs: dict, evaluations: int, against: str) -> tuple[float, bool]
         f"  sync bit-identical to {against}: {'yes' if same else 'NO'} "
         f"(old {runs['old'][0]['hash']}, new {runs['new sync'][0]['hash']})"
     )
+    threaded = threaded_lines(med, runs, "run_s", TARGETS["walker"], against)
+    for line in threaded:
+        print(f"  {line}")
     if evaluations != 5000:
         print(
             "  (the issue's figure is at 5 000 evaluations: --walker-evaluations 5000)"
         )
     print()
-    return ratio, same
+    return ratio, same, threaded
 
 
 def report_generations(
     task: str, algo: str, runs: dict, against: str
-) -> tuple[float, bool]:
-    """Print the per-generation table; return the sync ratio and bit-identity."""
+) -> tuple[float, bool, list]:
+    """Print the per-generation table; return the sync ratio, its
+    bit-identity and the every-core code's lines."""
     med = medians(runs, (*PHASES, "env_steps", "batch"))
     print(f"{task} {algo}, small sizes: seconds per generation (per 1 000 evaluations)")
     print(f"  {'code':<14}" + "".join(f"{label:>20}" for label in LABELS)
@@ -251,7 +282,7 @@ def report_generations(
         print(f"  {name:<14}{cells}   {m['env_steps']:>8,.0f}")
     old = med["old"]
     learning_old = old["time_critic_s"] + old["time_variation_s"]
-    for name in [n for n in ("new sync", "new pipelined") if n in med]:
+    for name in [n for n in med if n != "old"]:
         m = med[name]
         learning = m["time_critic_s"] + m["time_variation_s"]
         print(
@@ -264,8 +295,12 @@ def report_generations(
     target = TARGETS.get(task)
     if target is not None:
         print(f"  target: new sync / old <= {target:.2f}x: {verdict(ratio, target)}")
-    print(f"  sync bit-identical to {against}: {'yes' if same else 'NO'}\n")
-    return ratio, same
+    print(f"  sync bit-identical to {against}: {'yes' if same else 'NO'}")
+    threaded = threaded_lines(med, runs, "generation_s", target, against)
+    for line in threaded:
+        print(f"  {line}")
+    print()
+    return ratio, same, threaded
 
 
 def cpu_model() -> str:
@@ -291,6 +326,8 @@ def main() -> None:
     parser.add_argument("--pipelined-generations", action="store_true",
                         help="time 'pipelined' generations too (the walker run always is)")  # fmt: skip
     parser.add_argument("--skip-walker-run", action="store_true")
+    parser.add_argument("--one-thread-only", action="store_true",
+                        help="skip the sync code with torch on every core")  # fmt: skip
     parser.add_argument("--child", metavar="SPEC")
     args = parser.parse_args()
     if args.child:
@@ -334,23 +371,25 @@ def compare(old: Path, args) -> list[str]:
     """Every comparison, printed; the summary lines."""
     summary = []
     common = {"workers": args.workers}
+    threaded = () if args.one_thread_only or CORES == 1 else (THREADED,)
     if not args.skip_walker_run:
         spec = {"kind": "run", "task": "walker", "algo": "pga-me", "budget": "paper",
                 "evaluations": args.walker_evaluations, "rl": WALKER_RL, **common}  # fmt: skip
-        ratio, same = report_run(side_by_side(old, spec, args.repeats),
-                                 args.walker_evaluations, args.against)  # fmt: skip
+        ratio, same, more = report_run(side_by_side(old, spec, args.repeats, CODES + threaded),
+                                       args.walker_evaluations, args.against)  # fmt: skip
         summary.append(
             f"walker whole run ({args.walker_evaluations:,} evaluations), sync: "
             f"{ratio:.2f}x of {args.against} (target <= 0.65: "
             f"{verdict(ratio, 0.65)}), bit-identical: {'yes' if same else 'NO'}"
         )
+        summary += [f"walker whole run, {line}" for line in more]
     for task in args.tasks.split(","):
         for algo in args.algos.split(","):
             spec = {"kind": "generations", "task": task, "algo": algo, "budget": "small",
                     "generations": args.generations, **common}  # fmt: skip
             codes = CODES if args.pipelined_generations else CODES[:2]
-            runs = side_by_side(old, spec, args.repeats, codes)
-            ratio, same = report_generations(task, algo, runs, args.against)
+            runs = side_by_side(old, spec, args.repeats, codes + threaded)
+            ratio, same, more = report_generations(task, algo, runs, args.against)
             target = TARGETS.get(task)
             summary.append(
                 f"{task} {algo} generation, sync: {ratio:.2f}x of {args.against}"
@@ -361,6 +400,7 @@ def compare(old: Path, args) -> list[str]:
                 )
                 + f", bit-identical: {'yes' if same else 'NO'}"
             )
+            summary += [f"{task} {algo} generation, {line}" for line in more]
     spec = {"kind": "run", "task": "point-omni", "algo": "bd-pga", "budget": "smoke",
             "evaluations": 60, "workers": 1}  # fmt: skip
     runs = side_by_side(old, spec, 1, CODES[:2])

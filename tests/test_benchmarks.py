@@ -144,3 +144,30 @@ def test_the_children_measure_reproducibly():
     generations = throughput.measure_generations({**spec, "generations": 2})
     assert generations["hash"] == first["hash"]  # the same 20 + 2 x 20 evaluations
     assert generations["env_steps"] == 20 * 100 and generations["batch"] == 20
+
+
+def test_the_every_core_code_is_sync_with_torch_on_every_core():
+    spec = {"task": "point-omni", "algo": "bd-pga", "budget": "smoke", "workers": 1,
+            "rl": {"reward_offset": 0.0}}  # fmt: skip
+    threaded = throughput._config({**spec, "schedule": "sync-threads"})
+    plain = throughput._config({**spec, "schedule": "sync"})
+    assert threaded.schedule == plain.schedule == "sync"
+    assert threaded.rl.torch_threads == throughput.CORES and plain.rl.torch_threads == 1
+    assert threaded.rl.reward_offset == 0.0 and spec["rl"] == {"reward_offset": 0.0}
+
+
+def test_threaded_lines_compare_the_every_core_code_with_old():
+    name = throughput.THREADED[0]
+    runs = {"old": [{"hash": "a", "run_s": 10.0}], name: [{"hash": "a", "run_s": 6.0}]}
+    med = throughput.medians(runs, ("run_s",))
+    (line,) = throughput.threaded_lines(med, runs, "run_s", 0.65, "7676d5f")
+    assert "0.60x" in line and "met" in line and "NOT" not in line
+    assert line.endswith("bit-identical to 7676d5f: yes")
+    runs[name] = [{"hash": "b", "run_s": 7.0}]
+    (line,) = throughput.threaded_lines(throughput.medians(runs, ("run_s",)), runs,
+                                        "run_s", 0.65, "7676d5f")  # fmt: skip
+    assert "NOT met" in line and line.endswith("yes") is False
+    assert throughput.threaded_lines({"old": {}}, runs, "run_s", 0.65, "x") == []
+    (line,) = throughput.threaded_lines(med, {**runs, name: [{"hash": "a"}]}, "run_s",
+                                        None, "x")  # fmt: skip
+    assert "target" not in line and line.endswith("yes")
