@@ -235,3 +235,61 @@ def test_curve_bootstrap_is_read_and_kept_through_overrides(ablation_file):
     banded = load_ablation(path)
     assert (plain.curve_bootstrap, banded.curve_bootstrap) == (0, 500)
     assert banded.with_overrides(seeds=[0, 1, 2]).curve_bootstrap == 500
+
+
+REFERENCE = """
+[reference]
+source = "a paper's Fig. 2"
+task = "point-omni"
+evaluations = 40
+
+[[reference.rows]]
+label = "MAP-Elites"
+arms = ["me"]
+qd_score = 1200
+mean_fitness = 30.0
+"""
+
+
+def test_a_reference_is_read_in_its_metrics_order(ablation_file):
+    path = ablation_file(ablation_file.text + REFERENCE.replace(
+        'arms = ["me"]', 'arms = ["me", "bd"]\nmax_fitness = 50'))  # fmt: skip
+    reference = load_ablation(path).reference
+    assert (reference.source, reference.task, reference.evaluations) == (
+        "a paper's Fig. 2", "point-omni", 40)  # fmt: skip
+    (row,) = reference.rows
+    assert row.label == "MAP-Elites" and row.arms == ("me", "bd")
+    assert row.values == (("qd_score", 1200.0), ("max_fitness", 50.0),
+                          ("mean_fitness", 30.0))  # fmt: skip
+    assert load_ablation(ablation_file()).reference is None
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (('task = "point-omni"\n', ""), "[reference] needs 'task' (a string)"),
+        (('evaluations = 40', 'evaluations = "40"'), "line 18: reference evaluations = '40' must be an integer"),
+        (('evaluations = 40', 'evaluations = 0'), "reference evaluations = 0 must be a positive integer"),
+        (('task = "point-omni"', 'task = "walker"'), "reference task 'walker' is not one of the file's tasks ['point-omni']"),
+        (('source', 'colour = 1\nsource'), "unknown key(s) ['colour'] in [reference]"),
+        (('arms = ["me"]', 'arms = ["pga"]'), "reference row 1 ('MAP-Elites'): arms = ['pga'] must be a non-empty list of the file's arms ['me', 'bd']"),
+        (('arms = ["me"]', 'arms = []'), "arms = [] must be a non-empty list"),
+        (('qd_score = 1200', 'qd_scor = 1200'), "unknown metric(s) ['qd_scor']; allowed: ['qd_score', 'filled_cells'"),
+        (('qd_score = 1200', 'qd_score = true'), "qd_score = True must be a finite number"),
+        (('qd_score = 1200', 'qd_score = nan'), "qd_score = nan must be a finite number"),
+        (('qd_score = 1200\nmean_fitness = 30.0\n', ''), "('MAP-Elites') gives no number"),
+        (('label = "MAP-Elites"', 'label = " "'), "reference row 1: label = ' ' must be a non-empty string"),
+        (('[[reference.rows]]', 'rows = 3\n[reference.other]'), "reference rows = 3 must be a list"),
+    ],
+)  # fmt: skip
+def test_a_bad_reference_names_what_is_allowed(edit, message, ablation_file):
+    path = ablation_file(ablation_file.text + REFERENCE.replace(*edit))
+    with pytest.raises(AblationError) as err:
+        load_ablation(path)
+    assert message in str(err.value)
+
+
+def test_two_reference_rows_may_not_share_a_label(ablation_file):
+    twice = REFERENCE + '[[reference.rows]]\nlabel = "MAP-Elites"\narms = ["bd"]\nqd_score = 1\n'
+    with pytest.raises(AblationError, match="label lists reference row MAP-Elites"):
+        load_ablation(ablation_file(ablation_file.text + twice))

@@ -1,10 +1,14 @@
 """stats.md's sections (bdlab.ablation.markdown)."""
 
+from types import SimpleNamespace
+
 import numpy as np
+import pytest
 
 from bdlab.ablation.figures import plot_descriptor_errors
-from bdlab.ablation.markdown import descriptor_error_markdown
-from bdlab.ablation.stats import descriptor_error_table
+from bdlab.ablation.file import Reference, ReferenceRow
+from bdlab.ablation.markdown import descriptor_error_markdown, reference_markdown
+from bdlab.ablation.stats import descriptor_error_table, reference_table
 
 
 def test_no_descriptor_error_section_without_targets_or_for_old_runs(error_rows):
@@ -98,3 +102,63 @@ def test_the_reach_section_names_the_target_and_seeds_that_never_reach_it():
     assert "| fast | 3 | 60 [60, 60] | 0.60 | 0 |" in text
     assert "| slow | 3 | not reached | - | 3 |" in text
     assert "| base | 3 | 100 [70, not reached] | 1.00 | 1 |" in text
+
+
+def _reference_rows():
+    """Arms 'me' and 'bd' on task 't', seeds 0-2, generations at 20 and 40
+    evaluations: qd_score 100 * (seed + 1) at 20 and 1 000 * (seed + 1) at 40
+    for 'me' (twice that for 'bd'); 10 * (seed + 1) cells, mean = sum / cells."""
+    rows = []
+    for arm, scale in (("me", 1.0), ("bd", 2.0)):
+        for seed in range(3):
+            for evals, qd in ((20.0, 100.0), (40.0, 1000.0)):
+                cells = 10.0 * (seed + 1)
+                score = scale * qd * (seed + 1)
+                rows.append({"arm": arm, "task": "t", "seed": seed, "evaluations": evals,
+                             "generation": evals / 20, "qd_score": score,
+                             "filled_cells": cells, "mean_fitness": score / cells})  # fmt: skip
+    return rows
+
+
+def _with_reference(evaluations=40, arms=("me", "bd"), task="t"):
+    row = ReferenceRow("The <paper>'s | algo", arms,
+                       (("qd_score", 2500.0), ("mean_fitness", 50.0)))  # fmt: skip
+    return SimpleNamespace(reference=Reference("Fig. *2*", task, evaluations, (row,)))
+
+
+def test_the_reference_table_places_the_printed_number_among_the_seeds():
+    table = reference_table(_with_reference(), _reference_rows(), "t")
+    by = {(e["metric"], e["arm"]): e for e in table}
+    me = by[("qd_score", "me")]
+    assert me["values"] == [1000.0, 2000.0, 3000.0] and me["median"] == 2000.0
+    assert (me["low"], me["high"], me["above"]) == (1000.0, 3000.0, 1)
+    assert me["ratio"] == pytest.approx(2000 / 2500)
+    assert by[("qd_score", "bd")]["above"] == 2  # 2 000, 4 000, 6 000 against 2 500
+    cells = by[("filled_cells", "me")]  # implied: 2 500 / 50 = 50 cells
+    assert cells["implied"] and cells["reference"] == 50.0
+    assert cells["values"] == [10.0, 20.0, 30.0] and cells["above"] == 0
+    assert not by[("mean_fitness", "me")]["implied"]
+    # at 20 evaluations: the first generation that spent them
+    early = reference_table(_with_reference(evaluations=20), _reference_rows(), "t")
+    assert early[0]["values"] == [100.0, 200.0, 300.0]
+    assert reference_table(_with_reference(evaluations=41), _reference_rows(), "t") == []
+    assert reference_table(_with_reference(task="u"), _reference_rows(), "t") is None
+    assert reference_table(SimpleNamespace(reference=None), [], "t") is None
+
+
+def test_the_reference_section_escapes_its_text_and_says_what_it_cannot_test():
+    lines = reference_markdown(_with_reference(), _reference_rows(), "t")
+    text = "\n".join(lines)
+    assert lines[0] == "### Next to Fig. \\*2\\*"
+    assert "The &lt;paper&gt;'s \\| algo" in text and "<paper>" not in text
+    assert (
+        "| QD-score | me | 2,500 | 1,000; 2,000; 3,000 | 2,000 [1,000, 3,000] | 0.80 "
+        "| 1 of 3 |" in text
+    )
+    assert "| cells (sum / mean) | bd | 50 | 10; 20; 30 |" in text
+    assert "| --- | --- | --- | ---: |" in text  # names left, numbers right
+    assert "test nothing" in text
+    late = reference_markdown(_with_reference(evaluations=100), _reference_rows(), "t")
+    late = "\n".join(late)
+    assert "Not compared: these runs end before the reference's 100 evaluations." in late
+    assert reference_markdown(_with_reference(task="u"), _reference_rows(), "t") == []

@@ -247,6 +247,22 @@ def test_the_fingerprint_changes_with_a_run_a_seed_a_notebook_or_the_file(
         ablation_file(ablation_file.text.replace("two arms", "two arms, again"))
     )
     assert runs_fingerprint(described, runs, record) != second
+    import dataclasses
+
+    from bdlab.ablation.file import Reference, ReferenceRow
+
+    row = ReferenceRow("ME", ("me",), (("qd_score", 10.0),))
+    cited = dataclasses.replace(
+        ablation, reference=Reference("p", "point-omni", 40, (row,))
+    )
+    assert runs_fingerprint(cited, runs, record) != second
+    moved = dataclasses.replace(row, values=(("qd_score", 11.0),))
+    recited = dataclasses.replace(
+        cited, reference=Reference("p", "point-omni", 40, (moved,))
+    )
+    assert runs_fingerprint(recited, runs, record) != runs_fingerprint(
+        cited, runs, record
+    )
 
 
 def test_the_printed_command_loads_the_same_ablation_where_it_was_printed(

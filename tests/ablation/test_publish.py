@@ -7,11 +7,11 @@ import pytest
 
 from bdlab.ablation import load_ablation
 from bdlab.ablation.publish import (
-    markdown_text,
     new_report_folder,
     update_index,
     withdrawn_reason,
 )
+from bdlab.ablation.tables import markdown_text
 
 
 def test_index_keeps_superseded_reports_and_marks_them(tmp_path):

@@ -13,6 +13,15 @@ An ablation file (``ablations/*.toml``)::
     curve_bootstrap = 1000        # optional: the curves also draw the 95 %
                                   # bootstrap band of the median (resamples)
 
+    [reference]                   # optional: numbers a paper printed, which
+    source = "..."                # the report sets beside the arms' own
+    task = "ant-omni"
+    evaluations = 100000
+    [[reference.rows]]
+    label = "PGA-ME"
+    arms = ["pga-me"]             # the arms that read this row
+    qd_score = 226075             # any of REFERENCE_METRICS
+
     [arms.pga-me]
     algo = "pga-me"
 
@@ -29,6 +38,7 @@ computed once (:attr:`Job.config`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import tomllib
@@ -59,6 +69,7 @@ TOP_KEYS = {
     "arms": dict,
     "reevaluate": int,
     "curve_bootstrap": int,
+    "reference": dict,
 }
 """The keys of an ablation file itself; any other top-level key is a setting
 for every arm."""
@@ -140,6 +151,38 @@ class Arm:
         return dict(self.settings)
 
 
+REFERENCE_METRICS = (
+    "qd_score",
+    "filled_cells",
+    "coverage_frac",
+    "max_fitness",
+    "mean_fitness",
+    "median_fitness",
+)
+"""The final metrics a ``[reference]`` row may give (metrics.csv columns)."""
+
+
+@dataclass(frozen=True)
+class ReferenceRow:
+    """One algorithm's printed numbers, and the arms that read it."""
+
+    label: str
+    arms: tuple[str, ...]
+    values: tuple[tuple[str, float], ...]
+    """``(metric, value)`` pairs, in :data:`REFERENCE_METRICS`' order."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Numbers printed elsewhere (a paper's captions), at one task and budget,
+    that a report sets beside its arms' (``[reference]``)."""
+
+    source: str
+    task: str
+    evaluations: int
+    rows: tuple[ReferenceRow, ...]
+
+
 @dataclass(frozen=True)
 class Ablation:
     """An ablation file, checked: arms x tasks x seeds at one budget."""
@@ -160,6 +203,8 @@ class Ablation:
     curve_bootstrap: int = 0
     """Resamples of the seeds for the bootstrap band of the median that the
     report's curves draw beside the IQR band; 0: the IQR band only."""
+    reference: Reference | None = None
+    """Printed numbers the report sets beside the arms' (None: none)."""
 
     def arm(self, name: str) -> Arm:
         """The arm called ``name``."""
@@ -576,8 +621,17 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
             f"{where('baseline')}: baseline {data['baseline']!r} is not "
             f"an arm; choose one of {list(data['arms'])}"
         )
+    reference = None
+    if "reference" in data:
+        reference = _reference(
+            data["reference"], draft.tasks, list(data["arms"]), where
+        )
     return dataclasses.replace(
-        draft, arms=arms, reevaluate=rollouts, curve_bootstrap=resamples
+        draft,
+        arms=arms,
+        reevaluate=rollouts,
+        curve_bootstrap=resamples,
+        reference=reference,
     )
 
 
@@ -714,3 +768,80 @@ def _curve_bootstrap(data: dict, where) -> int:
             f"{MAX_CURVE_BOOTSTRAP:_} resamples"
         )
     return resamples
+
+
+REFERENCE_KEYS = {"source": str, "task": str, "evaluations": int, "rows": list}
+
+
+def _reference(spec: dict, tasks, arm_names: list[str], where) -> Reference:
+    """The file's ``[reference]``, checked against its tasks and arms."""
+    here = where("", "reference")
+    for key, kind in REFERENCE_KEYS.items():
+        if key not in spec:
+            raise AblationError(
+                f"{here}: [reference] needs {key!r} ({KIND_NAMES[kind]}); it has "
+                f"{sorted(spec)}"
+            )
+        if not isinstance(spec[key], kind) or isinstance(spec[key], bool):
+            raise AblationError(
+                f"{where(key, 'reference')}: reference {key} = {spec[key]!r} "
+                f"must be {KIND_NAMES[kind]}"
+            )
+    if unknown := sorted(set(spec) - set(REFERENCE_KEYS)):
+        raise AblationError(
+            f"{here}: unknown key(s) {unknown} in [reference]; allowed: "
+            f"{list(REFERENCE_KEYS)}"
+        )
+    if spec["task"] not in tasks:
+        raise AblationError(
+            f"{where('task', 'reference')}: reference task {spec['task']!r} is "
+            f"not one of the file's tasks {list(tasks)}"
+        )
+    if spec["evaluations"] < 1:
+        raise AblationError(
+            f"{where('evaluations', 'reference')}: reference evaluations = "
+            f"{spec['evaluations']!r} must be a positive integer"
+        )
+    if not spec["rows"]:
+        raise AblationError(f"{here}: [reference] has no [[reference.rows]]")
+    rows = tuple(
+        _reference_row(i, row, arm_names, here) for i, row in enumerate(spec["rows"])
+    )
+    _refuse_repeats("label", [r.label for r in rows], "reference row", here)
+    return Reference(spec["source"], spec["task"], spec["evaluations"], rows)
+
+
+def _reference_row(i: int, row, names: list[str], here: str) -> ReferenceRow:
+    """One ``[[reference.rows]]`` entry: a label, its arms, its numbers."""
+    what = f"{here}: reference row {i + 1}"
+    if not isinstance(row, dict):
+        raise AblationError(f"{what} must be a table ([[reference.rows]])")
+    label, arms = row.get("label"), row.get("arms")
+    if not isinstance(label, str) or not label.strip():
+        raise AblationError(f"{what}: label = {label!r} must be a non-empty string")
+    if not isinstance(arms, list) or not arms or any(a not in names for a in arms):
+        raise AblationError(
+            f"{what} ({label!r}): arms = {arms!r} must be a non-empty list of the "
+            f"file's arms {names}"
+        )
+    values = {k: v for k, v in row.items() if k not in ("label", "arms")}
+    if unknown := sorted(set(values) - set(REFERENCE_METRICS)):
+        raise AblationError(
+            f"{what} ({label!r}): unknown metric(s) {unknown}; allowed: "
+            f"{list(REFERENCE_METRICS)}"
+        )
+    for key, value in values.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not (math.isfinite(value))
+        ):
+            raise AblationError(
+                f"{what} ({label!r}): {key} = {value!r} must be a finite number"
+            )
+    if not values:
+        raise AblationError(
+            f"{what} ({label!r}) gives no number; give any of {list(REFERENCE_METRICS)}"
+        )
+    ordered = tuple((m, float(values[m])) for m in REFERENCE_METRICS if m in values)
+    return ReferenceRow(label.strip(), tuple(dict.fromkeys(arms)), ordered)

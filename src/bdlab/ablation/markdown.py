@@ -27,11 +27,12 @@ from bdlab.ablation.stats import (
     pairwise_tests,
     reach_table,
     reevaluation_rows,
+    reference_table,
     smallest_wilcoxon_p,
     spread_table,
     tested_metrics,
 )
-from bdlab.ablation.tables import fmt_p, markdown_table
+from bdlab.ablation.tables import fmt_p, markdown_table, markdown_text
 from bdlab.ablation.tidy import (
     NAMES,
     arms_of,
@@ -54,6 +55,7 @@ FORMATS = {
     "filled_cells": "{:.0f}",
     "max_fitness": "{:,.2f}",
     "median_fitness": "{:,.2f}",
+    "mean_fitness": "{:,.2f}",
 }
 """One number format per column of the final table."""
 _WORDS = {3: "three", 4: "four"}
@@ -99,6 +101,8 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
     for task in tasks:
         lines += [f"## {task}", ""]
         lines += final_markdown(rows, task)
+        if ablation is not None:
+            lines += reference_markdown(ablation, rows, task)
         if ablation is not None and ablation.baseline:
             lines += baseline_markdown(rows, task, ablation)
             lines += effect_markdown(rows, task, ablation.baseline)
@@ -144,6 +148,47 @@ def final_markdown(rows, task: str) -> list[str]:
             "",
         ]
     return lines
+
+
+def reference_markdown(ablation, rows, task: str) -> list[str]:
+    """The arms beside the file's ``[reference]`` numbers (none without one)."""
+    table = reference_table(ablation, rows, task)
+    if table is None:
+        return []
+    ref = ablation.reference
+    lines = [f"### Next to {markdown_text(ref.source)}", ""]
+    if not table:
+        return lines + [
+            f"Not compared: these runs end before the reference's "
+            f"{ref.evaluations:,} evaluations.",
+            "",
+        ]
+
+    def shown(metric, value):
+        return FORMATS[metric].format(value)
+
+    cells = []
+    for e in table:
+        m = e["metric"]
+        name = NAMES[m] + (" (sum / mean)" if e["implied"] else "")
+        per_seed = "; ".join(shown(m, v) for v in e["values"])
+        spread = (
+            f"{shown(m, e['median'])} [{shown(m, e['low'])}, {shown(m, e['high'])}]"
+        )
+        above = f"{e['above']} of {e['seeds']}"
+        cells.append([markdown_text(e["label"]), name, e["arm"], shown(m, e["reference"]),
+                      per_seed, spread, f"{e['ratio']:.2f}", above])  # fmt: skip
+    header = ["reference", "metric", "arm", "printed", "per seed",
+              "median [min, max]", "median / printed", "seeds above"]  # fmt: skip
+    return [
+        *lines,
+        f"At {ref.evaluations:,} evaluations: each arm's seeds beside the number "
+        "printed for the algorithm it reads. A printed number is one value, not "
+        "a sample: these rows place it among the seeds and test nothing.",
+        "",
+        *markdown_table(header, cells, left=3),
+        "",
+    ]
 
 
 def _tests(tests) -> list[list]:

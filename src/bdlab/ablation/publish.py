@@ -36,6 +36,7 @@ from bdlab.ablation.provenance import (
     runs_fingerprint,
 )
 from bdlab.ablation.stats import headline
+from bdlab.ablation.tables import markdown_text
 from bdlab.ablation.tidy import write_table
 from bdlab.io import (
     RunFolderError,
@@ -446,26 +447,6 @@ def withdrawn_reason(folder: Path) -> str | None:
     first = next((t.strip() for t in text.splitlines() if t.strip()), "")
     first = first.lstrip("#").strip()
     return markdown_text(first) if first else "(no reason given)"
-
-
-MARKDOWN_SPECIAL = "\\`*_[]!|~"
-"""Characters that :func:`markdown_text` backslash-escapes."""
-
-
-def markdown_text(text: str) -> str:
-    """``text`` for one line of markdown, shown as written: ``&``, ``<`` and
-    ``>`` as HTML entities (no tag, no entity of the author's), each of
-    :data:`MARKDOWN_SPECIAL` after a backslash (no emphasis, code span, link
-    or table cell), line breaks as spaces.
-
-    Args:
-        text: hand-written text.
-
-    Returns:
-        The escaped text.
-    """
-    text = html.escape(" ".join(text.split()), quote=False)
-    return "".join("\\" + c if c in MARKDOWN_SPECIAL else c for c in text)
 
 
 def _index_entry(folder: Path):

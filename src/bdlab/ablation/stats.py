@@ -760,3 +760,50 @@ def headline(rows, tasks) -> dict:
         ]
         for task in tasks
     }
+
+
+def reference_table(ablation, rows, task: str) -> list[dict] | None:
+    """The arms beside the numbers of the file's ``[reference]``, at its
+    evaluations: per reference row, metric and arm, the arm's value per seed,
+    their median, min and max, the median over the reference's value, and
+    how many seeds lie above it. Where a row gives the sum and the mean
+    fitness, the cells they imply (sum / mean) come beside the arm's cells.
+
+    Args:
+        ablation: the ablation (its ``reference``).
+        rows: the tidy table.
+        task: the task.
+
+    Returns:
+        One dict per (row, metric, arm): ``label``, ``metric``, ``reference``,
+        ``implied`` (True for the cells sum / mean), ``arm``, ``values``
+        (per seed, in seed order), ``seeds``, ``median``, ``low``, ``high``,
+        ``ratio`` and ``above`` (seeds above the reference's value); an
+        empty list where the runs stop before the reference's evaluations;
+        None without a reference on this task.
+    """
+    reference = ablation.reference
+    if reference is None or reference.task != task:
+        return None
+    table = []
+    for row in reference.rows:
+        given = dict(row.values)
+        if "qd_score" in given and "mean_fitness" in given and given["mean_fitness"]:
+            given.setdefault("filled_cells", given["qd_score"] / given["mean_fitness"])
+        for metric, value in given.items():
+            implied = metric == "filled_cells" and metric not in dict(row.values)
+            for arm in row.arms:
+                evals, series_values = series(rows, task, arm, metric)
+                if evals[-1] < reference.evaluations:
+                    return []
+                at = int(np.searchsorted(evals, reference.evaluations - 1e-9))
+                values = series_values[:, at]
+                table.append({
+                    "label": row.label, "metric": metric, "reference": value,
+                    "implied": implied, "arm": arm, "values": values.tolist(),
+                    "seeds": len(values), "median": float(np.median(values)),
+                    "low": float(values.min()), "high": float(values.max()),
+                    "ratio": float(np.median(values)) / value if value else math.nan,
+                    "above": int((values > value).sum()),
+                })  # fmt: skip
+    return table

@@ -1,7 +1,9 @@
-"""Markdown tables: the one helper that writes every table of ``stats.md``."""
+"""Markdown tables: the one helper that writes every table of ``stats.md``, and
+the escaping of hand-written text for one line of markdown."""
 
 from __future__ import annotations
 
+import html
 from collections.abc import Iterable, Sequence
 
 
@@ -40,3 +42,23 @@ def _line(cells: Sequence[object]) -> str:
 def fmt_p(p: float) -> str:
     """A p-value in four decimals, or in scientific notation below 1e-4."""
     return f"{p:.4f}" if p >= 1e-4 else f"{p:.1e}"
+
+
+MARKDOWN_SPECIAL = "\\`*_[]!|~"
+"""Characters that :func:`markdown_text` backslash-escapes."""
+
+
+def markdown_text(text: str) -> str:
+    """``text`` for one line of markdown, shown as written: ``&``, ``<`` and
+    ``>`` as HTML entities (no tag, no entity of the author's), each of
+    :data:`MARKDOWN_SPECIAL` after a backslash (no emphasis, code span, link
+    or table cell), line breaks as spaces.
+
+    Args:
+        text: hand-written text.
+
+    Returns:
+        The escaped text.
+    """
+    text = html.escape(" ".join(text.split()), quote=False)
+    return "".join("\\" + c if c in MARKDOWN_SPECIAL else c for c in text)

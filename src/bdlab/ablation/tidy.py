@@ -22,6 +22,7 @@ NAMES = {
     "filled_cells": "cells",
     "max_fitness": "max fitness",
     "median_fitness": "median fitness",
+    "mean_fitness": "mean fitness",
     "evaluations": "evaluations",
     "env_steps": "env steps",
     "wall_time_s": "wall time (s)",
