@@ -56,6 +56,10 @@ def test_a_good_file_lists_every_job(ablation_file):
         (("description", "curve_bootstrap = 5\ndescription"), "line 2: curve_bootstrap = 5 must be 0 (the IQR band only) or an integer from 10 to 100_000"),
         (("description", "curve_bootstrap = true\ndescription"), "line 2: curve_bootstrap = True must be"),
         (("description", "curve_bootstrap = 1.5\ndescription"), "line 2: curve_bootstrap = 1.5 must be an integer"),
+        (("description", "reach = [\"pga\"]\ndescription"), "line 2: reach = ['pga'] must be a non-empty list of the file's arms ['me', 'bd']"),
+        (("description", "reach = []\ndescription"), "line 2: reach = [] must be a non-empty list"),
+        (("description", "reach = \"me\"\ndescription"), "line 2: reach = 'me' must be a list"),
+        (("description", "reach = [\"me\", \"me\"]\ndescription"), "line 2: reach lists arm me more than once"),
     ],
 )  # fmt: skip
 def test_a_bad_ablation_file_names_the_line_and_what_is_allowed(
@@ -293,3 +297,11 @@ def test_two_reference_rows_may_not_share_a_label(ablation_file):
     twice = REFERENCE + '[[reference.rows]]\nlabel = "MAP-Elites"\narms = ["bd"]\nqd_score = 1\n'
     with pytest.raises(AblationError, match="label lists reference row MAP-Elites"):
         load_ablation(ablation_file(ablation_file.text + twice))
+
+
+def test_reach_names_the_arms_every_arm_is_timed_to(ablation_file):
+    plain = load_ablation(ablation_file())
+    assert plain.reach == () and plain.reach_targets == ("me",)
+    both = ablation_file(ablation_file.text.replace(
+        "description", 'reach = ["bd", "me"]\ndescription'))  # fmt: skip
+    assert load_ablation(both).reach_targets == ("bd", "me")

@@ -162,3 +162,19 @@ def test_the_reference_section_escapes_its_text_and_says_what_it_cannot_test():
     late = "\n".join(late)
     assert "Not compared: these runs end before the reference's 100 evaluations." in late
     assert reference_markdown(_with_reference(task="u"), _reference_rows(), "t") == []
+
+
+def test_the_report_times_every_arm_to_each_reach_target(rows_of, ablation_file):
+    from bdlab.ablation import load_ablation
+    from bdlab.ablation.markdown import reach_sections
+
+    rows = rows_of({"me": [1.0, 2.0], "bd": [3.0, 4.0]})
+    heading = "### Evaluations to reach `{}`'s final QD-score"
+    plain = "\n".join(reach_sections(load_ablation(ablation_file()), rows, "t"))
+    assert plain.count("### Evaluations to reach") == 1 and heading.format("me") in plain
+    both = ablation_file(ablation_file.text.replace(
+        "description", 'reach = ["bd", "me"]\ndescription'))  # fmt: skip
+    text = "\n".join(reach_sections(load_ablation(both), rows, "t"))
+    first, second = text.index(heading.format("bd")), text.index(heading.format("me"))
+    assert first < second and text.count("### Evaluations to reach") == 2
+    assert "first reached 4, `bd`'s final median" in text  # bd's seeds: 3 and 4

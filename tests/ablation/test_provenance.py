@@ -263,6 +263,8 @@ def test_the_fingerprint_changes_with_a_run_a_seed_a_notebook_or_the_file(
     assert runs_fingerprint(recited, runs, record) != runs_fingerprint(
         cited, runs, record
     )
+    timed = dataclasses.replace(ablation, reach=("bd",))
+    assert runs_fingerprint(timed, runs, record) != second
 
 
 def test_the_printed_command_loads_the_same_ablation_where_it_was_printed(

@@ -12,6 +12,8 @@ An ablation file (``ablations/*.toml``)::
                                   # archive on stochastic tasks (bdlab.reevaluation)
     curve_bootstrap = 1000        # optional: the curves also draw the 95 %
                                   # bootstrap band of the median (resamples)
+    reach = ["pga-me", "me"]      # optional: the arms whose final QD-score the
+                                  # report times every arm to (default: baseline)
 
     [reference]                   # optional: numbers a paper printed, which
     source = "..."                # the report sets beside the arms' own
@@ -69,6 +71,7 @@ TOP_KEYS = {
     "arms": dict,
     "reevaluate": int,
     "curve_bootstrap": int,
+    "reach": list,
     "reference": dict,
 }
 """The keys of an ablation file itself; any other top-level key is a setting
@@ -205,6 +208,14 @@ class Ablation:
     report's curves draw beside the IQR band; 0: the IQR band only."""
     reference: Reference | None = None
     """Printed numbers the report sets beside the arms' (None: none)."""
+    reach: tuple[str, ...] = ()
+    """The arms whose final median QD-score the report's "evaluations to
+    reach" sections time every arm to; empty: the baseline's alone."""
+
+    @property
+    def reach_targets(self) -> tuple[str, ...]:
+        """The arms of the "evaluations to reach" sections, in order."""
+        return self.reach or ((self.baseline,) if self.baseline else ())
 
     def arm(self, name: str) -> Arm:
         """The arm called ``name``."""
@@ -621,6 +632,7 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
             f"{where('baseline')}: baseline {data['baseline']!r} is not "
             f"an arm; choose one of {list(data['arms'])}"
         )
+    reach = _reach(data, list(data["arms"]), where)
     reference = None
     if "reference" in data:
         reference = _reference(
@@ -632,6 +644,7 @@ def load_ablation(path: str | os.PathLike) -> Ablation:
         reevaluate=rollouts,
         curve_bootstrap=resamples,
         reference=reference,
+        reach=reach,
     )
 
 
@@ -768,6 +781,20 @@ def _curve_bootstrap(data: dict, where) -> int:
             f"{MAX_CURVE_BOOTSTRAP:_} resamples"
         )
     return resamples
+
+
+def _reach(data: dict, names: list[str], where) -> tuple[str, ...]:
+    """The file's ``reach`` (empty when absent), checked: arms, each once."""
+    if "reach" not in data:
+        return ()
+    reach = data["reach"]
+    if not reach or any(not isinstance(a, str) or a not in names for a in reach):
+        raise AblationError(
+            f"{where('reach')}: reach = {reach!r} must be a non-empty list of the "
+            f"file's arms {names}"
+        )
+    _refuse_repeats("reach", reach, "arm", where("reach"))
+    return tuple(reach)
 
 
 REFERENCE_KEYS = {"source": str, "task": str, "evaluations": int, "rows": list}

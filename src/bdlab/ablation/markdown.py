@@ -107,7 +107,7 @@ def stats_markdown(rows, tasks, ablation=None, runs_dir=None) -> str:
             lines += baseline_markdown(rows, task, ablation)
             lines += effect_markdown(rows, task, ablation.baseline)
             lines += differences_markdown(ablation, task)
-            lines += reach_markdown(rows, task, ablation.baseline)
+            lines += reach_sections(ablation, rows, task)
             if runs_dir is not None:
                 lines += spread_markdown(ablation, rows, task, runs_dir)
             lines += compute_markdown(ablation, rows, task, runs_dir)
@@ -289,6 +289,12 @@ def effect_markdown(rows, task: str, base: str) -> list[str]:
 
 def _evaluations(value: float) -> str:
     return "not reached" if np.isinf(value) else f"{value:,.0f}"
+
+
+def reach_sections(ablation, rows, task: str) -> list[str]:
+    """One "evaluations to reach" section per target of the file's ``reach``
+    (the baseline alone by default), in its order."""
+    return [line for t in ablation.reach_targets for line in reach_markdown(rows, task, t)]
 
 
 def reach_markdown(rows, task: str, base: str) -> list[str]:

@@ -181,7 +181,8 @@ def notebook_record(
 def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> str:
     """The sha256 of what a report of ``ablation`` is made from: the
     ablation (name, description, baseline, arms, tasks, seeds, budget,
-    re-evaluation, the curves' bootstrap band, the printed reference numbers),
+    re-evaluation, the curves' bootstrap band, the printed reference numbers,
+    the reach targets),
     bdlab's version and commit, the notebooks
     (:func:`notebook_record`'s hashes) and each run's :data:`RUN_FILES` (a
     missing one as missing). Two reports with one fingerprint show the same
@@ -215,8 +216,11 @@ def runs_fingerprint(ablation, runs_dir: Path, notebooks: dict[str, dict]) -> st
         "notebooks": {name: n["sha256"] for name, n in sorted(notebooks.items())},
         "runs": runs,
     }
-    if ablation.reference is not None:  # (absent: the fingerprints made before it)
+    # (absent where unset: the fingerprints made before these keys existed)
+    if ablation.reference is not None:
         what["reference"] = repr(ablation.reference)
+    if ablation.reach:
+        what["reach"] = list(ablation.reach)
     return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
