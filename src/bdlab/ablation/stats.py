@@ -787,20 +787,20 @@ def reference_table(ablation, rows, task: str) -> list[dict] | None:
         return None
     table = []
     for row in reference.rows:
-        given = dict(row.values)
+        printed = dict(row.values)
+        given = dict(printed)
         if "qd_score" in given and "mean_fitness" in given and given["mean_fitness"]:
             given.setdefault("filled_cells", given["qd_score"] / given["mean_fitness"])
         for metric, value in given.items():
-            implied = metric == "filled_cells" and metric not in dict(row.values)
             for arm in row.arms:
-                evals, series_values = series(rows, task, arm, metric)
+                evals, per_seed = series(rows, task, arm, metric)
                 if evals[-1] < reference.evaluations:
                     return []
-                at = int(np.searchsorted(evals, reference.evaluations - 1e-9))
-                values = series_values[:, at]
+                values = per_seed[:, at_fraction(evals, reference.evaluations / evals[-1])]
                 table.append({
                     "label": row.label, "metric": metric, "reference": value,
-                    "implied": implied, "arm": arm, "values": values.tolist(),
+                    "implied": metric not in printed, "arm": arm,
+                    "values": values.tolist(),
                     "seeds": len(values), "median": float(np.median(values)),
                     "low": float(values.min()), "high": float(values.max()),
                     "ratio": float(np.median(values)) / value if value else math.nan,
